@@ -1,0 +1,1 @@
+"""The offline benchmark: planners and the simulated vehicle in lockstep, in-process."""

@@ -1,0 +1,116 @@
+"""One benchmark episode: a planner and the simulated rover in lockstep, far faster than real time.
+
+The loop is the same one the service runs, minus MAVLink: sense (ray cast), plan (one
+``step``), act (one kinematics step of 1/control_rate_hz). Outcome is ``reached`` or
+``unreachable`` when the planner says so, ``collision`` when the body touches a solid, and
+``timeout`` when the time limit passes first.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rover_iba.config import RoverConfig
+from rover_iba.kinematics import VehicleState, step_vehicle
+from rover_iba.planners import make_planner
+from rover_iba.sensing import RangeSimulator
+from rover_iba.types import Observation, PlanStatus
+from rover_iba.world import World
+
+TRAJECTORY_HEADER = ("t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "mode", "dist_to_goal_m")
+
+
+@dataclass(frozen=True)
+class TrajectoryRow:
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    mode: str
+    dist_to_goal_m: float
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    world: str
+    algorithm: str
+    sensors: str
+    outcome: str                 # reached | unreachable | collision | timeout
+    path_length_m: float
+    time_s: float
+    straight_line_m: float
+    min_clearance_m: float       # smallest gap between body and any solid
+    steps: int
+    planner_step_ms_p50: float
+    planner_step_ms_p99: float
+    wall_time_s: float
+    note: str = ""
+    trajectory: tuple[TrajectoryRow, ...] = field(default=(), repr=False)
+
+
+def default_time_limit_s(world: World, config: RoverConfig) -> float:
+    """Generous: ten straight-line traversals plus two minutes, at least five minutes."""
+    return max(300.0, 10.0 * world.straight_line_m / config.vehicle.max_speed_mps + 120.0)
+
+
+def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0,
+                time_limit_s: float | None = None, record: bool = True) -> EpisodeResult:
+    limits = config.vehicle
+    dt = 1.0 / config.planner.control_rate_hz
+    limit_s = time_limit_s if time_limit_s is not None else default_time_limit_s(world, config)
+    rng = np.random.default_rng(seed)
+    sensors = RangeSimulator(config.sensors)
+    solids = world.solids
+    planner = make_planner(algorithm, limits, config.planner)
+    planner.reset(world.start, world.goal)
+    state = VehicleState(world.start)
+    t = 0.0
+    path = 0.0
+    min_clear = solids.surface_distance(state.pose.x_m, state.pose.y_m) - limits.radius_m
+    rows: list[TrajectoryRow] = []
+    step_ns: list[int] = []
+    outcome = "timeout"
+    note = ""
+    wall0 = time.perf_counter()
+    mode = ""
+    while True:
+        obs = Observation(t, state.pose, sensors.scan(solids, state.pose, rng))
+        t0 = time.perf_counter_ns()
+        cmd = planner.step(obs)
+        step_ns.append(time.perf_counter_ns() - t0)
+        mode = cmd.mode
+        if record:
+            rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,
+                                      state.speed_mps, mode, state.pose.point.distance_to(world.goal)))
+        if cmd.status is PlanStatus.REACHED:
+            outcome, note = "reached", cmd.note
+            break
+        if cmd.status is PlanStatus.UNREACHABLE:
+            outcome, note = "unreachable", cmd.note
+            break
+        if t >= limit_s:
+            break
+        nxt = step_vehicle(state, cmd.speed_mps, cmd.yaw_rate_radps, dt, limits, solids)
+        path += math.hypot(nxt.pose.x_m - state.pose.x_m, nxt.pose.y_m - state.pose.y_m)
+        state = nxt
+        t += dt
+        if state.collided:
+            outcome, note = "collision", f"body touched a solid at ({state.pose.x_m:.2f}, {state.pose.y_m:.2f})"
+            min_clear = 0.0
+            if record:
+                rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,
+                                          0.0, "collision", state.pose.point.distance_to(world.goal)))
+            break
+        min_clear = min(min_clear, solids.surface_distance(state.pose.x_m, state.pose.y_m) - limits.radius_m)
+    ms = np.array(step_ns, dtype=np.float64) / 1e6
+    return EpisodeResult(
+        world=world.name, algorithm=algorithm, sensors=config.sensors.name, outcome=outcome,
+        path_length_m=path, time_s=t, straight_line_m=world.straight_line_m,
+        min_clearance_m=max(0.0, min_clear), steps=len(step_ns),
+        planner_step_ms_p50=float(np.percentile(ms, 50)), planner_step_ms_p99=float(np.percentile(ms, 99)),
+        wall_time_s=time.perf_counter() - wall0, note=note, trajectory=tuple(rows))

@@ -1,0 +1,199 @@
+"""Vehicle and sensor configuration: TOML under ``configs/``, validated into frozen dataclasses.
+
+``configs/rover.toml`` describes the vehicle (a disc with unicycle kinematics and limits), names
+its sensor layout file and sets the planner's parameters. Sensor layouts live in
+``configs/sensors/*.toml``. A bad value raises :class:`ConfigError` naming file, key and what
+was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rover_iba.errors import ConfigError
+from rover_iba.types import FloatArray
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    radius_m: float = 0.3
+    max_speed_mps: float = 0.44
+    max_yaw_rate_radps: float = math.radians(90.0)
+    max_accel_mps2: float = 0.5
+    max_decel_mps2: float = 1.0
+
+
+@dataclass(frozen=True)
+class Beam:
+    """One range sensor or proximity sector: bearing clockwise from the vehicle's nose."""
+
+    bearing_rad: float
+    fov_rad: float
+    min_range_m: float
+    max_range_m: float
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    name: str
+    beams: tuple[Beam, ...]
+    noise_sigma_frac: float = 0.0   # 1-sigma Gaussian range noise as a fraction of the range
+    dropout_prob: float = 0.0       # chance that a reading is missing (reported as NaN)
+
+    def with_noise(self, noise_sigma_frac: float, dropout_prob: float) -> SensorLayout:
+        return replace(self, noise_sigma_frac=noise_sigma_frac, dropout_prob=dropout_prob)
+
+    def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        b = self.beams
+        return (np.array([x.bearing_rad for x in b]), np.array([x.fov_rad for x in b]),
+                np.array([x.min_range_m for x in b]), np.array([x.max_range_m for x in b]))
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    name: str = "iba"
+    control_rate_hz: float = 10.0
+    goal_tolerance_m: float = 0.3
+    follow_margin_m: float = 0.45
+    min_margin_m: float = 0.08
+    max_travel_factor: float = 0.0  # 0 = no cap beyond the planner's own termination rules
+
+
+@dataclass(frozen=True)
+class RoverConfig:
+    vehicle: VehicleLimits = field(default_factory=VehicleLimits)
+    sensors: SensorLayout = field(default_factory=lambda: ring_layout("lidar72", 72, 5.0, 0.2, 12.0))
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    source: str = "<defaults>"
+
+
+def ring_layout(name: str, count: int, fov_deg: float, min_range_m: float, max_range_m: float,
+                first_bearing_deg: float = 0.0, noise_sigma_frac: float = 0.0,
+                dropout_prob: float = 0.0) -> SensorLayout:
+    step = 360.0 / count
+    beams = tuple(Beam(math.radians(((first_bearing_deg + i * step + 180.0) % 360.0) - 180.0),
+                       math.radians(fov_deg), min_range_m, max_range_m) for i in range(count))
+    return SensorLayout(name, beams, noise_sigma_frac, dropout_prob)
+
+
+class _Table:
+    def __init__(self, source: str, data: Mapping[str, Any], prefix: str, allowed: set[str]) -> None:
+        self.source, self.data, self.prefix = source, data, prefix
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ConfigError(source, self.key(unknown[0]),
+                              f"unknown key (expected one of {', '.join(sorted(allowed))})")
+
+    def key(self, k: str) -> str:
+        return f"{self.prefix}.{k}" if self.prefix else k
+
+    def num(self, k: str, default: float, lo: float, hi: float) -> float:
+        v = self.data.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ConfigError(self.source, self.key(k), f"expected a finite number, got {v!r}")
+        if not lo <= v <= hi:
+            raise ConfigError(self.source, self.key(k), f"expected {lo}..{hi}, got {v!r}")
+        return float(v)
+
+    def int_(self, k: str, default: int, lo: int, hi: int) -> int:
+        v = self.data.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ConfigError(self.source, self.key(k), f"expected an integer {lo}..{hi}, got {v!r}")
+        return v
+
+    def str_(self, k: str, default: str | None = None) -> str:
+        v = self.data.get(k, default)
+        if not isinstance(v, str) or not v:
+            raise ConfigError(self.source, self.key(k), f"expected a non-empty string, got {v!r}")
+        return v
+
+    def sub(self, k: str, allowed: set[str]) -> _Table:
+        v = self.data.get(k, {})
+        if not isinstance(v, Mapping):
+            raise ConfigError(self.source, self.key(k), "expected a table")
+        return _Table(self.source, v, self.key(k), allowed)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(str(path), "<file>", f"cannot read: {exc.strerror or exc}") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "<toml>", f"not valid TOML: {exc}") from exc
+
+
+def load_sensor_layout(path: str | Path) -> SensorLayout:
+    """A sensor layout: either ``[ring]`` (evenly spaced sectors) or explicit ``[[beams]]``."""
+    p = Path(path)
+    src = str(p)
+    top = _Table(src, _read_toml(p), "", {"name", "description", "ring", "beams", "noise"})
+    name = top.str_("name")
+    noise = top.sub("noise", {"sigma_frac", "dropout_prob"})
+    sigma = noise.num("sigma_frac", 0.0, 0.0, 0.5)
+    dropout = noise.num("dropout_prob", 0.0, 0.0, 0.9)
+    if "ring" in top.data and "beams" in top.data:
+        raise ConfigError(src, "ring", "give either [ring] or [[beams]], not both")
+    if "ring" in top.data:
+        ring = top.sub("ring", {"count", "fov_deg", "min_range_m", "max_range_m",
+                                "first_bearing_deg"})
+        lo = ring.num("min_range_m", 0.2, 0.0, 100.0)
+        hi = ring.num("max_range_m", 12.0, 0.1, 1000.0)
+        if hi <= lo:
+            raise ConfigError(src, "ring.max_range_m", f"expected more than min_range_m ({lo})")
+        return ring_layout(name, ring.int_("count", 72, 1, 3600), ring.num("fov_deg", 5.0, 0.01, 360.0),
+                           lo, hi, ring.num("first_bearing_deg", 0.0, -360.0, 360.0), sigma, dropout)
+    raw = top.data.get("beams")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(src, "beams", "expected [ring] or a non-empty [[beams]] array")
+    beams = []
+    for i, b in enumerate(raw):
+        if not isinstance(b, Mapping):
+            raise ConfigError(src, f"beams[{i}]", "expected a table")
+        t = _Table(src, b, f"beams[{i}]", {"bearing_deg", "fov_deg", "min_range_m", "max_range_m"})
+        lo = t.num("min_range_m", 0.2, 0.0, 100.0)
+        hi = t.num("max_range_m", 12.0, 0.1, 1000.0)
+        if hi <= lo:
+            raise ConfigError(src, f"beams[{i}].max_range_m", f"expected more than min_range_m ({lo})")
+        beams.append(Beam(math.radians(t.num("bearing_deg", 0.0, -360.0, 360.0)),
+                          math.radians(t.num("fov_deg", 5.0, 0.01, 360.0)), lo, hi))
+    return SensorLayout(name, tuple(beams), sigma, dropout)
+
+
+def load_rover_config(path: str | Path, sensors_override: str | Path | None = None) -> RoverConfig:
+    """``configs/rover.toml``; ``sensors.layout`` is resolved relative to the file."""
+    p = Path(path)
+    src = str(p)
+    top = _Table(src, _read_toml(p), "", {"vehicle", "sensors", "planner", "link", "safety"})
+    v = top.sub("vehicle", {"radius_m", "max_speed_mps", "max_yaw_rate_deg_s", "max_accel_mps2",
+                            "max_decel_mps2"})
+    vehicle = VehicleLimits(
+        radius_m=v.num("radius_m", 0.3, 0.01, 10.0),
+        max_speed_mps=v.num("max_speed_mps", 0.44, 0.01, 20.0),
+        max_yaw_rate_radps=math.radians(v.num("max_yaw_rate_deg_s", 90.0, 1.0, 720.0)),
+        max_accel_mps2=v.num("max_accel_mps2", 0.5, 0.01, 20.0),
+        max_decel_mps2=v.num("max_decel_mps2", 1.0, 0.01, 20.0),
+    )
+    s = top.sub("sensors", {"layout"})
+    layout_path = sensors_override or (p.parent / s.str_("layout", "sensors/lidar72.toml"))
+    sensors = load_sensor_layout(layout_path)
+    pl = top.sub("planner", {"name", "control_rate_hz", "goal_tolerance_m", "follow_margin_m",
+                             "min_margin_m", "max_travel_factor"})
+    planner = PlannerSettings(
+        name=pl.str_("name", "iba"),
+        control_rate_hz=pl.num("control_rate_hz", 10.0, 1.0, 50.0),
+        goal_tolerance_m=pl.num("goal_tolerance_m", 0.3, 0.05, 10.0),
+        follow_margin_m=pl.num("follow_margin_m", 0.45, 0.05, 5.0),
+        min_margin_m=pl.num("min_margin_m", 0.08, 0.0, 1.0),
+        max_travel_factor=pl.num("max_travel_factor", 0.0, 0.0, 1000.0),
+    )
+    if planner.min_margin_m >= planner.follow_margin_m:
+        raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
+    return RoverConfig(vehicle, sensors, planner, src)

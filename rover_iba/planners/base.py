@@ -1,0 +1,80 @@
+"""The planner contract, shared parameters and the registry of planners by name."""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from rover_iba.config import PlannerSettings, VehicleLimits
+from rover_iba.errors import ConfigError
+from rover_iba.types import Observation, Point2D, Pose2D, VelocityCommand
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Every tunable of the shared perception, follower and leave logic, with units."""
+
+    radius_m: float = 0.3
+    max_speed_mps: float = 0.44
+    max_yaw_rate_radps: float = math.radians(90.0)
+    max_decel_mps2: float = 1.0
+    goal_tolerance_m: float = 0.3
+    follow_margin_m: float = 0.45      # preferred body-to-wall gap while following
+    min_margin_m: float = 0.08         # hard floor on the body-to-wall gap
+    goal_margin_m: float = 0.12        # corridor margin for "the way to the goal is free"
+    meet_distance_m: float = 1.0       # obstacle "met" when the goal corridor is blocked this close
+    follow_lookahead_m: float = 1.0    # corridor length the follower keeps free
+    near_range_m: float = 3.0          # points farther than this don't steer the follower
+    heading_step_rad: float = math.radians(3.0)
+    reading_hold_s: float = 0.5        # a missing reading keeps the last valid one this long
+    leave_confirm_steps: int = 2       # a leave condition must hold this many steps in a row
+    loop_radius_m: float = 0.6         # back within this of the hit point = loop closed
+    progress_step_m: float = 0.3       # DistBug's "step": minimum progress a leave must promise
+    yaw_gain_per_s: float = 2.5
+    max_travel_factor: float = 0.0     # >0: unreachable after this many x straight-line travel
+
+    @classmethod
+    def from_config(cls, vehicle: VehicleLimits, settings: PlannerSettings) -> PlannerParams:
+        return cls(radius_m=vehicle.radius_m, max_speed_mps=vehicle.max_speed_mps,
+                   max_yaw_rate_radps=vehicle.max_yaw_rate_radps,
+                   max_decel_mps2=vehicle.max_decel_mps2,
+                   goal_tolerance_m=settings.goal_tolerance_m,
+                   follow_margin_m=settings.follow_margin_m, min_margin_m=settings.min_margin_m,
+                   max_travel_factor=settings.max_travel_factor)
+
+
+class Planner(Protocol):
+    """A pure, deterministic state machine: ``reset`` once per goal, then ``step`` per tick."""
+
+    name: str
+
+    def reset(self, start: Pose2D, goal: Point2D) -> None: ...
+
+    def step(self, observation: Observation) -> VelocityCommand: ...
+
+
+# name -> (module, class, keyword arguments)
+_REGISTRY: dict[str, tuple[str, str, dict[str, bool]]] = {
+    "bug1": ("rover_iba.planners.bug1", "Bug1", {}),
+    "bug2": ("rover_iba.planners.bug2", "Bug2", {}),
+    "distbug": ("rover_iba.planners.distbug", "DistBug", {}),
+    "tangentbug": ("rover_iba.planners.tangent_bug", "TangentBug", {}),
+    "iba": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False}),
+    "iba-paper": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": True}),
+}
+PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def make_planner(name: str, vehicle: VehicleLimits | None = None,
+                 settings: PlannerSettings | None = None,
+                 params: PlannerParams | None = None) -> Planner:
+    """Build a planner by its public name (see PLANNER_NAMES)."""
+    if name not in _REGISTRY:
+        raise ConfigError("planner", "name", f"expected one of {', '.join(PLANNER_NAMES)}, got {name!r}")
+    module, cls, kwargs = _REGISTRY[name]
+    if params is None:
+        params = PlannerParams.from_config(vehicle or VehicleLimits(), settings or PlannerSettings())
+    planner: Planner = getattr(importlib.import_module(module), cls)(params, **kwargs)
+    return planner

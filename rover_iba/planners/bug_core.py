@@ -1,0 +1,191 @@
+"""The skeleton every Bug-family planner shares: motion to goal, meeting an obstacle, following
+its boundary, leaving it, and the safety nets that make every run end.
+
+A concrete planner overrides the decision hooks (:meth:`BugCore.choose_side`,
+:meth:`BugCore.leave_reason`, :meth:`BugCore.on_circuit`) and nothing else of the geometry,
+which lives in :mod:`rover_iba.planners.boundary`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+from rover_iba.errors import PlanningError
+from rover_iba.planners.base import PlannerParams
+from rover_iba.planners.boundary import BoundaryFollower, LoopWatch, RangeView, drive
+from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
+
+LEFT_TURN = -1   # obstacle kept on the robot's right: the classic "turn left" convention
+RIGHT_TURN = 1   # obstacle kept on the robot's left
+
+TURN_HOLD_RAD = math.radians(50.0)
+FOLLOW_TRAVEL_LIMIT_M = 2000.0  # last resort against a follower that never closes its circuit
+
+
+class Mode(enum.Enum):
+    MOTION_TO_GOAL = "motion_to_goal"
+    FOLLOW_LEFT = "follow_left"      # obstacle on the robot's right, turning left round it
+    FOLLOW_RIGHT = "follow_right"    # obstacle on the robot's left
+    DONE = "done"
+
+
+class BugCore:
+    """Shared state machine; subclasses decide where to turn and when to leave."""
+
+    name = "bug"
+    hold_readings = True
+
+    def __init__(self, params: PlannerParams, follow_margin_m: float | None = None) -> None:
+        self.params = params
+        self.view = RangeView(params, hold=self.hold_readings)
+        self.follower = BoundaryFollower(params, follow_margin_m)
+        self.loop = LoopWatch(params)
+        self.w_goal = params.radius_m + params.goal_margin_m
+        self._ready = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, start: Pose2D, goal: Point2D) -> None:
+        self.start_point = start.point
+        self.goal = goal
+        self.mode = Mode.MOTION_TO_GOAL
+        self.d_min_m = start.point.distance_to(goal)   # least distance to the goal so far
+        self.travel_m = 0.0
+        self.hits = 0
+        self.hit_point = start.point
+        self.hit_dist_m = self.d_min_m
+        self.follow_travel_m = 0.0
+        self._last: Point2D | None = None
+        self._confirm = 0
+        self._turn_target: float | None = None
+        self._turn_sign = 0.0
+        straight = start.point.distance_to(goal)
+        f = self.params.max_travel_factor
+        self.max_travel_m = f * max(straight, 1.0) if f > 0 else math.inf
+        self._ready = True
+
+    def step(self, obs: Observation) -> VelocityCommand:
+        if not self._ready:
+            raise PlanningError(f"{self.name}: step() before reset()")
+        if self.mode is Mode.DONE:
+            return VelocityCommand.stop(self._final, self.mode.value, self._final_note)
+        here = obs.pose.point
+        moved = 0.0 if self._last is None else here.distance_to(self._last)
+        self._last = here
+        self.travel_m += moved
+        self.view.update(obs)
+        d_goal = here.distance_to(self.goal)
+        self.d_min_m = min(self.d_min_m, d_goal)
+        if d_goal <= self.params.goal_tolerance_m:
+            return self.finish(PlanStatus.REACHED, f"goal reached after {self.travel_m:.1f} m")
+        if self.travel_m > self.max_travel_m:
+            return self.finish(PlanStatus.UNREACHABLE, "travel bound exceeded")
+        if self.mode is Mode.MOTION_TO_GOAL:
+            cmd = self.motion_to_goal(obs, d_goal)
+            if cmd is not None:
+                return cmd
+        self.follow_travel_m += moved
+        return self._follow(obs, d_goal, moved)
+
+    def finish(self, status: PlanStatus, note: str) -> VelocityCommand:
+        self.mode = Mode.DONE
+        self._final, self._final_note = status, note
+        return VelocityCommand.stop(status, Mode.DONE.value, note)
+
+    # ------------------------------------------------------------------ behaviours
+    def goal_free_m(self, d_goal: float) -> float:
+        """Known-free travel straight toward the goal for the body (capped at the goal)."""
+        bearing = self._last.bearing_to(self.goal) if self._last else 0.0
+        return min(d_goal, self.view.path_free_m(bearing, self.w_goal))
+
+    def motion_to_goal(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
+        """Drive at the goal; on meeting an obstacle switch to following and return None."""
+        free = self.goal_free_m(d_goal)
+        if free >= min(d_goal, self.params.meet_distance_m):
+            heading = obs.pose.point.bearing_to(self.goal)
+            speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading, d_goal)
+            return VelocityCommand(speed, rate, mode=Mode.MOTION_TO_GOAL.value)
+        self.meet_obstacle(obs, d_goal)
+        return None
+
+    def meet_obstacle(self, obs: Observation, d_goal: float) -> None:
+        here = obs.pose.point
+        self.hits += 1
+        self.hit_point, self.hit_dist_m = here, d_goal
+        side = self.choose_side(obs, d_goal)
+        self.begin_follow(side, here.bearing_to(self.goal), here)
+
+    def begin_follow(self, side: int, wall_bearing_rad: float, here: Point2D) -> None:
+        self.follower.start(side, wall_bearing_rad)
+        self.loop.start(here)
+        self.follow_travel_m = 0.0
+        self._confirm = 0
+        self.mode = Mode.FOLLOW_RIGHT if side == RIGHT_TURN else Mode.FOLLOW_LEFT
+        self.on_follow_start(here)
+
+    def _follow(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand:
+        here = obs.pose.point
+        if self.loop.update(here, obs.pose.yaw_rad, moved):
+            verdict = self.on_circuit(obs, d_goal)
+            if verdict is not None:
+                return verdict
+        if self.follow_travel_m > FOLLOW_TRAVEL_LIMIT_M:
+            return self.finish(PlanStatus.UNREACHABLE, "boundary followed too long without leaving")
+        reason = self.leave_reason(obs, d_goal)
+        if self.mode is Mode.DONE:  # a leave test may conclude the goal is unreachable
+            return VelocityCommand.stop(self._final, self.mode.value, self._final_note)
+        if reason:
+            self._confirm += 1
+            if self._confirm >= self.confirm_steps():
+                self.mode = Mode.MOTION_TO_GOAL
+                self._confirm = 0
+                self.on_leave(here, reason)
+                cmd = self.motion_to_goal(obs, d_goal)
+                if cmd is not None:
+                    return cmd
+        else:
+            self._confirm = 0
+        heading = self.follower.heading(self.view)
+        # Turning in place, a coarse sensor's wall bearing moves with the body; hold the target
+        # heading until it is reached unless the new one differs a lot (no ping-pong on the spot).
+        if (heading is not None and self._turn_target is not None
+                and abs(wrap_angle(heading - self._turn_target)) < TURN_HOLD_RAD):
+            heading = self._turn_target
+        speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading,
+                            turn_sign=self._turn_sign)
+        self._turn_target = heading if speed < 0.02 else None
+        self._turn_sign = math.copysign(1.0, rate) if speed < 0.02 and rate != 0.0 else 0.0
+        return VelocityCommand(speed, rate, mode=self.mode.value)
+
+    # ------------------------------------------------------------------ hooks
+    def confirm_steps(self) -> int:
+        return self.params.leave_confirm_steps
+
+    def choose_side(self, obs: Observation, d_goal: float) -> int:
+        return LEFT_TURN
+
+    def leave_reason(self, obs: Observation, d_goal: float) -> str:
+        """Non-empty when the robot should leave the boundary now."""
+        return ""
+
+    def on_follow_start(self, here: Point2D) -> None:
+        """Called when following begins (after a hit or a direction change)."""
+
+    def on_leave(self, here: Point2D, reason: str) -> None:
+        """Called when the robot leaves the boundary."""
+
+    def on_circuit(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
+        """A full circuit of the obstacle without leaving: the classic unreachable test."""
+        return self.finish(PlanStatus.UNREACHABLE,
+                            f"circled the obstacle met at ({self.hit_point.x_m:.1f}, "
+                            f"{self.hit_point.y_m:.1f}) without a way to the goal")
+
+    # ------------------------------------------------------------------ shared leave tests
+    def goal_visible(self, d_goal: float) -> bool:
+        """The whole straight way to the goal is seen free."""
+        return self.goal_free_m(d_goal) >= d_goal - 1e-6
+
+    def progress_if_leaving(self, d_goal: float) -> float:
+        """DistBug's test quantity: d(X,T) - F, with F the travel possible before the next meet."""
+        free = self.goal_free_m(d_goal)
+        return d_goal - max(0.0, free - self.params.meet_distance_m)
