@@ -118,6 +118,13 @@ class RangeView:
         result: FloatArray = np.where(inside, np.maximum(travel, 0.0), math.inf).min(axis=1)
         return result
 
+    def heading_known(self, heading: float) -> bool:
+        """Some beam covers this heading and every beam that does has a valid reading."""
+        if self._n <= 0:
+            return False
+        covering = np.abs(_wrap_array(self._angle - heading)) <= self._fov / 2 + 1e-9
+        return bool(np.any(covering) and np.all(self.known[covering]))
+
     def path_free_m(self, heading: float, half_width_m: float) -> float:
         """Known-free travel along one heading, with every reading (near or far) finely sampled.
 
@@ -171,8 +178,8 @@ class BoundaryFollower:
         margin = params.follow_margin_m if follow_margin_m is None else follow_margin_m
         self.w_follow = params.radius_m + margin
         self.w_min = params.radius_m + params.min_margin_m
-        n = int(round(math.tau / params.heading_step_rad))
-        self._k = np.arange(n + 1) * (math.tau / n)
+        n = round(math.tau / params.heading_step_rad)
+        self._k: FloatArray = np.arange(n + 1, dtype=np.float64) * (math.tau / n)
         self.side = 1
         self.wall_bearing = 0.0
         self.squeezing = False
@@ -189,7 +196,7 @@ class BoundaryFollower:
             if np.any(cand):
                 j = int(np.argmin(np.where(cand, view.ndist, math.inf)))
                 self.wall_bearing = float(view.nbearing[j])
-        headings = self.wall_bearing + self.side * self._k
+        headings: FloatArray = self.wall_bearing + self.side * self._k
         look = self.params.follow_lookahead_m
         roomy = view.free_distance(headings, self.w_follow) >= look
         tight = view.free_distance(headings, self.w_min) >= look
@@ -222,6 +229,8 @@ def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: f
                                                    params.yaw_gain_per_s * err))
     if abs(err) > math.radians(70.0):
         return 0.0, yaw_rate
+    if not view.heading_known(yaw_rad):
+        return 0.0, yaw_rate  # what the sensors cannot see is not free
     speed = params.max_speed_mps * math.cos(err) ** 2
     ahead = float(view.free_distance(np.array([yaw_rad]), params.radius_m + params.min_margin_m)[0])
     speed = min(speed, math.sqrt(2.0 * params.max_decel_mps2 * max(0.0, ahead - 0.05)))

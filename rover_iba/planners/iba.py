@@ -38,8 +38,8 @@ from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore
 from rover_iba.types import Observation, Point2D, VelocityCommand
 
 SIDE_SWEEP_STEP_RAD = math.radians(5.0)
-EDGE_CLEAR_M = 2.0
-FREE_PATH_EXTRA_M = 1.0  # "free toward the goal": this much beyond the meet distance is seen clear  # a heading counts as passing the obstacle's edge when this much is free
+EDGE_CLEAR_M = 2.0       # a heading counts as passing the obstacle's edge when this much is free
+FREE_PATH_EXTRA_M = 1.0  # "free toward the goal": this much beyond the meet distance is seen clear
 
 
 def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:

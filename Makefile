@@ -1,0 +1,71 @@
+# rover-iba: set-up, demo, tests and benchmarks. Needs only Python 3.11+ and make; everything
+# else is installed into .venv from the package index.
+#
+#   make demo        the paper's scene, all six algorithms, 360-degree lidar -> out/demo/
+#   make test        unit, property and end-to-end tests, then ruff and mypy --strict
+#   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
+#   make bench-docs  regenerate docs/benchmarks.md (runs the bench first if it has no results)
+
+PYTHON ?= python3
+VENV ?= .venv
+JOBS ?=
+BIN := $(VENV)/bin
+PY := $(BIN)/python
+BENCH := $(BIN)/rover-iba-bench
+STAMP := $(VENV)/.installed-stamp
+ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper
+LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
+BENCH_OUT := out/bench
+JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
+
+.PHONY: help venv demo test lint bench bench-docs clean distclean
+
+help:
+	@sed -n 's/^#   //p' Makefile
+
+venv: $(STAMP)
+
+# Re-installs only when pyproject.toml changes (or the venv is missing).
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else \
+	  "rover-iba needs Python 3.11 or newer, found " + sys.version.split()[0] + \
+	  "; try: make PYTHON=python3.11")'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev,plot]'
+	@touch $@
+
+demo: venv
+	$(BENCH) run --worlds configs/worlds/paper.toml --algorithms $(ALGORITHMS) \
+	  --vehicle configs/rover.toml --sensors configs/sensors/lidar72.toml $(JOBS_ARG) \
+	  --json out/demo/results.json --trajectories out/demo/traj --plots out/demo/plots \
+	  --summary out/demo/summary.md
+	@echo
+	@cat out/demo/summary.md
+	@echo "Figures: out/demo/plots/paper__lidar72__paths.png, out/demo/plots/paper__lidar72__distance.png"
+
+test: venv
+	$(PY) -m pytest -q tests/
+	@$(MAKE) --no-print-directory lint
+
+lint: venv
+	$(BIN)/ruff check rover_iba sitl tests
+	$(BIN)/mypy --strict rover_iba sitl
+
+bench: venv
+	$(BENCH) run --worlds configs/worlds --algorithms $(ALGORITHMS) --sensors $(LAYOUTS) \
+	  --vehicle configs/rover.toml $(JOBS_ARG) --json $(BENCH_OUT)/results.json \
+	  --trajectories $(BENCH_OUT)/traj --plots $(BENCH_OUT)/plots \
+	  --summary $(BENCH_OUT)/summary.md
+
+bench-docs: venv
+	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
+	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
+	  --out docs/benchmarks.md --img docs/img
+
+clean:
+	rm -rf out build .pytest_cache .mypy_cache .ruff_cache .hypothesis *.egg-info
+	find rover_iba sitl tests -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV)

@@ -1,0 +1,283 @@
+"""Markdown from benchmark results: the run summary and the docs/benchmarks.md page.
+
+:func:`summary_markdown` is what ``rover-iba-bench run --summary`` writes: per sensor layout, a
+table of algorithms and a per-world table of time and path ratio. :func:`benchmarks_page`
+builds ``docs/benchmarks.md`` from a saved ``results.json`` and copies the selected figures into
+``docs/img/``; ``make bench-docs`` (``rover-iba-bench report``) runs it. Every number on the page
+comes from the results file; the only numbers not measured here are the IBA paper's own
+(Zohaib, Pasha, Javaid, Iqbal: 172 ft = 52.4 m straight line, 120 s without obstacles, DistBug
+179 s, IBA 162 s), quoted as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from rover_iba.bench.plots import distance_figure_name, paths_figure_name
+from rover_iba.bench.suite import GroupSummary, RunRecord
+
+# The IBA paper's scene (Sec. 4 and Fig. 4): quoted, not measured here.
+PAPER_STRAIGHT_LINE_M = 52.4
+PAPER_TIMES_S = (("no obstacle", 120.0), ("DistBug", 179.0), ("IBA", 162.0))
+PAPER_WORLD = "paper"
+
+
+def _num(value: float | None, spec: str = ".2f", suffix: str = "") -> str:
+    return "–" if value is None else f"{value:{spec}}{suffix}"
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
+def _fraction(numerator: int, denominator: int) -> str:
+    return "–" if denominator == 0 else f"{numerator}/{denominator}"
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _in_order(values: Iterable[str]) -> list[str]:
+    return list(dict.fromkeys(values))
+
+
+def run_cell(r: RunRecord) -> str:
+    """One per-world table cell: time and ratio when reached, otherwise what happened."""
+    if r.outcome == "reached":
+        return f"{_num(r.time_s, '.1f')} s · {_num(r.path_ratio)}×"
+    if r.outcome == "unreachable" and not r.reachable:
+        return f"unreachable ✓ ({_num(r.time_s, '.0f')} s)"
+    if r.outcome == "error":
+        return "error"
+    return f"{r.outcome} ({_num(r.time_s, '.0f')} s)"
+
+
+def summary_markdown(records: Sequence[RunRecord], groups: Sequence[GroupSummary],
+                     heading_level: int = 2) -> str:
+    """Per sensor layout: the algorithm table, then time and path ratio per world."""
+    h = "#" * heading_level
+    lines: list[str] = []
+    for sensors in _in_order(g.sensors for g in groups):
+        lines += [f"{h} Sensors: {sensors}", ""]
+        rows = [[g.algorithm, _fraction(g.reached, g.reachable_runs),
+                 _fraction(g.unreachable_correct, g.unreachable_runs), str(g.collision),
+                 str(g.timeout) + (f" (+{g.error} errors)" if g.error else ""),
+                 _num(g.ratio_mean), _num(g.ratio_median), _num(g.time_mean_s, ".1f"),
+                 _num(g.planner_step_ms_p99, ".3f")]
+                for g in groups if g.sensors == sensors]
+        lines += _table(["algorithm", "reached", "unreachable ok", "collisions", "timeouts",
+                         "mean ratio", "median ratio", "mean time (s)", "p99 step (ms)"], rows)
+        lines += ["", f"{h}# Per world ({sensors}): time · path ratio", ""]
+        mine = [r for r in records if r.sensors == sensors]
+        algorithms = _in_order(r.algorithm for r in mine)
+        cells = {(r.world, r.algorithm): r for r in mine}
+        world_rows = []
+        for world in _in_order(r.world for r in mine):
+            first = next(r for r in mine if r.world == world)
+            world_rows.append([world, "yes" if first.reachable else "no",
+                               _num(first.optimal_length_m, ".1f"),
+                               *[run_cell(cells[(world, a)]) if (world, a) in cells else "–"
+                                 for a in algorithms]])
+        lines += _table(["world", "reachable", "shortest (m)", *algorithms], world_rows)
+        lines.append("")
+    lines += ["reached: reached / runs on reachable worlds; unreachable ok: reported unreachable"
+              " / runs on unreachable worlds; ratio: path length / shortest path, over reached"
+              " runs; mean time: over reached runs; p99 step: the worst run's 99th percentile"
+              " of planner step time.", ""]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- results file
+
+def load_results(path: Path) -> dict[str, Any]:
+    """Read a results.json written by ``rover-iba-bench run``."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("runs"), list):
+        raise ValueError(f"{path}: expected a results document with a 'runs' list")
+    return doc
+
+
+def records_of(doc: Mapping[str, Any]) -> list[RunRecord]:
+    return [RunRecord.from_json(r) for r in doc["runs"]]
+
+
+def groups_of(doc: Mapping[str, Any]) -> list[GroupSummary]:
+    return [GroupSummary.from_json(g) for g in doc["summary"]["groups"]]
+
+
+# ---------------------------------------------------------------------------- the docs page
+
+def _paper_section(records: Sequence[RunRecord], max_speed_mps: float | None,
+                   figures: Mapping[tuple[str, str], tuple[str | None, str | None]]) -> list[str]:
+    lines = ["## The paper's scene", "",
+             "The IBA paper reports one scene: 172 ft (52.4 m) start to goal, 120 s without"
+             " obstacles, DistBug 179 s, IBA 162 s (Bug1 and Bug2 slower, shown only in its"
+             " figures). Its \"× straight line\" is time over the obstacle-free time.", ""]
+    lines += _table(["source", "run", "time (s)", "× obstacle-free time"],
+                    [["paper", name, f"{t:.0f}", f"{t / PAPER_TIMES_S[0][1]:.2f}"]
+                     for name, t in PAPER_TIMES_S])
+    lines.append("")
+    ours = [r for r in records if r.world == PAPER_WORLD]
+    if not ours:
+        lines += [f"(No world named `{PAPER_WORLD}` in these results.)", ""]
+        return lines
+    free_s = ours[0].straight_line_m / max_speed_mps if max_speed_mps else None
+    lines += [f"Here, world `{PAPER_WORLD}`: straight line {ours[0].straight_line_m:.1f} m,"
+              f" obstacle-free time at full speed {_num(free_s, '.0f')} s.", ""]
+    rows = []
+    for r in ours:
+        factor = (r.time_s / free_s) if (free_s and r.time_s is not None
+                                         and r.outcome == "reached") else None
+        rows.append([r.sensors, r.algorithm, r.outcome, _num(r.time_s, ".1f"), _num(factor),
+                     _num(r.path_length_m, ".1f"), _num(r.path_ratio)])
+    lines += _table(["sensors", "algorithm", "outcome", "time (s)", "× obstacle-free time",
+                     "path (m)", "path ratio"], rows)
+    lines.append("")
+    for (world, sensors), (paths_img, dist_img) in figures.items():
+        if world == PAPER_WORLD:
+            lines += _figure_lines(world, sensors, paths_img, dist_img)
+    return lines
+
+
+def _figure_lines(world: str, sensors: str, paths_img: str | None,
+                  dist_img: str | None) -> list[str]:
+    lines = []
+    for kind, img in (("paths", paths_img), ("distance to goal", dist_img)):
+        if img is None:
+            lines.append(f"*Figure missing: {world}, {sensors}, {kind} — run the benchmark with"
+                         " `--plots`, then `make bench-docs`.*")
+        else:
+            lines.append(f"![{world}, {sensors}: {kind}]({img})")
+        lines.append("")
+    return lines
+
+
+def benchmarks_page(doc: Mapping[str, Any], source: str,
+                    figures: Mapping[tuple[str, str], tuple[str | None, str | None]]) -> str:
+    """The whole docs/benchmarks.md; ``figures`` maps (world, sensors) to image links."""
+    records = records_of(doc)
+    groups = groups_of(doc)
+    meta: Mapping[str, Any] = doc.get("meta", {})
+    vehicle: Mapping[str, Any] = meta.get("vehicle", {})
+    worlds = _in_order(r.world for r in records)
+    algorithms = _in_order(r.algorithm for r in records)
+    layouts = _in_order(r.sensors for r in records)
+    noise = _in_order(f"σ {r.noise_sigma_frac:g} of range, dropout {r.dropout_prob:g}"
+                      for r in records)
+    lines = [
+        "# Benchmarks", "",
+        f"<!-- Generated by `make bench-docs` from {source}; edit rover_iba/bench/report.py,"
+        " not this file. -->", "",
+        f"{len(records)} runs: {_count(len(worlds), 'world')} ×"
+        f" {_count(len(algorithms), 'algorithm')} ({', '.join(algorithms)}) ×"
+        f" {_count(len(layouts), 'sensor layout')} ({', '.join(layouts)}),"
+        f" sensor noise {'; '.join(noise) or '–'}, seed {meta.get('seed', '–')}."
+        f" Results of rover-iba {meta.get('rover_iba_version', '?')}, created"
+        f" {meta.get('created_utc', '?')}.", "",
+        "## Reproduce", "",
+        "```sh",
+        "make bench        # every world, algorithm and sensor layout -> out/bench/",
+        "make bench-docs   # this page and its figures in docs/img/",
+        "```", "",
+        "## Set-up", "",
+        "Each run is one simulated episode (rover_iba/bench/runner.py): the planner and a disc"
+        " rover with unicycle kinematics in lockstep at the control rate, ranges ray-cast from"
+        " the world. It ends *reached* or *unreachable* when the planner says so, *collision*"
+        " when the body touches a solid and *timeout* at the time limit.", "",
+    ]
+    lines += _table(["vehicle", "value"], [[k, str(v)] for k, v in vehicle.items()])
+    lines += ["", "## Metrics", "",
+              "- **path ratio**: path length over the shortest collision-free path for the"
+              " rover's radius (rover_iba/bench/optimal.py), reached runs only. A run ends"
+              " once the rover is within the goal tolerance, so a perfect run scores just"
+              " under 1.",
+              "- **reached**: reached / runs on worlds whose goal is reachable;"
+              " **unreachable ok**: reported unreachable / runs on worlds whose goal is not.",
+              "- **mean time**: simulated seconds, reached runs only.",
+              "- **p99 step**: the worst run's 99th percentile of one planner step, in"
+              " milliseconds of this machine's wall clock.", ""]
+    lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
+    lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]
+    others = [(k, v) for k, v in figures.items() if k[0] != PAPER_WORLD]
+    if others:
+        lines += ["## Figures", ""]
+        for (world, sensors), (paths_img, dist_img) in others:
+            lines += [f"### {world} ({sensors})", ""]
+            lines += _figure_lines(world, sensors, paths_img, dist_img)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def copy_figures(records: Sequence[RunRecord], worlds: Sequence[str], plots_dir: Path,
+                 img_dir: Path, page: Path) -> dict[tuple[str, str], tuple[str | None, str | None]]:
+    """Copy the paths and distance figures of the chosen worlds; links relative to the page."""
+    found: dict[tuple[str, str], tuple[str | None, str | None]] = {}
+    layouts = _in_order(r.sensors for r in records)
+    for world in worlds:
+        for sensors in layouts:
+            links: list[str | None] = []
+            for name in (paths_figure_name(world, sensors), distance_figure_name(world, sensors)):
+                src = plots_dir / name
+                if src.is_file():
+                    img_dir.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(src, img_dir / name)
+                    links.append(Path(os.path.relpath(img_dir / name, page.parent)).as_posix())
+                else:
+                    links.append(None)
+            found[(world, sensors)] = (links[0], links[1])
+    return found
+
+
+def main_report(argv: Sequence[str]) -> int:
+    """``rover-iba-bench report``: regenerate docs/benchmarks.md from a results.json."""
+    parser = argparse.ArgumentParser(prog="rover-iba-bench report",
+                                     description="Write docs/benchmarks.md from results.json.")
+    parser.add_argument("--json", required=True, type=Path, help="results.json of a run")
+    parser.add_argument("--plots", type=Path, help="figures of that run (default: plots/ beside"
+                        " the JSON)")
+    parser.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"))
+    parser.add_argument("--img", type=Path, default=Path("docs/img"),
+                        help="where the selected figures are copied")
+    parser.add_argument("--figures", help="comma-separated worlds whose figures go on the page"
+                        f" (default: {PAPER_WORLD!r} when present)")
+    try:
+        args = parser.parse_args(list(argv))
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    try:
+        doc = load_results(args.json)
+        records = records_of(doc)
+        groups_of(doc)
+    except (ValueError, KeyError, TypeError) as exc:
+        print(f"rover-iba-bench report: error: {exc}", file=sys.stderr)
+        return 2
+    known = set(r.world for r in records)
+    if args.figures is None:
+        wanted = [PAPER_WORLD] if PAPER_WORLD in known else []
+    else:
+        wanted = [w for w in args.figures.split(",") if w]
+    unknown = [w for w in wanted if w not in known]
+    if unknown:
+        print(f"rover-iba-bench report: error: --figures: no results for {', '.join(unknown)}",
+              file=sys.stderr)
+        return 2
+    plots_dir = args.plots if args.plots is not None else args.json.parent / "plots"
+    figures = copy_figures(records, wanted, plots_dir, args.img, args.out)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(benchmarks_page(doc, args.json.as_posix(), figures), encoding="utf-8")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0

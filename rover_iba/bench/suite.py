@@ -1,0 +1,320 @@
+"""A benchmark suite: every (world × algorithm × sensor layout) episode, its records and summary.
+
+This module owns the data of a benchmark, not its presentation: the run specifications, the
+worker functions a process pool executes (one :func:`run_episode` or one shortest-path
+reference per task), the JSON records built from the results, the per-(algorithm, sensors)
+summary and the trajectory CSV files. The command line (:mod:`rover_iba.bench.cli`), the plots
+(:mod:`rover_iba.bench.plots`) and the markdown reports (:mod:`rover_iba.bench.report`) build on
+it.
+
+Metric definitions (also stated in docs/benchmarks.md):
+
+* *path ratio* — travelled length over the length of the shortest collision-free path for the
+  disc robot (:func:`rover_iba.bench.optimal.shortest_path`), over reached runs only.
+* *success rate* — reached runs over runs on worlds whose goal is reachable.
+* *correct-unreachable rate* — runs that reported ``unreachable`` over runs on worlds whose goal
+  is unreachable.
+* *speed factor* — simulated seconds per wall-clock second of one core (each run uses one core).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from rover_iba.bench.runner import TRAJECTORY_HEADER, EpisodeResult, TrajectoryRow, run_episode
+from rover_iba.config import RoverConfig
+from rover_iba.world import World
+
+OUTCOMES: tuple[str, ...] = ("reached", "unreachable", "collision", "timeout", "error")
+"""``error`` marks a run whose planner raised; its note carries the exception."""
+
+SCHEMA_VERSION = 1
+
+
+# ---------------------------------------------------------------------------- tasks
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One episode to run; ``index`` fixes its place in the results whatever the finish order."""
+
+    index: int
+    world: World
+    algorithm: str
+    config: RoverConfig
+    seed: int
+    time_limit_s: float | None
+    record: bool
+
+
+@dataclass(frozen=True)
+class RunOutput:
+    """What a worker sends back: the episode, or the error that stopped it."""
+
+    spec_index: int
+    result: EpisodeResult | None
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class OptimalPath:
+    """The reference shortest path of one world for the benchmark's vehicle radius."""
+
+    world: str
+    length_m: float | None                  # None: no collision-free path exists
+    points: tuple[tuple[float, float], ...]  # (x_m, y_m) vertices, start to goal
+
+
+def execute_run(spec: RunSpec) -> RunOutput:
+    """Worker entry point: one episode; a planner exception becomes an ``error`` output."""
+    try:
+        result = run_episode(spec.world, spec.algorithm, spec.config, seed=spec.seed,
+                             time_limit_s=spec.time_limit_s, record=spec.record)
+    except Exception as exc:  # a broken planner must not take the whole suite down with it
+        last = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return RunOutput(spec.index, None, last)
+    return RunOutput(spec.index, result)
+
+
+def compute_optimal(world: World, radius_m: float) -> OptimalPath:
+    """Worker entry point: the shortest-path reference for one world."""
+    from rover_iba.bench.optimal import shortest_path  # heavy; only the workers need it
+
+    found = shortest_path(world, radius_m)
+    if found is None:
+        return OptimalPath(world.name, None, ())
+    length, points = found
+    return OptimalPath(world.name, float(length), tuple((float(x), float(y)) for x, y in points))
+
+
+# ---------------------------------------------------------------------------- records
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One row of ``results.json["runs"]``; ``None`` stands for "not defined" (never NaN)."""
+
+    world: str
+    algorithm: str
+    sensors: str
+    outcome: str
+    path_length_m: float | None
+    time_s: float | None
+    optimal_length_m: float | None
+    straight_line_m: float
+    min_clearance_m: float | None
+    steps: int
+    planner_step_ms_p50: float | None
+    planner_step_ms_p99: float | None
+    trajectory_file: str | None
+    reachable: bool
+    noise_sigma_frac: float
+    dropout_prob: float
+    seed: int
+    wall_time_s: float | None
+    note: str
+    path_ratio: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: _clean(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunRecord:
+        names = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in data]
+        if missing:
+            raise ValueError(f"run record lacks {', '.join(missing)}")
+        return cls(**{n: data[n] for n in names})
+
+
+def path_ratio(outcome: str, path_length_m: float | None, optimal_m: float | None) -> float | None:
+    if outcome != "reached" or path_length_m is None or optimal_m is None or optimal_m <= 0.0:
+        return None
+    return path_length_m / optimal_m
+
+
+def make_record(spec: RunSpec, output: RunOutput, optimal: OptimalPath,
+                trajectory_file: str | None) -> RunRecord:
+    world, layout = spec.world, spec.config.sensors
+    reachable = world.reachable if world.reachable is not None else optimal.length_m is not None
+    res = output.result
+    record = RunRecord(
+        world=world.name, algorithm=spec.algorithm, sensors=layout.name, outcome="error",
+        path_length_m=None, time_s=None, optimal_length_m=optimal.length_m,
+        straight_line_m=world.straight_line_m, min_clearance_m=None, steps=0,
+        planner_step_ms_p50=None, planner_step_ms_p99=None, trajectory_file=None,
+        reachable=reachable, noise_sigma_frac=layout.noise_sigma_frac,
+        dropout_prob=layout.dropout_prob, seed=spec.seed, wall_time_s=None, note=output.error,
+        path_ratio=None)
+    if res is None:
+        return record
+    return replace(record, outcome=res.outcome, path_length_m=res.path_length_m,
+                   time_s=res.time_s, min_clearance_m=res.min_clearance_m, steps=res.steps,
+                   planner_step_ms_p50=res.planner_step_ms_p50,
+                   planner_step_ms_p99=res.planner_step_ms_p99,
+                   trajectory_file=trajectory_file, wall_time_s=res.wall_time_s, note=res.note,
+                   path_ratio=path_ratio(res.outcome, res.path_length_m, optimal.length_m))
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: non-finite floats become None, floats are rounded to micro-units."""
+    if isinstance(value, float):
+        return round(value, 6) if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+def clean_json(value: Any) -> Any:
+    """Public form of the NaN/inf scrubber, for documents assembled elsewhere."""
+    return _clean(value)
+
+
+# ---------------------------------------------------------------------------- summary
+
+@dataclass(frozen=True)
+class GroupSummary:
+    """Aggregates of every run of one algorithm with one sensor layout."""
+
+    algorithm: str
+    sensors: str
+    runs: int
+    reached: int
+    unreachable: int
+    collision: int
+    timeout: int
+    error: int
+    reachable_runs: int
+    success_rate_reachable: float | None
+    unreachable_runs: int
+    unreachable_correct: int
+    correct_unreachable_rate: float | None
+    ratio_mean: float | None
+    ratio_median: float | None
+    time_mean_s: float | None          # over reached runs
+    planner_step_ms_p99: float | None  # the worst per-run 99th percentile
+    sim_time_s: float
+    wall_time_s: float
+    speed_factor: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: _clean(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> GroupSummary:
+        return cls(**{f.name: data[f.name] for f in fields(cls)})
+
+
+def summarise(records: Iterable[RunRecord]) -> list[GroupSummary]:
+    """One summary per (algorithm, sensors), in order of first appearance."""
+    groups: dict[tuple[str, str], list[RunRecord]] = {}
+    for r in records:
+        groups.setdefault((r.algorithm, r.sensors), []).append(r)
+    return [_summarise_group(alg, sensors, rs) for (alg, sensors), rs in groups.items()]
+
+
+def _summarise_group(algorithm: str, sensors: str, rs: list[RunRecord]) -> GroupSummary:
+    def count(outcome: str, among: list[RunRecord] = rs) -> int:
+        return sum(1 for r in among if r.outcome == outcome)
+
+    on_reachable = [r for r in rs if r.reachable]
+    on_unreachable = [r for r in rs if not r.reachable]
+    ratios = [r.path_ratio for r in rs if r.path_ratio is not None]
+    times = [r.time_s for r in rs if r.outcome == "reached" and r.time_s is not None]
+    p99s = [r.planner_step_ms_p99 for r in rs if r.planner_step_ms_p99 is not None]
+    sim = sum(r.time_s for r in rs if r.time_s is not None)
+    wall = sum(r.wall_time_s for r in rs if r.wall_time_s is not None)
+    reached_ok = count("reached", on_reachable)
+    unreachable_ok = count("unreachable", on_unreachable)
+    return GroupSummary(
+        algorithm=algorithm, sensors=sensors, runs=len(rs), reached=count("reached"),
+        unreachable=count("unreachable"), collision=count("collision"),
+        timeout=count("timeout"), error=count("error"),
+        reachable_runs=len(on_reachable),
+        success_rate_reachable=_rate(reached_ok, len(on_reachable)),
+        unreachable_runs=len(on_unreachable), unreachable_correct=unreachable_ok,
+        correct_unreachable_rate=_rate(unreachable_ok, len(on_unreachable)),
+        ratio_mean=statistics.fmean(ratios) if ratios else None,
+        ratio_median=statistics.median(ratios) if ratios else None,
+        time_mean_s=statistics.fmean(times) if times else None,
+        planner_step_ms_p99=max(p99s) if p99s else None,
+        sim_time_s=sim, wall_time_s=wall, speed_factor=sim / wall if wall > 0.0 else None,
+    )
+
+
+def _rate(numerator: int, denominator: int) -> float | None:
+    return numerator / denominator if denominator else None
+
+
+# ---------------------------------------------------------------------------- files
+
+def trajectory_name(world: str, algorithm: str, sensors: str) -> str:
+    return f"{world}__{algorithm}__{sensors}.csv"
+
+
+def write_trajectory(path: Path, rows: Iterable[TrajectoryRow]) -> None:
+    """CSV with the header of :data:`TRAJECTORY_HEADER`; millimetre / millisecond precision."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        out = csv.writer(f, lineterminator="\n")
+        out.writerow(TRAJECTORY_HEADER)
+        for r in rows:
+            out.writerow([f"{r.t_s:.3f}", f"{r.x_m:.4f}", f"{r.y_m:.4f}", f"{r.yaw_rad:.5f}",
+                          f"{r.speed_mps:.4f}", r.mode, f"{r.dist_to_goal_m:.4f}"])
+
+
+def read_trajectory(path: Path) -> list[TrajectoryRow]:
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(header) != TRAJECTORY_HEADER:
+            raise ValueError(f"{path}: expected the header {','.join(TRAJECTORY_HEADER)}")
+        return [TrajectoryRow(float(t), float(x), float(y), float(yaw), float(v), mode, float(d))
+                for t, x, y, yaw, v, mode, d in reader]
+
+
+# ---------------------------------------------------------------------------- execution
+
+def execute(specs: Sequence[RunSpec], worlds: Sequence[World], radius_m: float, jobs: int,
+            on_optimal: Callable[[OptimalPath], None],
+            on_run: Callable[[RunSpec, RunOutput], None]) -> None:
+    """Compute every world's reference path and run every spec, reporting each as it finishes.
+
+    With ``jobs == 1`` everything runs in this process, in order (easiest to debug); otherwise
+    the reference paths and the episodes share one pool of ``jobs`` processes. Callbacks run
+    in this process. Results do not depend on ``jobs``: every episode is seeded by its spec.
+    """
+    if jobs <= 1:
+        done: set[str] = set()
+        for spec in specs:
+            if spec.world.name not in done:
+                on_optimal(compute_optimal(spec.world, radius_m))
+                done.add(spec.world.name)
+            on_run(spec, execute_run(spec))
+        for w in worlds:
+            if w.name not in done:
+                on_optimal(compute_optimal(w, radius_m))
+        return
+    by_index = {s.index: s for s in specs}
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        pending: set[Future[Any]] = {pool.submit(compute_optimal, w, radius_m) for w in worlds}
+        pending |= {pool.submit(execute_run, s) for s in specs}
+        try:
+            for fut in as_completed(pending):
+                value = fut.result()
+                if isinstance(value, OptimalPath):
+                    on_optimal(value)
+                else:
+                    on_run(by_index[value.spec_index], value)
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise

@@ -1,0 +1,25 @@
+"""Shared fixtures: the repository paths and the default configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rover_iba.config import RoverConfig, load_rover_config
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLDS = ROOT / "configs" / "worlds"
+ROVER_TOML = ROOT / "configs" / "rover.toml"
+LIDAR72 = ROOT / "configs" / "sensors" / "lidar72.toml"
+ARDUPILOT8 = ROOT / "configs" / "sensors" / "ardupilot8.toml"
+
+
+@pytest.fixture(scope="session")
+def lidar_config() -> RoverConfig:
+    return load_rover_config(ROVER_TOML, LIDAR72)
+
+
+@pytest.fixture(scope="session")
+def ardupilot8_config() -> RoverConfig:
+    return load_rover_config(ROVER_TOML, ARDUPILOT8)
