@@ -29,7 +29,7 @@ import numpy as np
 
 from rover_iba.errors import WorldError
 from rover_iba.geometry import Solids, point_in_polygon, polygon_is_simple
-from rover_iba.types import FloatArray, Point2D, Pose2D
+from rover_iba.types import FloatArray, Point2D, Pose2D, wrap_angle
 
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL's default location (CMAC)
 
@@ -131,6 +131,11 @@ class _Reader:
             raise self.fail(key, f"expected a table, got {type(value).__name__}")
         return value
 
+    def only_keys(self, data: Mapping[str, Any], path: str, allowed: tuple[str, ...]) -> None:
+        extra = sorted(set(data) - set(allowed))
+        if extra:
+            raise self.fail(f"{path}.{extra[0]}", f"unknown key (expected {', '.join(allowed)})")
+
     def number(self, data: Mapping[str, Any], key: str, path: str,
                default: float | None = None, positive: bool = False) -> float:
         if key not in data:
@@ -189,6 +194,8 @@ def world_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> World:
         raise r.fail("reachable", "expected true or false")
 
     home_t = r.table(data, "home", required=False)
+    if home_t is not None:
+        r.only_keys(home_t, "home", ("lat_deg", "lon_deg", "alt_m"))
     home = Home() if home_t is None else Home(
         r.number(home_t, "lat_deg", "home.lat_deg", DEFAULT_HOME[0]),
         r.number(home_t, "lon_deg", "home.lon_deg", DEFAULT_HOME[1]),
@@ -202,11 +209,15 @@ def world_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> World:
     start_t = r.table(data, "start")
     goal_t = r.table(data, "goal")
     assert start_t is not None and goal_t is not None
+    r.only_keys(start_t, "start", ("x_m", "y_m", "yaw_deg"))
+    r.only_keys(goal_t, "goal", ("x_m", "y_m"))
     start = Pose2D(r.number(start_t, "x_m", "start.x_m"), r.number(start_t, "y_m", "start.y_m"),
-                   math.radians(r.number(start_t, "yaw_deg", "start.yaw_deg", 0.0)))
+                   wrap_angle(math.radians(r.number(start_t, "yaw_deg", "start.yaw_deg", 0.0))))
     goal = Point2D(r.number(goal_t, "x_m", "goal.x_m"), r.number(goal_t, "y_m", "goal.y_m"))
 
     boundary_t = r.table(data, "boundary", required=False)
+    if boundary_t is not None:
+        r.only_keys(boundary_t, "boundary", ("points",))
     boundary = None if boundary_t is None else r.ring(boundary_t, "boundary")
 
     obstacles: list[Obstacle] = []
@@ -310,4 +321,7 @@ def world_to_toml(world: World) -> str:
 
 
 def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    # TOML basic strings may not hold raw control characters (U+0000-U+001F, U+007F).
+    escapes = {"\\": "\\\\", '"': '\\"', "\n": "\\n", "\t": "\\t", "\r": "\\r"}
+    return '"' + "".join(escapes.get(c, f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else c)
+                         for c in s) + '"'

@@ -1,0 +1,160 @@
+"""Layer 1 and 2: every planner on every public world, and properties on generated worlds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rover_iba.bench.optimal import is_reachable
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import RoverConfig
+from rover_iba.planners import PLANNER_NAMES
+from rover_iba.types import Point2D, Pose2D
+from rover_iba.world import PolygonObstacle, World, load_worlds
+
+from .conftest import WORLDS
+
+SUITE = load_worlds(WORLDS)
+SAFE_PLANNERS = [p for p in PLANNER_NAMES if p != "iba-paper"]
+# Measured limits, each explained in docs/benchmarks.md (xfail: these runs are not repeated here).
+KNOWN_MISSES: dict[tuple[str, str, str], str] = {
+    ("clutter", "bug2", "lidar72"): "bug2 circles a merged clutter group and reports it unreachable",
+    ("clutter-dense", "bug1", "lidar72"): "bug1 never closes its circuit of the clutter group",
+    ("corridor", "distbug", "lidar72"): "distbug loops in the zig-zag corridor",
+    ("spiral", "distbug", "lidar72"): "distbug loops in the spiral",
+    ("narrow-doorway", "iba", "ardupilot8"): "a 45-degree sector hides a 1 m doorway (conservative arc model)",
+    ("rooms", "iba", "ardupilot8"): "a 45-degree sector hides the doorways (conservative arc model)",
+    ("spiral", "iba", "ardupilot8"): "with 8 sectors iba does not find its way out of the spiral in time",
+}
+
+
+def _expected(world: World, algorithm: str, sensors: str) -> str | None:
+    return KNOWN_MISSES.get((world.name, algorithm, sensors))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", PLANNER_NAMES)
+@pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
+def test_suite_lidar72(world: World, algorithm: str, lidar_config: RoverConfig) -> None:
+    miss = _expected(world, algorithm, "lidar72")
+    if miss:
+        pytest.xfail(miss)  # a measured miss, listed in docs/benchmarks.md
+    result = run_episode(world, algorithm, lidar_config, record=False)
+    assert result.outcome != "collision", result.note
+    if algorithm == "iba-paper":
+        return  # the paper's bare rules may loop in traps: measured, not required
+    assert result.outcome != "timeout"
+    if world.reachable is False:
+        assert result.outcome == "unreachable"
+    elif algorithm in ("iba", "distbug", "tangentbug", "bug2", "bug1"):
+        assert result.outcome == "reached", result.note
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
+def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> None:
+    miss = _expected(world, "iba", "ardupilot8")
+    if miss:
+        pytest.xfail(miss)
+    result = run_episode(world, "iba", ardupilot8_config, record=False)
+    assert result.outcome != "collision", result.note
+    expected = "unreachable" if world.reachable is False else "reached"
+    assert result.outcome == expected, result.note
+
+
+@pytest.mark.slow
+def test_iba_with_noise_and_dropouts(lidar_config: RoverConfig) -> None:
+    noisy = RoverConfig(lidar_config.vehicle, lidar_config.sensors.with_noise(0.02, 0.02),
+                        lidar_config.planner, lidar_config.source)
+    for world in SUITE:
+        if world.name not in ("paper", "u-trap", "clutter", "goal-enclosed"):
+            continue
+        result = run_episode(world, "iba", noisy, seed=7, record=False)
+        assert result.outcome != "collision"
+        assert result.outcome == ("unreachable" if world.reachable is False else "reached")
+
+
+def test_episode_is_deterministic(lidar_config: RoverConfig) -> None:
+    world = next(w for w in SUITE if w.name == "paper")
+    a = run_episode(world, "iba", lidar_config, seed=3)
+    b = run_episode(world, "iba", lidar_config, seed=3)
+    assert a.path_length_m == b.path_length_m and a.trajectory == b.trajectory
+
+
+# ---------------------------------------------------------------------------- properties
+
+def _box(cx: float, cy: float, hx: float, hy: float) -> PolygonObstacle:
+    return PolygonObstacle(((cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy),
+                            (cx - hx, cy + hy)))
+
+
+@st.composite
+def random_worlds(draw: st.DrawFn) -> World:
+    """A start, a goal 12-25 m away and 1-4 boxes between them, kept clear of both ends."""
+    dist = draw(st.floats(12.0, 25.0))
+    obstacles = []
+    for _ in range(draw(st.integers(1, 4))):
+        cx = draw(st.floats(3.5, dist - 3.5))
+        cy = draw(st.floats(-4.0, 4.0))
+        hx = draw(st.floats(0.3, 2.0))
+        hy = draw(st.floats(0.5, 5.0))
+        obstacles.append(_box(cx, cy, hx, hy))
+    return World(name="prop", start=Pose2D(0.0, 0.0, 0.0), goal=Point2D(dist, 0.0),
+                 obstacles=tuple(obstacles))
+
+
+def _perimeter_grown(ob: PolygonObstacle, grow_m: float) -> float:
+    return ob.perimeter_m + math.tau * grow_m
+
+
+def _m_line_crossings(world: World, ob: PolygonObstacle) -> int:
+    xs = np.linspace(world.start.x_m, world.goal.x_m, 2000)
+    pts = np.array(ob.points)
+    inside = (xs >= pts[:, 0].min()) & (xs <= pts[:, 0].max()) & (pts[:, 1].min() <= 0 <= pts[:, 1].max())
+    return int(np.count_nonzero(np.diff(inside.astype(int)) == 1)) + int(inside[0])
+
+
+PROPERTY_SETTINGS = settings(max_examples=12, deadline=None,
+                             suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+
+
+@pytest.mark.slow
+@PROPERTY_SETTINGS
+@given(world=random_worlds())
+def test_property_iba_terminates_correctly_without_touching(world: World,
+                                                            lidar_config: RoverConfig) -> None:
+    if world.solids.clearance(0.0, 0.0) < 0.8 or world.solids.clearance(world.goal.x_m, 0.0) < 0.8:
+        return
+    reachable = is_reachable(world, lidar_config.vehicle.radius_m)
+    result = run_episode(world, "iba", lidar_config, record=False)
+    assert result.outcome != "collision"
+    assert result.min_clearance_m > 0.0
+    assert result.outcome == ("reached" if reachable else "unreachable"), result.note
+
+
+@pytest.mark.slow
+@PROPERTY_SETTINGS
+@given(world=random_worlds())
+def test_property_bug1_and_bug2_length_bounds(world: World, lidar_config: RoverConfig) -> None:
+    """Lumelsky & Stepanov's bounds, perimeters taken on the path the follower keeps."""
+    if world.solids.clearance(0.0, 0.0) < 0.8 or world.solids.clearance(world.goal.x_m, 0.0) < 0.8:
+        return
+    grow = lidar_config.vehicle.radius_m + lidar_config.planner.follow_margin_m
+    obstacles = [o for o in world.obstacles if isinstance(o, PolygonObstacle)]
+    d = world.straight_line_m
+    slack = 3.0  # meeting 1 m early and settling onto the boundary
+    bug1 = run_episode(world, "bug1", lidar_config, record=False)
+    assert bug1.outcome != "collision"
+    if bug1.outcome == "reached":
+        bound1 = d + 1.5 * sum(_perimeter_grown(o, grow) for o in obstacles)
+        assert bug1.path_length_m <= bound1 + slack * len(obstacles)
+    bug2 = run_episode(world, "bug2", lidar_config, record=False)
+    assert bug2.outcome != "collision"
+    if bug2.outcome == "reached":
+        bound = d + 0.5 * sum(max(1, _m_line_crossings(world, o)) * _perimeter_grown(o, grow)
+                              for o in obstacles)
+        assert bug2.path_length_m <= bound + slack * len(obstacles)
