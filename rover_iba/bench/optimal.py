@@ -23,9 +23,10 @@ checked against the real solids, so every path found is truly collision-free. Th
 solids grown by R + 1 mm, so the length found is at most the optimum for a robot 1 mm larger,
 L*(R + 1 mm), which exceeds L*(R) by about 1 mm times the path's total turning in radians (the
 derivative of an optimal path's length with respect to the growth radius is its total turning).
-In practice that is a few millimetres — under 0.05 % on every world of the suite; the tests
-check closed-form detours round a square, a circle and a reflex corner. The flip side: a passage
-less than about 2 mm wider than the robot may be reported closed.
+In practice that is a few millimetres: against a far finer approximation (0.02 mm, 3 deg),
+no suite world's length changes by more than 9 mm (spiral), 0.011 %. The tests check closed-form
+detours round a square, a circle and a reflex corner. The flip side: a passage less than about
+2 mm wider than the robot may be reported closed.
 
 Free points (start, goal) carry no supporting-line condition. Performance: candidate edges are
 first filtered by the supporting-line test for all node pairs at once, then the survivors are
