@@ -151,13 +151,22 @@ class Solids:
 
     # ------------------------------------------------------------------ clearance
     def inside_solid(self, x: float, y: float) -> bool:
-        """The point lies inside an obstacle or outside the boundary."""
-        if any(point_in_polygon(x, y, p) for p in self.polygons):
-            return True
+        """The point lies inside an obstacle or outside the boundary (even-odd rule per ring,
+        all rings in one vectorised pass: this runs on every simulation sub-step)."""
         if len(self.circle_r) and bool(np.any(np.hypot(self.circle_c[:, 0] - x,
                                                        self.circle_c[:, 1] - y) < self.circle_r)):
             return True
-        return self.boundary is not None and not point_in_polygon(x, y, self.boundary)
+        if not self.n_rings:
+            return False
+        ay, by = self.seg_a[:, 1], self.seg_b[:, 1]
+        straddles = (ay > y) != (by > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = self.seg_a[:, 0] + (y - ay) * self._seg_e[:, 0] / self._seg_e[:, 1]
+        crossings = np.bincount(self.seg_poly[straddles & (x < x_at)], minlength=self.n_rings)
+        inside = crossings % 2 == 1
+        if bool(np.any(inside[: len(self.polygons)])):
+            return True
+        return self.boundary is not None and not bool(inside[-1])
 
     def surface_distance(self, x: float, y: float) -> float:
         """Unsigned distance from the point to the nearest solid surface."""

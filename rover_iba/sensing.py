@@ -16,7 +16,7 @@ from rover_iba.config import SensorLayout
 from rover_iba.geometry import Solids
 from rover_iba.types import FloatArray, Pose2D, RangeScan
 
-RAY_SPACING_RAD = math.radians(4.0)
+RAY_SPACING_RAD = math.radians(1.0)  # a real sector reports the nearest return anywhere in it
 
 
 class RangeSimulator:

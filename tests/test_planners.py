@@ -19,49 +19,49 @@ from rover_iba.world import PolygonObstacle, World, load_worlds
 from .conftest import WORLDS
 
 SUITE = load_worlds(WORLDS)
-SAFE_PLANNERS = [p for p in PLANNER_NAMES if p != "iba-paper"]
-# Measured limits, each explained in docs/benchmarks.md (xfail: these runs are not repeated here).
-KNOWN_MISSES: dict[tuple[str, str, str], str] = {
-    ("clutter", "bug2", "lidar72"): "bug2 circles a merged clutter group and reports it unreachable",
-    ("clutter-dense", "bug1", "lidar72"): "bug1 never closes its circuit of the clutter group",
-    ("corridor", "distbug", "lidar72"): "distbug loops in the zig-zag corridor",
-    ("spiral", "distbug", "lidar72"): "distbug loops in the spiral",
-    ("narrow-doorway", "iba", "ardupilot8"): "a 45-degree sector hides a 1 m doorway (conservative arc model)",
-    ("rooms", "iba", "ardupilot8"): "a 45-degree sector hides the doorways (conservative arc model)",
-    ("spiral", "iba", "ardupilot8"): "with 8 sectors iba does not find its way out of the spiral in time",
+# Measured limits, each explained in docs/benchmarks.md. Strict: a fix shows up as XPASS.
+KNOWN_MISSES: dict[tuple[str, str], str] = {
+    ("narrow-doorway", "ardupilot8"): "45-degree sectors never show the 1 m doorway open (docs/planners.md)",
 }
 
 
-def _expected(world: World, algorithm: str, sensors: str) -> str | None:
-    return KNOWN_MISSES.get((world.name, algorithm, sensors))
+def _worlds_for(sensors: str) -> list[object]:
+    params: list[object] = []
+    for w in SUITE:
+        miss = KNOWN_MISSES.get((w.name, sensors))
+        marks = [pytest.mark.xfail(strict=True, reason=miss)] if miss else []
+        params.append(pytest.param(w, id=w.name, marks=marks))
+    return params
+
+
+def _check_iba(world: World, config: RoverConfig) -> None:
+    result = run_episode(world, "iba", config, record=False)
+    assert result.outcome != "collision", result.note
+    assert result.min_clearance_m > 0.0
+    expected = "unreachable" if world.reachable is False else "reached"
+    assert result.outcome == expected, result.note
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", PLANNER_NAMES)
+@pytest.mark.parametrize("world", _worlds_for("lidar72"))
+def test_suite_iba_lidar72(world: World, lidar_config: RoverConfig) -> None:
+    _check_iba(world, lidar_config)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world", _worlds_for("ardupilot8"))
+def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> None:
+    _check_iba(world, ardupilot8_config)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", [p for p in PLANNER_NAMES if p != "iba"])
 @pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
-def test_suite_lidar72(world: World, algorithm: str, lidar_config: RoverConfig) -> None:
-    miss = _expected(world, algorithm, "lidar72")
-    if miss:
-        pytest.xfail(miss)  # a measured miss, listed in docs/benchmarks.md
+def test_suite_other_planners_never_touch(world: World, algorithm: str, lidar_config: RoverConfig) -> None:
+    """Their outcomes are measured in docs/benchmarks.md; what is required is safety."""
     result = run_episode(world, algorithm, lidar_config, record=False)
     assert result.outcome != "collision", result.note
     assert result.min_clearance_m > 0.0
-    if algorithm != "iba":
-        return  # the classic planners' outcomes are measured in docs/benchmarks.md, not required
-    expected = "unreachable" if world.reachable is False else "reached"
-    assert result.outcome == expected, result.note
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
-def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> None:
-    miss = _expected(world, "iba", "ardupilot8")
-    if miss:
-        pytest.xfail(miss)
-    result = run_episode(world, "iba", ardupilot8_config, record=False)
-    assert result.outcome != "collision", result.note
-    expected = "unreachable" if world.reachable is False else "reached"
-    assert result.outcome == expected, result.note
 
 
 @pytest.mark.slow

@@ -33,6 +33,9 @@ class PlannerParams:
     loop_radius_m: float = 0.6         # back within this of the hit point = loop closed
     progress_step_m: float = 0.3       # DistBug's "step": minimum progress a leave must promise
     yaw_gain_per_s: float = 2.5
+    carve_history: int = 10            # scans whose free cones carve wide-sector arcs (1 s at 10 Hz)
+    carve_tolerance_m: float = 0.05    # a point must lie this much inside a free cone to go...
+    carve_tolerance_frac: float = 0.06  # ...plus this fraction of that reading (3 sigma of 2 % noise)
     max_travel_factor: float = 0.0     # >0: unreachable after this many x straight-line travel
 
     @classmethod

@@ -23,8 +23,10 @@ its right.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
+import numpy.typing as npt
 
 from rover_iba.planners.base import PlannerParams
 from rover_iba.types import FloatArray, Observation, Point2D, RangeScan, wrap_angle
@@ -32,16 +34,31 @@ from rover_iba.types import FloatArray, Observation, Point2D, RangeScan, wrap_an
 COARSE_SAMPLE_RAD = math.radians(6.0)
 FINE_SAMPLE_M = 0.1
 SQUEEZE_LEAD_RAD = math.radians(45.0)
+SQUEEZE_KEEP_RAD = math.radians(30.0)
+WIDE_SECTOR_RAD = math.radians(10.0)   # readings wider than this are carved
+CARVE_EDGE_RAD = math.radians(1.0)     # a free cone does not vouch for its own edges
+KNOWN_FROM_NEARBY_M = 0.5              # a remembered cone vouches for headings from this close
 
 
 class RangeView:
-    """Obstacle points (world frame) from the current scan plus briefly held readings."""
+    """Obstacle points (world frame) from the current scan plus briefly held readings.
+
+    Wide sectors are carved: a sector reading says "something at range r somewhere in this arc,
+    and nothing nearer anywhere in it". The first half spreads the obstacle over the whole arc;
+    the second half is used too: an arc point that lies well inside the free cone of another
+    recent reading (taken from another pose or heading in the last ``carve_history`` scans) cannot
+    be an obstacle and is dropped. Without it an 8-sector sensor never sees a 1 m doorway open.
+    The world is assumed static over that second.
+    """
 
     def __init__(self, params: PlannerParams, hold: bool = True) -> None:
         self.params = params
         self.hold = hold
         self._n = -1
         self.dropped_readings = 0
+        self._carvers: tuple[FloatArray, ...] | None = None
+        self._history: deque[tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = deque(
+            maxlen=max(1, params.carve_history))
 
     def _init(self, scan: RangeScan) -> None:
         n = len(scan)
@@ -65,6 +82,33 @@ class RangeView:
             valid[i, : k[i]] = True
         self._offsets = off
         self._offset_valid = valid
+        self._wide = self._fov > WIDE_SECTOR_RAD
+        self._history.clear()
+
+    def _remember(self, pose_x: float, pose_y: float, world_angle: FloatArray, r: FloatArray) -> None:
+        """Keep this scan's free cones (inf = free to max range) for carving."""
+        ok = ~np.isnan(r)
+        if not np.any(self._wide) or not np.any(ok):
+            return
+        free_to = np.where(np.isfinite(r), r, self._max_range)[ok]
+        n = int(np.count_nonzero(ok))
+        self._history.append((np.full(n, pose_x), np.full(n, pose_y), world_angle[ok],
+                              self._fov[ok] / 2, free_to))
+
+    def _carved(self, wx: FloatArray, wy: FloatArray) -> npt.NDArray[np.bool_]:
+        """Mask of world points that no remembered reading's free cone rules out."""
+        keep = np.ones(wx.shape, dtype=bool)
+        if self._carvers is None or not len(wx):
+            return keep
+        ox, oy, ang, half, free_to = self._carvers
+        dx = wx[:, None] - ox[None, :]
+        dy = wy[:, None] - oy[None, :]
+        dist = np.hypot(dx, dy)
+        off = np.abs(_wrap_array(np.arctan2(dy, dx) - ang[None, :]))
+        tol = self.params.carve_tolerance_m + self.params.carve_tolerance_frac * free_to[None, :]
+        inside = (off < half[None, :] - CARVE_EDGE_RAD) & (dist < free_to[None, :] - tol)
+        keep &= ~inside.any(axis=1)
+        return keep
 
     def update(self, obs: Observation) -> None:
         scan = obs.scan
@@ -83,6 +127,9 @@ class RangeView:
             self._range = np.where(fresh, r, np.nan)
         stale = (obs.t_s - self._t) > self.params.reading_hold_s
         self._range = np.where(stale, np.nan, self._range)
+        self._remember(pose.x_m, pose.y_m, world_angle, r)
+        self._carvers = (tuple(np.concatenate(c) for c in zip(*self._history, strict=True))
+                         if self._history else None)
         self.x, self.y = pose.x_m, pose.y_m
         self.known = ~np.isnan(self._range)
         hit = self.known & np.isfinite(self._range)
@@ -91,8 +138,14 @@ class RangeView:
         rr = np.broadcast_to(self._range[idx, None], (len(idx), self._kmax))[self._offset_valid[idx]]
         ox = np.broadcast_to(self._origin[idx, 0:1], (len(idx), self._kmax))[self._offset_valid[idx]]
         oy = np.broadcast_to(self._origin[idx, 1:2], (len(idx), self._kmax))[self._offset_valid[idx]]
-        self.px = ox + rr * np.cos(ang) - self.x
-        self.py = oy + rr * np.sin(ang) - self.y
+        wx = ox + rr * np.cos(ang)
+        wy = oy + rr * np.sin(ang)
+        if self._carvers is not None:
+            wide = np.broadcast_to(self._wide[idx, None], (len(idx), self._kmax))[self._offset_valid[idx]]
+            keep = ~wide | self._carved(wx, wy)
+            wx, wy = wx[keep], wy[keep]
+        self.px = wx - self.x
+        self.py = wy - self.y
         dist = np.hypot(self.px, self.py)
         self.pdist = dist
         self.pbearing = np.arctan2(self.py, self.px)
@@ -106,17 +159,21 @@ class RangeView:
     def nearest_m(self) -> float:
         return float(self.pdist.min()) if len(self.pdist) else math.inf
 
-    def free_distance(self, headings: FloatArray, half_width_m: float) -> FloatArray:
-        """Travel along each heading before the body corridor meets a near point."""
+    def free_distance(self, headings: FloatArray, *half_widths_m: float) -> list[FloatArray]:
+        """Travel along each heading before a body corridor of each half-width meets a near
+        point (one array per width; the geometry is shared, so ask for several at once)."""
         if not len(self.nx):
-            return np.full(headings.shape, math.inf)
+            return [np.full(headings.shape, math.inf) for _ in half_widths_m]
         c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
         along = self.nx[None, :] * c + self.ny[None, :] * s
-        cross = -self.nx[None, :] * s + self.ny[None, :] * c
-        inside = (np.abs(cross) < half_width_m) & (along > 0.0)
-        travel = along - np.sqrt(np.maximum(half_width_m * half_width_m - cross * cross, 0.0))
-        result: FloatArray = np.where(inside, np.maximum(travel, 0.0), math.inf).min(axis=1)
-        return result
+        cross2 = (-self.nx[None, :] * s + self.ny[None, :] * c) ** 2
+        ahead = along > 0.0
+        out = []
+        for w in half_widths_m:
+            inside = ahead & (cross2 < w * w)
+            travel = along - np.sqrt(np.maximum(w * w - cross2, 0.0))
+            out.append(np.where(inside, np.maximum(travel, 0.0), math.inf).min(axis=1))
+        return out
 
     def heading_known(self, heading: float) -> bool:
         """Some beam covers this heading and every beam that does has a valid reading."""
@@ -125,17 +182,38 @@ class RangeView:
         covering = np.abs(_wrap_array(self._angle - heading)) <= self._fov / 2 + 1e-9
         return bool(np.any(covering) and np.all(self.known[covering]))
 
+    def known_free_m(self, heading: float) -> float:
+        """How far along this heading some reading vouches that nothing is there.
+
+        A return at range r clears its cone up to r only; beyond it lies the unknown (occluded),
+        even where carving has removed the obstacle arc. Recent readings taken from (nearly) here
+        count too, which is what lets a sector that now sees a door jamb keep the doorway open.
+        """
+        if self._n <= 0:
+            return 0.0
+        covering = np.abs(_wrap_array(self._angle - heading)) <= self._fov / 2 + 1e-9
+        if not np.any(covering) or np.any(covering & ~self.known):
+            return 0.0
+        extent = np.where(np.isfinite(self._range), self._range, self._max_range)[covering]
+        back = np.hypot(self._origin[covering, 0] - self.x, self._origin[covering, 1] - self.y)
+        best = float((extent - back).max())
+        if self._carvers is not None:
+            ox, oy, ang, half, free_to = self._carvers
+            back_h = np.hypot(ox - self.x, oy - self.y)
+            ok = ((np.abs(_wrap_array(ang - heading)) <= half - CARVE_EDGE_RAD)
+                  & (back_h <= KNOWN_FROM_NEARBY_M))
+            if np.any(ok):
+                best = max(best, float((free_to[ok] - back_h[ok]).max()))
+        return max(0.0, best)
+
     def path_free_m(self, heading: float, half_width_m: float) -> float:
         """Known-free travel along one heading, with every reading (near or far) finely sampled.
 
         Limited by the sensors' range and by unknown beams: what the robot cannot see is not free.
         """
-        covering = np.abs(_wrap_array(self._angle - heading)) <= self._fov / 2 + 1e-9
-        if not np.any(covering & self.known):
+        limit = self.known_free_m(heading)
+        if limit <= 0.0:
             return 0.0
-        if np.any(covering & ~self.known):
-            return 0.0
-        limit = float(self._max_range[covering].min())
         idx = self._hit_idx
         if not len(idx):
             return limit
@@ -155,6 +233,10 @@ class RangeView:
         a = ang[:, None] + frac * fov[:, None]
         qx = (ox[:, None] + r[:, None] * np.cos(a)).ravel()
         qy = (oy[:, None] + r[:, None] * np.sin(a)).ravel()
+        if self._carvers is not None:
+            wide = np.broadcast_to(self._wide[idx][sel][:, None], a.shape).ravel()
+            keep = ~wide | self._carved(qx + self.x, qy + self.y)
+            qx, qy = qx[keep], qy[keep]
         c, s = math.cos(heading), math.sin(heading)
         along = qx * c + qy * s
         cross = -qx * s + qy * c
@@ -183,14 +265,21 @@ class BoundaryFollower:
         self.side = 1
         self.wall_bearing = 0.0
         self.squeezing = False
+        self.allow_squeeze = True  # the planner turns this off for a while after a stall
 
     def start(self, side: int, wall_bearing_rad: float) -> None:
         self.side = 1 if side >= 0 else -1
         self.wall_bearing = wall_bearing_rad
+        self.squeezing = False
 
-    def heading(self, view: RangeView) -> float | None:
-        """The heading to drive along, or None when boxed in (turn in place)."""
-        if len(view.nbearing):
+    def heading(self, view: RangeView, track_wall: bool = True) -> float | None:
+        """The heading to drive along, or None when boxed in (turn in place).
+
+        ``track_wall=False`` keeps the wall bearing as it is: while the rover turns on the spot its
+        beams sweep across the obstacle and the nearest sampled point hops, which must not move
+        the reference the sweep starts from.
+        """
+        if track_wall and len(view.nbearing):
             rel = np.abs(_wrap_array(view.nbearing - self.wall_bearing))
             cand = rel <= math.radians(100.0)
             if np.any(cand):
@@ -198,8 +287,8 @@ class BoundaryFollower:
                 self.wall_bearing = float(view.nbearing[j])
         headings: FloatArray = self.wall_bearing + self.side * self._k
         look = self.params.follow_lookahead_m
-        roomy = view.free_distance(headings, self.w_follow) >= look
-        tight = view.free_distance(headings, self.w_min) >= look
+        roomy_m, tight_m = view.free_distance(headings, self.w_follow, self.w_min)
+        roomy, tight = roomy_m >= look, tight_m >= look
         i_roomy = int(np.argmax(roomy)) if np.any(roomy) else None
         i_tight = int(np.argmax(tight)) if np.any(tight) else None
         if i_tight is None:
@@ -207,10 +296,21 @@ class BoundaryFollower:
             return None
         # A gap the body fits through but the preferred margin does not (a doorway): take it when
         # it opens well before the roomy heading, i.e. it really is a way on the wall's side.
-        self.squeezing = i_roomy is None or (i_roomy - i_tight) * self.params.heading_step_rad > SQUEEZE_LEAD_RAD
-        pick = i_tight if self.squeezing else i_roomy
-        assert pick is not None
-        return float(wrap_angle(float(headings[pick])))
+        # Hysteresis: once squeezing, keep at it until the roomy heading is nearly the same one, so
+        # that a jittering wall bearing at a gap's mouth cannot flip the choice every tick.
+        # Only the tight way exists: take it whatever the stall watchdog said.
+        if i_roomy is None:
+            self.squeezing = True
+            return float(wrap_angle(float(headings[i_tight])))
+        lead = (i_roomy - i_tight) * self.params.heading_step_rad
+        self.squeezing = self.allow_squeeze and lead > (
+            SQUEEZE_KEEP_RAD if self.squeezing else SQUEEZE_LEAD_RAD)
+        return float(wrap_angle(float(headings[i_tight if self.squeezing else i_roomy])))
+
+    def is_open(self, view: RangeView, heading_rad: float) -> bool:
+        """The body fits along this heading for the follower's lookahead (at the minimum margin)."""
+        free = view.free_distance(np.array([heading_rad]), self.w_min)[0][0]
+        return bool(free >= self.params.follow_lookahead_m)
 
 
 def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: float | None,
@@ -232,7 +332,8 @@ def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: f
     if not view.heading_known(yaw_rad):
         return 0.0, yaw_rate  # what the sensors cannot see is not free
     speed = params.max_speed_mps * math.cos(err) ** 2
-    ahead = float(view.free_distance(np.array([yaw_rad]), params.radius_m + params.min_margin_m)[0])
+    ahead = min(float(view.free_distance(np.array([yaw_rad]), params.radius_m + params.min_margin_m)[0][0]),
+                view.known_free_m(yaw_rad) - params.radius_m)
     speed = min(speed, math.sqrt(2.0 * params.max_decel_mps2 * max(0.0, ahead - 0.05)))
     if dist_to_goal_m is not None:
         speed = min(speed, math.sqrt(2.0 * 0.5 * params.max_decel_mps2 * max(0.0, dist_to_goal_m)) + 0.05)

@@ -14,13 +14,15 @@ import math
 from rover_iba.errors import PlanningError
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import BoundaryFollower, LoopWatch, RangeView, drive
-from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
+from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand
 
 LEFT_TURN = -1   # obstacle kept on the robot's right: the classic "turn left" convention
 RIGHT_TURN = 1   # obstacle kept on the robot's left
 
-TURN_HOLD_RAD = math.radians(50.0)
-FOLLOW_TRAVEL_LIMIT_M = 2000.0  # last resort against a follower that never closes its circuit
+FOLLOW_TRAVEL_LIMIT_M = 2000.0
+STALL_S = 15.0
+STALL_RADIUS_M = 0.5
+STALL_NO_SQUEEZE_M = 5.0  # last resort against a follower that never closes its circuit
 
 
 class Mode(enum.Enum):
@@ -58,7 +60,11 @@ class BugCore:
         self._last: Point2D | None = None
         self._confirm = 0
         self._turn_target: float | None = None
+        self._goal_free: float | None = None
         self._turn_sign = 0.0
+        self._stall_anchor: tuple[Point2D, float] | None = None
+        self._no_squeeze_until_m = 0.0
+        self.stalls = 0
         straight = start.point.distance_to(goal)
         f = self.params.max_travel_factor
         self.max_travel_m = f * max(straight, 1.0) if f > 0 else math.inf
@@ -74,6 +80,7 @@ class BugCore:
         self._last = here
         self.travel_m += moved
         self.view.update(obs)
+        self._goal_free = None
         d_goal = here.distance_to(self.goal)
         self.d_min_m = min(self.d_min_m, d_goal)
         if d_goal <= self.params.goal_tolerance_m:
@@ -94,9 +101,14 @@ class BugCore:
 
     # ------------------------------------------------------------------ behaviours
     def goal_free_m(self, d_goal: float) -> float:
-        """Known-free travel straight toward the goal for the body (capped at the goal)."""
-        bearing = self._last.bearing_to(self.goal) if self._last else 0.0
-        return min(d_goal, self.view.path_free_m(bearing, self.w_goal))
+        """Known-free travel straight toward the goal for the body (capped at the goal).
+
+        Asked by several rules in one step, so it is computed once per step.
+        """
+        if self._goal_free is None:
+            bearing = self._last.bearing_to(self.goal) if self._last else 0.0
+            self._goal_free = self.view.path_free_m(bearing, self.w_goal)
+        return min(d_goal, self._goal_free)
 
     def motion_to_goal(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
         """Drive at the goal; on meeting an obstacle switch to following and return None."""
@@ -123,8 +135,22 @@ class BugCore:
         self.mode = Mode.FOLLOW_RIGHT if side == RIGHT_TURN else Mode.FOLLOW_LEFT
         self.on_follow_start(here)
 
+    def _watch_stall(self, obs: Observation) -> None:
+        """A follower that gets nowhere for STALL_S is dithering at a gap it barely fits (its
+        beams see the gap on some ticks and not on others): keep to the preferred margin for the
+        next STALL_NO_SQUEEZE_M of travel, which takes it round the gap instead."""
+        here = obs.pose.point
+        if self._stall_anchor is None or here.distance_to(self._stall_anchor[0]) > STALL_RADIUS_M:
+            self._stall_anchor = (here, obs.t_s)
+        elif obs.t_s - self._stall_anchor[1] > STALL_S:
+            self.stalls += 1
+            self._no_squeeze_until_m = self.travel_m + STALL_NO_SQUEEZE_M
+            self._stall_anchor = (here, obs.t_s)
+        self.follower.allow_squeeze = self.travel_m >= self._no_squeeze_until_m
+
     def _follow(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand:
         here = obs.pose.point
+        self._watch_stall(obs)
         if self.loop.update(here, obs.pose.yaw_rad, moved):
             verdict = self.on_circuit(obs, d_goal)
             if verdict is not None:
@@ -145,11 +171,11 @@ class BugCore:
                     return cmd
         else:
             self._confirm = 0
-        heading = self.follower.heading(self.view)
-        # Turning in place, a coarse sensor's wall bearing moves with the body; hold the target
-        # heading until it is reached unless the new one differs a lot (no ping-pong on the spot).
-        if (heading is not None and self._turn_target is not None
-                and abs(wrap_angle(heading - self._turn_target)) < TURN_HOLD_RAD):
+        heading = self.follower.heading(self.view, track_wall=self._turn_target is None)
+        # Turning on the spot, the beams sweep across the obstacle and the follower's answer can
+        # hop between two far-apart headings; finish the turn that was started while its heading
+        # stays open, so the rover cannot dither in place.
+        if self._turn_target is not None and self.follower.is_open(self.view, self._turn_target):
             heading = self._turn_target
         speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading,
                             turn_sign=self._turn_sign)

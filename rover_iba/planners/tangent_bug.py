@@ -70,7 +70,7 @@ class TangentBug(BugCore):
             side = LEFT_TURN
         else:
             cands = [c for c in self._endpoints(here)
-                     if float(self.view.free_distance(np.array([c[1]]), self.w_goal)[0])
+                     if float(self.view.free_distance(np.array([c[1]]), self.w_goal)[0][0])
                      >= MIN_STEER_FREE_M]
             if not cands:
                 self.meet_obstacle(obs, d_goal)
