@@ -4,7 +4,10 @@
 #   make demo        the paper's scene, all six algorithms, 360-degree lidar -> out/demo/
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
-#   make bench-docs  regenerate docs/benchmarks.md (runs the bench first if it has no results)
+#   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
+#   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
+#   make bench-timing IBA alone on the suite, one process, for step times -> out/bench-timing/
+#   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -18,7 +21,7 @@ LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 
-.PHONY: help venv demo test lint bench bench-docs clean distclean
+.PHONY: help venv demo test lint bench bench-gen bench-noise bench-timing bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -58,9 +61,32 @@ bench: venv
 	  --trajectories $(BENCH_OUT)/traj --plots $(BENCH_OUT)/plots \
 	  --summary $(BENCH_OUT)/summary.md
 
+bench-gen: venv
+	$(BENCH) generate --count 200 --seed 1 --out out/gen
+	$(BENCH) run --worlds out/gen --algorithms iba,distbug --sensors $(LAYOUTS) \
+	  --vehicle configs/rover.toml $(JOBS_ARG) --json out/bench-gen/results.json \
+	  --summary out/bench-gen/summary.md
+
+bench-noise: venv
+	$(BENCH) run --worlds configs/worlds --algorithms iba,distbug --sensors $(LAYOUTS) \
+	  --noise 0.02 --dropout 0.02 --seed 1 --vehicle configs/rover.toml $(JOBS_ARG) \
+	  --json out/bench-noise/results.json --summary out/bench-noise/summary.md
+
+# One process on an otherwise idle machine: the step times and speed are this machine's.
+bench-timing: venv
+	$(BENCH) run --worlds configs/worlds --algorithms iba --sensors $(LAYOUTS) --jobs 1 \
+	  --vehicle configs/rover.toml --json out/bench-timing/results.json \
+	  --summary out/bench-timing/summary.md
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
+	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
+	@test -f out/bench-noise/results.json || $(MAKE) --no-print-directory bench-noise
+	@test -f out/bench-timing/results.json || $(MAKE) --no-print-directory bench-timing
 	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
+	  --extra "200 generated worlds (seed 1)=out/bench-gen/results.json" \
+	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
+	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

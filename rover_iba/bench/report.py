@@ -167,9 +167,74 @@ def _figure_lines(world: str, sensors: str, paths_img: str | None,
     return lines
 
 
+def _iba_vs(records: Sequence[RunRecord], sensors: str) -> tuple[str, str]:
+    """(IBA reached/reachable with collisions and timeouts, IBA and DistBug mean ratios)."""
+    mine = [r for r in records if r.sensors == sensors]
+    iba = [r for r in mine if r.algorithm == "iba"]
+    reach = [r for r in iba if r.reachable]
+    unreach = [r for r in iba if not r.reachable]
+    outcome = (f"reached {sum(r.outcome == 'reached' for r in reach)}/{len(reach)},"
+               f" unreachable reported {sum(r.outcome == 'unreachable' for r in unreach)}/{len(unreach)},"
+               f" collisions {sum(r.outcome == 'collision' for r in iba)},"
+               f" timeouts {sum(r.outcome == 'timeout' for r in iba)}")
+
+    def mean_ratio(algorithm: str) -> str:
+        ratios = [r.path_ratio for r in mine if r.algorithm == algorithm and r.path_ratio is not None]
+        return _num(sum(ratios) / len(ratios) if ratios else None)
+
+    return outcome, f"IBA {mean_ratio('iba')}, DistBug {mean_ratio('distbug')}"
+
+
+def targets_section(records: Sequence[RunRecord],
+                    extras: Sequence[tuple[str, Sequence[RunRecord]]]) -> list[str]:
+    """Issue 2's targets next to what these results show (computed, never typed in)."""
+    rows = []
+    for title, recs in [("public suite", records), *extras]:
+        for sensors in _in_order(r.sensors for r in recs):
+            outcome, ratio = _iba_vs(recs, sensors)
+            rows.append([title, sensors, outcome, ratio])
+    lines = ["## IBA against the targets", "",
+             "Targets: 100 % reached and 0 collisions on reachable worlds, every unreachable one"
+             " reported (never a timeout), with both layouts, also with 2 % noise and dropouts;"
+             " mean path ratio ≤ 1.25 and below DistBug's.", ""]
+    lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio"], rows)
+    paper = {(r.sensors, r.algorithm): r for r in records if r.world == PAPER_WORLD}
+    for sensors in _in_order(r.sensors for r in records):
+        times: dict[str, float] = {}
+        for a in ("iba", "distbug", "bug2", "bug1"):
+            run = paper.get((sensors, a))
+            if run is not None and run.outcome == "reached" and run.time_s is not None:
+                times[a] = run.time_s
+        if "iba" in times and "distbug" in times:
+            order = " < ".join(a for a, _ in sorted(times.items(), key=lambda kv: kv[1]))
+            lines += ["", f"- `{PAPER_WORLD}`, {sensors}: IBA {times['iba']:.1f} s, DistBug"
+                      f" {times['distbug']:.1f} s, ratio {times['iba'] / times['distbug']:.2f}"
+                      f" (target ≤ 0.90); order by time: {order} (target iba < distbug < bug2 < bug1)."]
+    return [*lines, ""]
+
+
+def extra_section(title: str, doc: Mapping[str, Any]) -> list[str]:
+    """An extra results file (generated worlds, noise, timing): its algorithm tables only."""
+    groups = groups_of(doc)
+    lines = [f"## {title}", ""]
+    for sensors in _in_order(g.sensors for g in groups):
+        rows = [[g.algorithm, _fraction(g.reached, g.reachable_runs),
+                 _fraction(g.unreachable_correct, g.unreachable_runs), str(g.collision),
+                 str(g.timeout), _num(g.ratio_mean), _num(g.ratio_median),
+                 _num(g.planner_step_ms_p99, ".3f"), _num(g.speed_factor, ".0f")]
+                for g in groups if g.sensors == sensors]
+        lines += [f"### {sensors}", ""]
+        lines += _table(["algorithm", "reached", "unreachable ok", "collisions", "timeouts",
+                         "mean ratio", "median ratio", "p99 step (ms)", "× real time"], rows)
+        lines.append("")
+    return lines
+
+
 def benchmarks_page(doc: Mapping[str, Any], source: str,
-                    figures: Mapping[tuple[str, str], tuple[str | None, str | None]]) -> str:
-    """The whole docs/benchmarks.md; ``figures`` maps (world, sensors) to image links."""
+                    figures: Mapping[tuple[str, str], tuple[str | None, str | None]],
+                    extras: Sequence[tuple[str, Mapping[str, Any]]] = ()) -> str:
+    """The whole docs/benchmarks.md; ``figures`` maps (world, sensors) to image links and
+    ``extras`` are further (title, results) documents shown after the targets."""
     records = records_of(doc)
     groups = groups_of(doc)
     meta: Mapping[str, Any] = doc.get("meta", {})
@@ -211,8 +276,11 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
               "- **mean time**: simulated seconds, reached runs only.",
               "- **p99 step**: the worst run's 99th percentile of one planner step, in"
               " milliseconds of this machine's wall clock.", ""]
+    lines += targets_section(records, [(t, records_of(d)) for t, d in extras])
     lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
     lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]
+    for title, extra in extras:
+        lines += extra_section(title, extra)
     others = [(k, v) for k, v in figures.items() if k[0] != PAPER_WORLD]
     if others:
         lines += ["## Figures", ""]
@@ -252,6 +320,8 @@ def main_report(argv: Sequence[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"))
     parser.add_argument("--img", type=Path, default=Path("docs/img"),
                         help="where the selected figures are copied")
+    parser.add_argument("--extra", action="append", default=[], metavar="TITLE=JSON",
+                        help="a further results.json shown in its own section (repeatable)")
     parser.add_argument("--figures", help="comma-separated worlds whose figures go on the page"
                         f" (default: {PAPER_WORLD!r} when present)")
     try:
@@ -262,6 +332,15 @@ def main_report(argv: Sequence[str]) -> int:
         doc = load_results(args.json)
         records = records_of(doc)
         groups_of(doc)
+        extras: list[tuple[str, Mapping[str, Any]]] = []
+        for item in args.extra:
+            title, sep, path = item.partition("=")
+            if not sep or not title or not path:
+                raise ValueError(f"--extra: expected TITLE=results.json, got {item!r}")
+            extra = load_results(Path(path))
+            records_of(extra)
+            groups_of(extra)
+            extras.append((title, extra))
     except (ValueError, KeyError, TypeError) as exc:
         print(f"rover-iba-bench report: error: {exc}", file=sys.stderr)
         return 2
@@ -278,6 +357,6 @@ def main_report(argv: Sequence[str]) -> int:
     plots_dir = args.plots if args.plots is not None else args.json.parent / "plots"
     figures = copy_figures(records, wanted, plots_dir, args.img, args.out)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(benchmarks_page(doc, args.json.as_posix(), figures), encoding="utf-8")
+    args.out.write_text(benchmarks_page(doc, args.json.as_posix(), figures, extras), encoding="utf-8")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -307,11 +307,6 @@ class BoundaryFollower:
             SQUEEZE_KEEP_RAD if self.squeezing else SQUEEZE_LEAD_RAD)
         return float(wrap_angle(float(headings[i_tight if self.squeezing else i_roomy])))
 
-    def is_open(self, view: RangeView, heading_rad: float) -> bool:
-        """The body fits along this heading for the follower's lookahead (at the minimum margin)."""
-        free = view.free_distance(np.array([heading_rad]), self.w_min)[0][0]
-        return bool(free >= self.params.follow_lookahead_m)
-
 
 def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: float | None,
           dist_to_goal_m: float | None = None, turn_sign: float = 0.0) -> tuple[float, float]:
@@ -341,39 +336,45 @@ def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: f
 
 
 class LoopWatch:
-    """Notices the robot coming back round to where it started following (a full circuit).
+    """Notices the follower repeating itself: back where it has been, heading the same way.
 
-    The reference point is taken once the follower has settled on the boundary (after
-    ``REFERENCE_AFTER_M`` of following), not at the meet point, which lies farther out than the
-    path the follower then keeps.
+    It lays a breadcrumb every CRUMB_SPACING_M of following (from REFERENCE_AFTER_M on, once the
+    follower has settled) and reports a circuit when the rover passes within ``loop_radius_m``
+    of a crumb at least MIN_CIRCUIT_M of travel old with a heading within CRUMB_HEADING_RAD. A
+    reactive follower's path round an obstacle varies a little from lap to lap (it may take a
+    gap on one lap and not the next), so any earlier point counts, not only the first.
     """
 
     REFERENCE_AFTER_M = 2.0
+    CRUMB_SPACING_M = 0.5
+    MIN_CIRCUIT_M = 5.0
+    CRUMB_HEADING_RAD = math.radians(60.0)
 
     def __init__(self, params: PlannerParams) -> None:
         self.radius = params.loop_radius_m
         self.start(Point2D(0.0, 0.0))
 
     def start(self, at: Point2D) -> None:
-        self.ref: Point2D | None = None
-        self.ref_heading = 0.0
         self.travel_m = 0.0
-        self.left = False
-
-    @property
-    def since_ref_m(self) -> float:
-        """Travel since the reference point (negative before it is taken)."""
-        return self.travel_m - self.REFERENCE_AFTER_M
+        self._crumbs = np.zeros((0, 4))  # x, y, heading, travel
+        self._next_crumb_m = self.REFERENCE_AFTER_M
+        self.circuit_start_m = 0.0       # travel (since start) at the crumb a circuit closed on
+        self.circuit_m = 0.0             # length of that circuit
 
     def update(self, at: Point2D, yaw_rad: float, moved_m: float) -> bool:
-        """True once the robot is back at the reference point, heading the same way."""
+        """True when this step closes a circuit (see the class docstring)."""
         self.travel_m += moved_m
-        if self.ref is None:
-            if self.travel_m >= self.REFERENCE_AFTER_M:
-                self.ref, self.ref_heading = at, yaw_rad
-            return False
-        d = at.distance_to(self.ref)
-        if d > 2.5 * self.radius:
-            self.left = True
-        return (self.left and d < self.radius and self.since_ref_m > 6.0 * self.radius
-                and abs(wrap_angle(yaw_rad - self.ref_heading)) < math.radians(100.0))
+        crumbs = self._crumbs
+        if len(crumbs):
+            old = crumbs[:, 3] <= self.travel_m - self.MIN_CIRCUIT_M
+            near = np.hypot(crumbs[:, 0] - at.x_m, crumbs[:, 1] - at.y_m) < self.radius
+            same_way = np.abs(_wrap_array(crumbs[:, 2] - yaw_rad)) < self.CRUMB_HEADING_RAD
+            hit = np.nonzero(old & near & same_way)[0]
+            if len(hit):
+                self.circuit_start_m = float(crumbs[hit[0], 3])
+                self.circuit_m = self.travel_m - self.circuit_start_m
+                return True
+        if self.travel_m >= self._next_crumb_m:
+            self._crumbs = np.vstack([crumbs, [at.x_m, at.y_m, yaw_rad, self.travel_m]])
+            self._next_crumb_m = self.travel_m + self.CRUMB_SPACING_M
+        return False

@@ -26,9 +26,6 @@ class Bug1(BugCore):
     name = "bug1"
 
     def on_follow_start(self, here: Point2D) -> None:
-        if getattr(self, "_turning_back", False):
-            self._turning_back = False
-            return
         self.phase = Phase.CIRCLE
         self.leave_point = here
         self.leave_dist_m = here.distance_to(self.goal)
@@ -40,7 +37,7 @@ class Bug1(BugCore):
         if self.phase is Phase.CIRCLE:
             if d_goal < self.leave_dist_m:
                 self.leave_point, self.leave_dist_m = here, d_goal
-                self.leave_at_travel_m = self.loop.since_ref_m
+                self.leave_at_travel_m = self.loop.travel_m
             return ""
         gap = here.distance_to(self.leave_point)
         passing = gap > self._prev_gap and gap < 3 * ARRIVE_M
@@ -58,13 +55,12 @@ class Bug1(BugCore):
     def on_circuit(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
         if self.phase is Phase.TO_LEAVE_POINT:
             return self.finish(PlanStatus.UNREACHABLE, "circled twice without reaching the leave point")
-        perimeter = self.loop.since_ref_m
+        perimeter = self.loop.circuit_m
         self.phase = Phase.TO_LEAVE_POINT
         self._prev_gap = math.inf
         side = self.follower.side
-        if self.leave_at_travel_m % perimeter > perimeter / 2:
+        ahead_m = (self.leave_at_travel_m - self.loop.circuit_start_m) % perimeter
+        if ahead_m > perimeter / 2:
             side = -side  # the shorter way round is back the way it came
-        self._turning_back = True
-        self.begin_follow(side, self.follower.wall_bearing, obs.pose.point)
-        self.phase = Phase.TO_LEAVE_POINT
+        self.begin_follow(side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
         return None

@@ -14,7 +14,7 @@ import math
 from rover_iba.errors import PlanningError
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import BoundaryFollower, LoopWatch, RangeView, drive
-from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand
+from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
 
 LEFT_TURN = -1   # obstacle kept on the robot's right: the classic "turn left" convention
 RIGHT_TURN = 1   # obstacle kept on the robot's left
@@ -22,7 +22,9 @@ RIGHT_TURN = 1   # obstacle kept on the robot's left
 FOLLOW_TRAVEL_LIMIT_M = 2000.0
 STALL_S = 15.0
 STALL_RADIUS_M = 0.5
-STALL_NO_SQUEEZE_M = 5.0  # last resort against a follower that never closes its circuit
+STALL_NO_SQUEEZE_M = 5.0
+STALL_GIVE_UP = 5
+TURN_DONE_RAD = math.radians(20.0)  # last resort against a follower that never closes its circuit
 
 
 class Mode(enum.Enum):
@@ -127,30 +129,49 @@ class BugCore:
         side = self.choose_side(obs, d_goal)
         self.begin_follow(side, here.bearing_to(self.goal), here)
 
-    def begin_follow(self, side: int, wall_bearing_rad: float, here: Point2D) -> None:
+    def begin_follow(self, side: int, wall_bearing_rad: float, here: Point2D,
+                     new_obstacle: bool = True) -> None:
+        """Start following; ``new_obstacle=False`` only turns round on the same obstacle."""
         self.follower.start(side, wall_bearing_rad)
         self.loop.start(here)
         self.follow_travel_m = 0.0
         self._confirm = 0
+        self._turn_target = None
         self.mode = Mode.FOLLOW_RIGHT if side == RIGHT_TURN else Mode.FOLLOW_LEFT
-        self.on_follow_start(here)
+        if new_obstacle:
+            self.stalls = 0
+            self.on_follow_start(here)
 
-    def _watch_stall(self, obs: Observation) -> None:
-        """A follower that gets nowhere for STALL_S is dithering at a gap it barely fits (its
-        beams see the gap on some ticks and not on others): keep to the preferred margin for the
-        next STALL_NO_SQUEEZE_M of travel, which takes it round the gap instead."""
+    def _watch_stall(self, obs: Observation) -> VelocityCommand | None:
+        """Escalating answers to a follower that gets nowhere (STALL_S inside a STALL_RADIUS_M
+        circle): typically dithering at a gap it can barely see or fit.
+
+        1. keep to the preferred margin for the next STALL_NO_SQUEEZE_M of travel;
+        2. then go round the other way (the Bug family's classic escape);
+        3. after STALL_GIVE_UP stalls on one obstacle, report the goal unreachable: the run must end.
+        """
         here = obs.pose.point
         if self._stall_anchor is None or here.distance_to(self._stall_anchor[0]) > STALL_RADIUS_M:
             self._stall_anchor = (here, obs.t_s)
         elif obs.t_s - self._stall_anchor[1] > STALL_S:
             self.stalls += 1
-            self._no_squeeze_until_m = self.travel_m + STALL_NO_SQUEEZE_M
             self._stall_anchor = (here, obs.t_s)
+            if self.stalls >= STALL_GIVE_UP:
+                return self.finish(PlanStatus.UNREACHABLE,
+                                   f"stuck near ({here.x_m:.1f}, {here.y_m:.1f}) after {self.stalls} stalls")
+            if self.stalls % 2 == 1:
+                self._no_squeeze_until_m = self.travel_m + STALL_NO_SQUEEZE_M
+            else:
+                self.begin_follow(-self.follower.side, self.follower.wall_bearing, here,
+                                  new_obstacle=False)
         self.follower.allow_squeeze = self.travel_m >= self._no_squeeze_until_m
+        return None
 
     def _follow(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand:
         here = obs.pose.point
-        self._watch_stall(obs)
+        stalled = self._watch_stall(obs)
+        if stalled is not None:
+            return stalled
         if self.loop.update(here, obs.pose.yaw_rad, moved):
             verdict = self.on_circuit(obs, d_goal)
             if verdict is not None:
@@ -173,9 +194,10 @@ class BugCore:
             self._confirm = 0
         heading = self.follower.heading(self.view, track_wall=self._turn_target is None)
         # Turning on the spot, the beams sweep across the obstacle and the follower's answer can
-        # hop between two far-apart headings; finish the turn that was started while its heading
-        # stays open, so the rover cannot dither in place.
-        if self._turn_target is not None and self.follower.is_open(self.view, self._turn_target):
+        # hop between far-apart headings; finish the turn that was started (turning on the spot
+        # is always safe for a disc), then look again, so the rover cannot dither in place.
+        if (self._turn_target is not None
+                and abs(wrap_angle(self._turn_target - obs.pose.yaw_rad)) > TURN_DONE_RAD):
             heading = self._turn_target
         speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading,
                             turn_sign=self._turn_sign)
@@ -203,8 +225,8 @@ class BugCore:
     def on_circuit(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
         """A full circuit of the obstacle without leaving: the classic unreachable test."""
         return self.finish(PlanStatus.UNREACHABLE,
-                            f"circled the obstacle met at ({self.hit_point.x_m:.1f}, "
-                            f"{self.hit_point.y_m:.1f}) without a way to the goal")
+                           f"circled the obstacle met at ({self.hit_point.x_m:.1f}, "
+                           f"{self.hit_point.y_m:.1f}) without a way to the goal")
 
     # ------------------------------------------------------------------ shared leave tests
     def goal_visible(self, d_goal: float) -> bool:
