@@ -23,6 +23,7 @@ class VehicleState:
     speed_mps: float = 0.0
     yaw_rate_radps: float = 0.0
     collided: bool = False
+    clearance_m: float | None = None  # centre to nearest solid at this pose, when it was computed
 
 
 def step_vehicle(state: VehicleState, speed_cmd_mps: float, yaw_rate_cmd_radps: float,
@@ -40,11 +41,15 @@ def step_vehicle(state: VehicleState, speed_cmd_mps: float, yaw_rate_cmd_radps: 
     n = max(1, math.ceil(abs(speed) * dt_s / MAX_SUBSTEP_M))
     h = dt_s / n
     x, y, yaw = state.pose.x_m, state.pose.y_m, state.pose.yaw_rad
+    clearance = state.clearance_m
     for _ in range(n):
         mid = yaw + 0.5 * yaw_rate * h
         nx = x + speed * h * math.cos(mid)
         ny = y + speed * h * math.sin(mid)
-        if solids is not None and speed != 0.0 and solids.clearance(nx, ny) < limits.radius_m:
-            return VehicleState(Pose2D(x, y, wrap_angle(yaw)), 0.0, 0.0, True)
+        if solids is not None and speed != 0.0:
+            next_clearance = solids.clearance(nx, ny)
+            if next_clearance < limits.radius_m:
+                return VehicleState(Pose2D(x, y, wrap_angle(yaw)), 0.0, 0.0, True, clearance)
+            clearance = next_clearance
         x, y, yaw = nx, ny, yaw + yaw_rate * h
-    return VehicleState(Pose2D(x, y, wrap_angle(yaw)), speed, yaw_rate, False)
+    return VehicleState(Pose2D(x, y, wrap_angle(yaw)), speed, yaw_rate, False, clearance)

@@ -68,10 +68,11 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     solids = world.solids
     planner = make_planner(algorithm, limits, config.planner)
     planner.reset(world.start, world.goal)
-    state = VehicleState(world.start)
+    state = VehicleState(world.start, clearance_m=solids.clearance(world.start.x_m, world.start.y_m))
     t = 0.0
     path = 0.0
-    min_clear = solids.surface_distance(state.pose.x_m, state.pose.y_m) - limits.radius_m
+    assert state.clearance_m is not None
+    min_clear = state.clearance_m - limits.radius_m
     rows: list[TrajectoryRow] = []
     step_ns: list[int] = []
     outcome = "timeout"
@@ -106,7 +107,8 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
                 rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,
                                           0.0, "collision", state.pose.point.distance_to(world.goal)))
             break
-        min_clear = min(min_clear, solids.surface_distance(state.pose.x_m, state.pose.y_m) - limits.radius_m)
+        if state.clearance_m is not None:  # the kinematics measured it on the way (no second query)
+            min_clear = min(min_clear, state.clearance_m - limits.radius_m)
     ms = np.array(step_ns, dtype=np.float64) / 1e6
     return EpisodeResult(
         world=world.name, algorithm=algorithm, sensors=config.sensors.name, outcome=outcome,

@@ -57,7 +57,7 @@ class RangeView:
         self._n = -1
         self.dropped_readings = 0
         self._carvers: tuple[FloatArray, ...] | None = None
-        self._history: deque[tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = deque(
+        self._history: deque[tuple[FloatArray, ...]] = deque(
             maxlen=max(1, params.carve_history))
 
     def _init(self, scan: RangeScan) -> None:
@@ -92,21 +92,24 @@ class RangeView:
             return
         free_to = np.where(np.isfinite(r), r, self._max_range)[ok]
         n = int(np.count_nonzero(ok))
-        self._history.append((np.full(n, pose_x), np.full(n, pose_y), world_angle[ok],
-                              self._fov[ok] / 2, free_to))
+        axis = world_angle[ok]
+        # Cones as unit axes and the cosine of their usable half-angle: membership is one dot
+        # product, no angle wrapping (this runs for every sampled point, every step).
+        cos_half = np.cos(np.maximum(self._fov[ok] / 2 - CARVE_EDGE_RAD, 0.0))
+        reach = free_to - (self.params.carve_tolerance_m + self.params.carve_tolerance_frac * free_to)
+        self._history.append((np.full(n, pose_x), np.full(n, pose_y), np.cos(axis), np.sin(axis),
+                              cos_half, free_to, reach))
 
     def _carved(self, wx: FloatArray, wy: FloatArray) -> npt.NDArray[np.bool_]:
         """Mask of world points that no remembered reading's free cone rules out."""
         keep = np.ones(wx.shape, dtype=bool)
         if self._carvers is None or not len(wx):
             return keep
-        ox, oy, ang, half, free_to = self._carvers
+        ox, oy, ux, uy, cos_half, _, reach = self._carvers
         dx = wx[:, None] - ox[None, :]
         dy = wy[:, None] - oy[None, :]
-        dist = np.hypot(dx, dy)
-        off = np.abs(_wrap_array(np.arctan2(dy, dx) - ang[None, :]))
-        tol = self.params.carve_tolerance_m + self.params.carve_tolerance_frac * free_to[None, :]
-        inside = (off < half[None, :] - CARVE_EDGE_RAD) & (dist < free_to[None, :] - tol)
+        dist = np.sqrt(dx * dx + dy * dy)
+        inside = ((dx * ux[None, :] + dy * uy[None, :]) >= dist * cos_half[None, :]) & (dist < reach[None, :])
         keep &= ~inside.any(axis=1)
         return keep
 
@@ -198,9 +201,9 @@ class RangeView:
         back = np.hypot(self._origin[covering, 0] - self.x, self._origin[covering, 1] - self.y)
         best = float((extent - back).max())
         if self._carvers is not None:
-            ox, oy, ang, half, free_to = self._carvers
+            ox, oy, ux, uy, cos_half, free_to, _ = self._carvers
             back_h = np.hypot(ox - self.x, oy - self.y)
-            ok = ((np.abs(_wrap_array(ang - heading)) <= half - CARVE_EDGE_RAD)
+            ok = ((ux * math.cos(heading) + uy * math.sin(heading) >= cos_half)
                   & (back_h <= KNOWN_FROM_NEARBY_M))
             if np.any(ok):
                 best = max(best, float((free_to[ok] - back_h[ok]).max()))

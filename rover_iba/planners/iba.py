@@ -33,9 +33,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore
-from rover_iba.types import Observation, Point2D, VelocityCommand
+from rover_iba.types import FloatArray, Observation, Point2D, VelocityCommand
 
 SIDE_SWEEP_STEP_RAD = math.radians(5.0)
 EDGE_CLEAR_M = 2.0       # a heading counts as passing the obstacle's edge when this much is free
@@ -43,25 +45,32 @@ FREE_PATH_EXTRA_M = 1.0  # "free toward the goal": this much beyond the meet dis
 
 
 def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:
-    """The side whose visible obstacle edge gives the shorter way to the goal."""
+    """The side whose visible obstacle edge gives the shorter way to the goal.
+
+    All candidate headings on both sides are tested in one vectorised corridor query (the
+    corridor length EDGE_CLEAR_M is within the near range); only the first passing heading of
+    each side is checked against what the sensors actually vouch for.
+    """
     here = obs.pose.point
     goal_bearing = here.bearing_to(core.goal)
     width = core.follower.w_follow
+    k = np.arange(1, int(math.pi / SIDE_SWEEP_STEP_RAD), dtype=np.float64)
     best: tuple[float, int] | None = None
     for side in (RIGHT_TURN, LEFT_TURN):
         # RIGHT_TURN passes the obstacle on the robot's right-hand side: clockwise headings.
-        for k in range(1, int(math.pi / SIDE_SWEEP_STEP_RAD)):
-            heading = goal_bearing + side * k * SIDE_SWEEP_STEP_RAD
-            free = core.view.path_free_m(heading, width)
-            if free >= EDGE_CLEAR_M:
-                edge_heading = heading - side * SIDE_SWEEP_STEP_RAD
-                edge_range = core.view.path_free_m(edge_heading, width) + width
-                edge = Point2D(here.x_m + edge_range * math.cos(heading),
-                               here.y_m + edge_range * math.sin(heading))
-                cost = edge_range + edge.distance_to(core.goal)
-                if best is None or cost < best[0] - 1e-6:
-                    best = (cost, side)
-                break
+        headings: FloatArray = goal_bearing + side * k * SIDE_SWEEP_STEP_RAD
+        free = core.view.free_distance(headings, width)[0]
+        for i in np.nonzero(free >= EDGE_CLEAR_M)[0]:
+            if core.view.known_free_m(float(headings[i])) < EDGE_CLEAR_M:
+                continue
+            edge_heading = float(headings[i - 1]) if i > 0 else goal_bearing
+            edge_range = min(float(free[i - 1]) if i > 0 else 0.0, EDGE_CLEAR_M) + width
+            edge = Point2D(here.x_m + edge_range * math.cos(edge_heading),
+                           here.y_m + edge_range * math.sin(edge_heading))
+            cost = edge_range + edge.distance_to(core.goal)
+            if best is None or cost < best[0] - 1e-6:
+                best = (cost, side)
+            break
     return default if best is None else best[1]
 
 
