@@ -19,42 +19,22 @@ from rover_iba.bench import cli
 from rover_iba.bench.report import main_report
 from rover_iba.bench.runner import TRAJECTORY_HEADER
 from rover_iba.bench.suite import OUTCOMES, RunRecord, clean_json, summarise
+from rover_iba.types import Point2D, Pose2D
+from rover_iba.world import PolygonObstacle, World, world_to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "configs" / "rover.toml"
 LIDAR = ROOT / "configs" / "sensors" / "lidar72.toml"
 HAS_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
 
-EMPTY = """
-name = "empty"
-description = "nothing between start and goal"
-reachable = true
-[start]
-x_m = 0.0
-y_m = 0.0
-yaw_deg = 0.0
-[goal]
-x_m = 6.0
-y_m = 0.0
-"""
-
-SINGLE_BLOCK = """
-name = "single-block"
-description = "one 2 m block on the start-goal line, inside a fence"
-reachable = true
-[start]
-x_m = 0.0
-y_m = 0.0
-yaw_deg = 0.0
-[goal]
-x_m = 9.0
-y_m = 0.0
-[boundary]
-points = [[-3.0, -6.0], [12.0, -6.0], [12.0, 6.0], [-3.0, 6.0]]
-[[obstacles]]
-kind = "polygon"
-points = [[3.5, -1.0], [5.5, -1.0], [5.5, 1.0], [3.5, 1.0]]
-"""
+# Written with the project's own serialiser, so these stay valid world files by construction.
+EMPTY = world_to_toml(World(name="empty", description="nothing between start and goal",
+                            reachable=True, start=Pose2D(0.0, 0.0, 0.0), goal=Point2D(6.0, 0.0)))
+SINGLE_BLOCK = world_to_toml(World(
+    name="single-block", description="one 2 m block on the start-goal line, inside a fence",
+    reachable=True, start=Pose2D(0.0, 0.0, 0.0), goal=Point2D(9.0, 0.0),
+    boundary=((-3.0, -6.0), (12.0, -6.0), (12.0, 6.0), (-3.0, 6.0)),
+    obstacles=(PolygonObstacle(((3.5, -1.0), (5.5, -1.0), (5.5, 1.0), (3.5, 1.0))),)))
 
 RUN_KEYS = {"world", "algorithm", "sensors", "outcome", "path_length_m", "time_s",
             "optimal_length_m", "straight_line_m", "min_clearance_m", "steps",

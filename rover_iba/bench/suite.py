@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from rover_iba.bench.runner import TRAJECTORY_HEADER, EpisodeResult, TrajectoryRow, run_episode
 from rover_iba.config import RoverConfig
@@ -96,8 +96,23 @@ def compute_optimal(world: World, radius_m: float) -> OptimalPath:
 
 # ---------------------------------------------------------------------------- records
 
+class _JsonRecord:
+    """to_json/from_json for the flat frozen dataclasses stored in results.json."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: _clean(v) for k, v in asdict(self).items()}  # type: ignore[call-overload]
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Self:
+        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        missing = [n for n in names if n not in data]
+        if missing:
+            raise ValueError(f"{cls.__name__} lacks {', '.join(missing)}")
+        return cls(**{n: data[n] for n in names})
+
+
 @dataclass(frozen=True)
-class RunRecord:
+class RunRecord(_JsonRecord):
     """One row of ``results.json["runs"]``; ``None`` stands for "not defined" (never NaN)."""
 
     world: str
@@ -121,16 +136,6 @@ class RunRecord:
     note: str
     path_ratio: float | None
 
-    def to_json(self) -> dict[str, Any]:
-        return {k: _clean(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> RunRecord:
-        names = [f.name for f in fields(cls)]
-        missing = [n for n in names if n not in data]
-        if missing:
-            raise ValueError(f"run record lacks {', '.join(missing)}")
-        return cls(**{n: data[n] for n in names})
 
 
 def path_ratio(outcome: str, path_length_m: float | None, optimal_m: float | None) -> float | None:
@@ -181,7 +186,7 @@ def clean_json(value: Any) -> Any:
 # ---------------------------------------------------------------------------- summary
 
 @dataclass(frozen=True)
-class GroupSummary:
+class GroupSummary(_JsonRecord):
     """Aggregates of every run of one algorithm with one sensor layout."""
 
     algorithm: str
@@ -205,12 +210,6 @@ class GroupSummary:
     wall_time_s: float
     speed_factor: float | None
 
-    def to_json(self) -> dict[str, Any]:
-        return {k: _clean(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> GroupSummary:
-        return cls(**{f.name: data[f.name] for f in fields(cls)})
 
 
 def summarise(records: Iterable[RunRecord]) -> list[GroupSummary]:

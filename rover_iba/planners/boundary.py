@@ -158,6 +158,10 @@ class RangeView:
         self._hit_idx = idx
 
     # ------------------------------------------------------------------ queries
+    def beams(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per beam: current (or held) range, world heading of its centre and its field of view."""
+        return self._range, self._angle, self._fov
+
     @property
     def nearest_m(self) -> float:
         return float(self.pdist.min()) if len(self.pdist) else math.inf

@@ -38,11 +38,10 @@ class BugCore:
     """Shared state machine; subclasses decide where to turn and when to leave."""
 
     name = "bug"
-    hold_readings = True
-
-    def __init__(self, params: PlannerParams, follow_margin_m: float | None = None) -> None:
+    def __init__(self, params: PlannerParams, follow_margin_m: float | None = None,
+                 hold_readings: bool = True) -> None:
         self.params = params
-        self.view = RangeView(params, hold=self.hold_readings)
+        self.view = RangeView(params, hold=hold_readings)
         self.follower = BoundaryFollower(params, follow_margin_m)
         self.loop = LoopWatch(params)
         self.w_goal = params.radius_m + params.goal_margin_m

@@ -79,8 +79,8 @@ class IntelligentBug(BugCore):
 
     def __init__(self, params: PlannerParams, paper_rules: bool = False) -> None:
         self.paper_rules = paper_rules
-        self.hold_readings = not paper_rules
-        super().__init__(params, params.min_margin_m + 0.1 if paper_rules else None)
+        super().__init__(params, params.min_margin_m + 0.1 if paper_rules else None,
+                         hold_readings=not paper_rules)
         if paper_rules:
             self.name = "iba-paper"
 

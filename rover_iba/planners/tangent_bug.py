@@ -36,17 +36,13 @@ class TangentBug(BugCore):
 
     def _endpoints(self, here: Point2D) -> list[tuple[float, float, int]]:
         """(heuristic, heading that passes the edge, side) for every visible edge."""
-        v = self.view
-        r = v._range
-        ang = v._angle
-        fov = v._fov
-        n = len(r)
+        r, ang, fov = self.view.beams()
         out: list[tuple[float, float, int]] = []
         w = self.follower.w_follow
         order = np.argsort(np.remainder(ang, math.tau))
         for a, b in zip(order, np.roll(order, -1), strict=True):
             ra, rb = r[a], r[b]
-            if n < 2 or np.isnan(ra) or np.isnan(rb):
+            if np.isnan(ra) or np.isnan(rb):
                 continue
             for near, far, sign in ((a, b, 1), (b, a, -1)):
                 rn, rf = r[near], r[far]
@@ -81,16 +77,13 @@ class TangentBug(BugCore):
             if self._rising >= 3:
                 self.hits += 1
                 self.hit_point, self.hit_dist_m = here, d_goal
-                self.begin_follow(side, self._wall_bearing_for(here, heading, side), here)
+                self.begin_follow(side, wrap_angle(heading - side * math.pi / 2), here)
                 return None
         else:
             self._rising = 0
         self._h_best = min(self._h_best, h)
         speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading, d_goal)
         return VelocityCommand(speed, rate, mode=Mode.MOTION_TO_GOAL.value)
-
-    def _wall_bearing_for(self, here: Point2D, heading: float, side: int) -> float:
-        return wrap_angle(heading - side * math.pi / 2)
 
     def choose_side(self, obs: Observation, d_goal: float) -> int:
         cands = self._endpoints(obs.pose.point)
