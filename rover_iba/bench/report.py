@@ -178,11 +178,22 @@ def _iba_vs(records: Sequence[RunRecord], sensors: str) -> tuple[str, str]:
                f" collisions {sum(r.outcome == 'collision' for r in iba)},"
                f" timeouts {sum(r.outcome == 'timeout' for r in iba)}")
 
-    def mean_ratio(algorithm: str) -> str:
-        ratios = [r.path_ratio for r in mine if r.algorithm == algorithm and r.path_ratio is not None]
-        return _num(sum(ratios) / len(ratios) if ratios else None)
+    ratio = {(r.world, r.algorithm): r.path_ratio for r in mine
+             if r.outcome == "reached" and r.path_ratio is not None}
+    iba_worlds = {w for (w, a) in ratio if a == "iba"}
+    dist_worlds = {w for (w, a) in ratio if a == "distbug"}
+    # Compare on the worlds both reached: a planner that fails the hard ones must not look better.
+    both = iba_worlds & dist_worlds
 
-    return outcome, f"IBA {mean_ratio('iba')}, DistBug {mean_ratio('distbug')}"
+    def mean_ratio(algorithm: str, worlds: set[str]) -> str:
+        values = [ratio[(w, algorithm)] for w in worlds]
+        return _num(sum(values) / len(values) if values else None)
+
+    if not dist_worlds:
+        return outcome, f"IBA {mean_ratio('iba', iba_worlds)} ({len(iba_worlds)} worlds)"
+    return outcome, (f"IBA {mean_ratio('iba', iba_worlds)} over its {len(iba_worlds)};"
+                     f" on the {len(both)} both reached: IBA {mean_ratio('iba', both)},"
+                     f" DistBug {mean_ratio('distbug', both)}")
 
 
 def targets_section(records: Sequence[RunRecord],
@@ -197,7 +208,7 @@ def targets_section(records: Sequence[RunRecord],
              "Targets: 100 % reached and 0 collisions on reachable worlds, every unreachable one"
              " reported (never a timeout), with both layouts, also with 2 % noise and dropouts;"
              " mean path ratio ≤ 1.25 and below DistBug's.", ""]
-    lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio"], rows)
+    lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio (reached worlds)"], rows)
     paper = {(r.sensors, r.algorithm): r for r in records if r.world == PAPER_WORLD}
     for sensors in _in_order(r.sensors for r in records):
         times: dict[str, float] = {}
@@ -275,7 +286,9 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
               " **unreachable ok**: reported unreachable / runs on worlds whose goal is not.",
               "- **mean time**: simulated seconds, reached runs only.",
               "- **p99 step**: the worst run's 99th percentile of one planner step, in"
-              " milliseconds of this machine's wall clock.", ""]
+              " milliseconds of this machine's wall clock. Runs made with as many processes as"
+              " cores include the scheduler's preemptions (a few ms); the timing section, when"
+              " present, is one process on an otherwise idle machine.", ""]
     lines += targets_section(records, [(t, records_of(d)) for t, d in extras])
     lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
     lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]

@@ -19,12 +19,12 @@ from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCo
 LEFT_TURN = -1   # obstacle kept on the robot's right: the classic "turn left" convention
 RIGHT_TURN = 1   # obstacle kept on the robot's left
 
-FOLLOW_TRAVEL_LIMIT_M = 2000.0
-STALL_S = 15.0
-STALL_RADIUS_M = 0.5
-STALL_NO_SQUEEZE_M = 5.0
-STALL_GIVE_UP = 5
-TURN_DONE_RAD = math.radians(20.0)  # last resort against a follower that never closes its circuit
+FOLLOW_TRAVEL_LIMIT_M = 2000.0      # last resort against a follower that never closes its circuit
+STALL_S = 15.0                      # a stall: this long ...
+STALL_RADIUS_M = 0.5                # ... without leaving a circle this wide
+STALL_NO_SQUEEZE_M = 5.0            # first answer: keep the preferred margin for this far
+STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting unreachable
+TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target
 
 
 class Mode(enum.Enum):
@@ -38,6 +38,7 @@ class BugCore:
     """Shared state machine; subclasses decide where to turn and when to leave."""
 
     name = "bug"
+
     def __init__(self, params: PlannerParams, follow_margin_m: float | None = None,
                  hold_readings: bool = True) -> None:
         self.params = params
