@@ -7,6 +7,7 @@
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
 #   make bench-timing IBA alone on the suite, one process, for step times -> out/bench-timing/
+#   make bench-sitl  the bundled SITL's CPU use and clock drift -> out/bench-sitl/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -21,7 +22,7 @@ LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 
-.PHONY: help venv demo test lint bench bench-gen bench-noise bench-timing bench-docs clean distclean
+.PHONY: help venv demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -35,7 +36,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs]'
 	@touch $@
 
 demo: venv
@@ -78,15 +79,21 @@ bench-timing: venv
 	  --vehicle configs/rover.toml --json out/bench-timing/results.json \
 	  --summary out/bench-timing/summary.md
 
+# The SITL as its own process with a 20 Hz client, 30 s of wall time per scenario.
+bench-sitl: venv
+	$(PY) -m sitl.benchmark --out out/bench-sitl --seconds 30
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
 	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
 	@test -f out/bench-noise/results.json || $(MAKE) --no-print-directory bench-noise
 	@test -f out/bench-timing/results.json || $(MAKE) --no-print-directory bench-timing
+	@test -f out/bench-sitl/sitl.md || $(MAKE) --no-print-directory bench-sitl
 	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
 	  --extra "200 generated worlds (seed 1)=out/bench-gen/results.json" \
 	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
 	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
+	  --section out/bench-sitl/sitl.md \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

@@ -183,6 +183,17 @@ def test_report_writes_the_benchmarks_page(bench_out: Path, tmp_path: Path) -> N
         assert (tmp_path / "docs" / "img" / "single-block__lidar72__paths.png").is_file()
 
 
+def test_report_adds_markdown_sections_and_refuses_a_missing_one(bench_out: Path, tmp_path: Path) -> None:
+    section = tmp_path / "sitl.md"
+    section.write_text("## Bundled SITL\n\n| scenario | CPU |\n|---|---|\n| real time | 2.8 |\n")
+    page = tmp_path / "page.md"
+    base = ["--json", str(bench_out / "results.json"), "--out", str(page), "--img", str(tmp_path / "img")]
+    assert main_report([*base, "--section", str(section)]) == 0
+    text = page.read_text(encoding="utf-8")
+    assert "## Bundled SITL" in text and text.index("## Bundled SITL") > text.index("## All worlds")
+    assert main_report([*base, "--section", str(tmp_path / "missing.md")]) == 2
+
+
 def test_an_unknown_algorithm_is_a_usage_error(worlds_dir: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     argv = _run_args(worlds_dir, tmp_path, 1)

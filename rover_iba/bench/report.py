@@ -243,9 +243,11 @@ def extra_section(title: str, doc: Mapping[str, Any]) -> list[str]:
 
 def benchmarks_page(doc: Mapping[str, Any], source: str,
                     figures: Mapping[tuple[str, str], tuple[str | None, str | None]],
-                    extras: Sequence[tuple[str, Mapping[str, Any]]] = ()) -> str:
-    """The whole docs/benchmarks.md; ``figures`` maps (world, sensors) to image links and
-    ``extras`` are further (title, results) documents shown after the targets."""
+                    extras: Sequence[tuple[str, Mapping[str, Any]]] = (),
+                    sections: Sequence[str] = ()) -> str:
+    """The whole docs/benchmarks.md; ``figures`` maps (world, sensors) to image links,
+    ``extras`` are further (title, results) documents shown after the targets and ``sections``
+    ready-made markdown (e.g. the SITL benchmark's) placed before the figures."""
     records = records_of(doc)
     groups = groups_of(doc)
     meta: Mapping[str, Any] = doc.get("meta", {})
@@ -294,6 +296,8 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
     lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]
     for title, extra in extras:
         lines += extra_section(title, extra)
+    for section in sections:
+        lines += [section.rstrip(), ""]
     others = [(k, v) for k, v in figures.items() if k[0] != PAPER_WORLD]
     if others:
         lines += ["## Figures", ""]
@@ -335,6 +339,8 @@ def main_report(argv: Sequence[str]) -> int:
                         help="where the selected figures are copied")
     parser.add_argument("--extra", action="append", default=[], metavar="TITLE=JSON",
                         help="a further results.json shown in its own section (repeatable)")
+    parser.add_argument("--section", action="append", default=[], type=Path, metavar="MARKDOWN",
+                        help="a markdown file added as it is (repeatable), e.g. out/bench-sitl/sitl.md")
     parser.add_argument("--figures", help="comma-separated worlds whose figures go on the page"
                         f" (default: {PAPER_WORLD!r} when present)")
     try:
@@ -354,6 +360,10 @@ def main_report(argv: Sequence[str]) -> int:
             records_of(extra)
             groups_of(extra)
             extras.append((title, extra))
+        sections = [path.read_text(encoding="utf-8") for path in args.section]
+    except OSError as exc:
+        print(f"rover-iba-bench report: error: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, KeyError, TypeError) as exc:
         print(f"rover-iba-bench report: error: {exc}", file=sys.stderr)
         return 2
@@ -370,6 +380,6 @@ def main_report(argv: Sequence[str]) -> int:
     plots_dir = args.plots if args.plots is not None else args.json.parent / "plots"
     figures = copy_figures(records, wanted, plots_dir, args.img, args.out)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(benchmarks_page(doc, args.json.as_posix(), figures, extras), encoding="utf-8")
+    args.out.write_text(benchmarks_page(doc, args.json.as_posix(), figures, extras, sections), encoding="utf-8")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -1,0 +1,133 @@
+"""``rover-iba-sitl``: run the simulated ArduPilot Rover.
+
+    rover-iba-sitl --world configs/worlds/paper.toml [--vehicle configs/rover.toml]
+        [--tcp 5760] [--out udp:127.0.0.1:14550 ...] [--pty] [--speedup 10] [--seed 1]
+        [--trajectory run.csv] [--tlog run.tlog]
+
+It prints one line per endpoint (``tcp:HOST:PORT``, ``pty:PATH``, ``udp:HOST:PORT``) once they
+are open, so scripts can wait for them; ``--tcp 0`` picks a free port. Ctrl-C or SIGTERM ends
+the run with the trajectory and tlog complete; the run's statistics go to stderr (and to
+``--stats`` as JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from pathlib import Path
+
+from rover_iba.config import RoverConfig, load_rover_config
+from rover_iba.errors import RoverIbaError
+from rover_iba.world import load_world
+from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout
+from sitl.params import ParamStore
+from sitl.server import Server
+
+
+def _udp_address(text: str) -> tuple[str, int]:
+    body = text.split(":", 1)[1] if text.startswith(("udp:", "udpout:")) else text
+    host, _, port = body.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT, got {text!r}") from None
+    if not host or not 0 < number < 65536:
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT, got {text!r}")
+    return host, number
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < v <= 1000:
+        raise argparse.ArgumentTypeError(f"expected 0 < value <= 1000, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rover-iba-sitl", description="Simulated ArduPilot Rover over MAVLink 2.")
+    p.add_argument("--world", required=True, help="world file (configs/worlds/*.toml)")
+    p.add_argument("--vehicle", help="vehicle config (default: built-in, same as configs/rover.toml)")
+    p.add_argument("--sensors", help="sensor layout, overriding the vehicle config's")
+    p.add_argument("--host", default="127.0.0.1", help="address the TCP server binds (default 127.0.0.1)")
+    p.add_argument("--tcp", type=int, default=5760, help="TCP port (default 5760; 0 = any free port)")
+    p.add_argument("--no-tcp", action="store_true", help="do not serve TCP")
+    p.add_argument("--out", action="append", type=_udp_address, default=[], metavar="udp:HOST:PORT",
+                   help="also send to this UDP address (repeatable)")
+    p.add_argument("--pty", action="store_true", help="also open a pseudo-terminal and print its path")
+    p.add_argument("--speedup", type=_positive, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--physics-hz", type=_positive, default=50.0, help="simulation step rate (default 50)")
+    p.add_argument("--seed", type=int, default=1, help="sensor noise seed")
+    p.add_argument("--lidar-hz", type=float, default=10.0,
+                   help="OBSTACLE_DISTANCE rate of the emulated lidar bridge (lidar layouts; default 10)")
+    p.add_argument("--boot", choices=("fast", "ardupilot"), default="fast",
+                   help="fast: origin at 4 s, GPS at 6 s; ardupilot: 20 s / 40 s as a genuine SITL")
+    p.add_argument("--eeprom", type=Path, help="parameter and mission storage file (kept across restarts)")
+    p.add_argument("--trajectory", type=Path, help="ground-truth CSV")
+    p.add_argument("--tlog", type=Path, help="telemetry log")
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--stats", type=Path, help="write the run's statistics as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        world = load_world(args.world)
+        config = (load_rover_config(args.vehicle, args.sensors) if args.vehicle
+                  else RoverConfig() if not args.sensors else _with_sensors(args.sensors))
+        check_sensor_layout(config)
+        params = ParamStore(args.eeprom)
+    except RoverIbaError as exc:
+        print(f"rover-iba-sitl: {exc}", file=sys.stderr)
+        return 2
+    for warning in params.load_errors:
+        print(f"rover-iba-sitl: {warning}", file=sys.stderr)
+    boot = BootTimes.like_ardupilot() if args.boot == "ardupilot" else BootTimes()
+    ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz)
+    try:
+        return asyncio.run(_serve(ap, args))
+    except OSError as exc:
+        print(f"rover-iba-sitl: {exc}", file=sys.stderr)
+        return 1
+
+
+def _with_sensors(path: str) -> RoverConfig:
+    from dataclasses import replace
+
+    from rover_iba.config import load_sensor_layout
+    return replace(RoverConfig(), sensors=load_sensor_layout(path))
+
+
+async def _serve(ap: Autopilot, args: argparse.Namespace) -> int:
+    server = Server(ap, args.speedup, args.physics_hz, args.trajectory, args.tlog)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, server.stop_event.set)
+    try:
+        await server.open(args.host, None if args.no_tcp else args.tcp, args.out, args.pty)
+        if server.tcp_address:
+            print(f"rover-iba-sitl: tcp:{server.tcp_address[0]}:{server.tcp_address[1]}", flush=True)
+        for host, port in args.out:
+            print(f"rover-iba-sitl: udp:{host}:{port}", flush=True)
+        if server.pty_path:
+            print(f"rover-iba-sitl: pty:{server.pty_path}", flush=True)
+        print(f"rover-iba-sitl: world {ap.world.name}, sensors {ap.config.sensors.name} ({ap.sensor_kind}), "
+              f"speedup {args.speedup:g}", flush=True)
+        await server.run(args.duration)
+    finally:
+        stats = server.close()
+        if args.stats:
+            args.stats.write_text(server.stats_json() + "\n", encoding="utf-8")
+        print(f"rover-iba-sitl: stopped: {stats.sim_s:.1f} s simulated in {stats.wall_s:.1f} s "
+              f"(x{stats.speedup_achieved:.2f}), {stats.collisions} collisions, "
+              f"{stats.bad_frames} bad frames", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

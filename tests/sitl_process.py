@@ -1,0 +1,133 @@
+"""Start the bundled SITL as a real process on free loopback ports, and end it by its PID."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class SitlProcess:
+    proc: subprocess.Popen[str]
+    endpoints: dict[str, str] = field(default_factory=dict)
+    stderr_path: Path | None = None
+
+    @property
+    def tcp(self) -> str:
+        return self.endpoints["tcp"]
+
+    @property
+    def pty(self) -> str:
+        return self.endpoints["pty"]
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text() if self.stderr_path and self.stderr_path.exists() else ""
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, sig)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        return int(self.proc.returncode)
+
+
+@contextmanager
+def run_sitl(tmp_path: Path, *args: str, world: str = "empty", speedup: float = 10.0,
+             pty: bool = False, boot_wait: bool = True) -> Iterator[SitlProcess]:
+    """The SITL on a free TCP port (and a pty if asked); yields once its endpoints are printed."""
+    cmd = [sys.executable, "-m", "sitl.cli", "--world", str(ROOT / "configs" / "worlds" / f"{world}.toml"),
+           "--tcp", "0", "--speedup", str(speedup), *args]
+    if pty:
+        cmd.append("--pty")
+    err = tmp_path / f"sitl-{time.monotonic_ns()}.stderr"
+    with open(err, "w") as err_file:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err_file, text=True)
+    sitl = SitlProcess(proc, stderr_path=err)
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"SITL exited early: {sitl.stderr()}")
+            if line.startswith("rover-iba-sitl: world"):
+                break
+            kind, _, where = line.removeprefix("rover-iba-sitl: ").strip().partition(":")
+            sitl.endpoints[kind] = where
+        yield sitl
+    finally:
+        sitl.stop()
+
+
+class Client:
+    """A pymavlink client that keeps the latest message of every type it sees."""
+
+    def __init__(self, address: str, source_system: int = 255, source_component: int = 190) -> None:
+        self.conn: Any = mavutil.mavlink_connection(address, source_system=source_system,
+                                                    source_component=source_component, autoreconnect=False)
+        self.latest: dict[str, Any] = {}
+        self.texts: list[str] = []
+        self.seen: list[Any] = []
+
+    def _until(self, deadline: float) -> Iterator[Any]:
+        """Every message received before the deadline (kept in ``latest`` as it passes)."""
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                time.sleep(0.002)
+                continue
+            self._keep(msg)
+            yield msg
+
+    def pump(self, duration_s: float) -> None:
+        for _ in self._until(time.monotonic() + duration_s):
+            pass
+
+    def _keep(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        self.latest[kind] = msg
+        self.seen.append(msg)
+        if kind == "STATUSTEXT":
+            self.texts.append(msg.text)
+
+    def wait_for(self, kind: str, timeout_s: float = 10.0, cond: Any = None) -> Any:
+        for msg in self._until(time.monotonic() + timeout_s):
+            if msg.get_type() == kind and (cond is None or cond(msg)):
+                return msg
+        raise TimeoutError(f"no {kind} within {timeout_s} s")
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(1, 1, command, 0, *p)
+        ack = self.wait_for("COMMAND_ACK", timeout_s, lambda m: m.command == command)
+        return int(ack.result)
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def close(self) -> None:
+        self.conn.close()
