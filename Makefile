@@ -1,13 +1,14 @@
 # rover-iba: set-up, demo, tests and benchmarks. Needs only Python 3.11+ and make; everything
 # else is installed into .venv from the package index.
 #
-#   make demo        the paper's scene, all six algorithms, 360-degree lidar -> out/demo/
+#   make demo        the SITL on the paper's scene with rover-iba driving it over UDP, then the
+#                    same scene offline with all six algorithms -> out/demo/
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
 #   make bench-timing IBA alone on the suite, one process, for step times -> out/bench-timing/
-#   make bench-sitl  the bundled SITL's CPU use and clock drift -> out/bench-sitl/
+#   make bench-sitl  SITL CPU and clock drift; service latency, CPU, memory -> out/bench-sitl/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -40,13 +41,16 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: venv
+	$(PY) -m sitl.demo --world configs/worlds/paper.toml --speedup 10 --out out/demo
+	@echo
+	@echo "The same scene offline, all six planners:"
 	$(BENCH) run --worlds configs/worlds/paper.toml --algorithms $(ALGORITHMS) \
 	  --vehicle configs/rover.toml --sensors configs/sensors/lidar72.toml $(JOBS_ARG) \
 	  --json out/demo/results.json --trajectories out/demo/traj --plots out/demo/plots \
 	  --summary out/demo/summary.md
 	@echo
 	@cat out/demo/summary.md
-	@echo "Figures: out/demo/plots/paper__lidar72__paths.png, out/demo/plots/paper__lidar72__distance.png"
+	@echo "Figures: out/demo/live_run.png (the MAVLink run), out/demo/plots/paper__lidar72__paths.png"
 
 test: venv
 	$(PY) -m pytest -q tests/
@@ -79,7 +83,7 @@ bench-timing: venv
 	  --vehicle configs/rover.toml --json out/bench-timing/results.json \
 	  --summary out/bench-timing/summary.md
 
-# The SITL as its own process with a 20 Hz client, 30 s of wall time per scenario.
+# The SITL and the service as their own processes, 30 s of wall time per scenario.
 bench-sitl: venv
 	$(PY) -m sitl.benchmark --out out/bench-sitl --seconds 30
 

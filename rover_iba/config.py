@@ -67,11 +67,26 @@ class PlannerSettings:
 
 
 @dataclass(frozen=True)
+class ServiceSettings:
+    """The companion service's link, rates and safety limits (``[link]`` and ``[safety]``)."""
+
+    connect: str = "udp:14550"
+    component_id: int = 191            # MAV_COMP_ID_ONBOARD_COMPUTER
+    stream_rate_hz: float = 20.0       # pose, attitude and ranges asked of the autopilot
+    autopilot_timeout_s: float = 30.0  # no autopilot HEARTBEAT by then: give up (exit 4)
+    ready_timeout_s: float = 120.0     # EKF origin + absolute position (+ arming) by then
+    stale_s: float = 0.5               # pose or ranges older than this: zero velocity
+    link_timeout_s: float = 1.0        # nothing from the autopilot this long: link lost
+    link_lost_exit_s: float = 3.0      # lost this long: stop and exit 4
+
+
+@dataclass(frozen=True)
 class RoverConfig:
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
     sensors: SensorLayout = field(default_factory=lambda: ring_layout("lidar72", 72, 5.0, 0.2, 12.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     source: str = "<defaults>"
+    service: ServiceSettings = field(default_factory=ServiceSettings)
 
 
 def ring_layout(name: str, count: int, fov_deg: float, min_range_m: float, max_range_m: float,
@@ -196,4 +211,16 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     )
     if planner.min_margin_m >= planner.follow_margin_m:
         raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
-    return RoverConfig(vehicle, sensors, planner, src)
+    ln = top.sub("link", {"connect", "component_id", "stream_rate_hz", "autopilot_timeout_s", "ready_timeout_s"})
+    sf = top.sub("safety", {"stale_s", "link_timeout_s", "link_lost_exit_s"})
+    service = ServiceSettings(
+        connect=ln.str_("connect", "udp:14550"),
+        component_id=ln.int_("component_id", 191, 1, 255),
+        stream_rate_hz=ln.num("stream_rate_hz", 20.0, 1.0, 100.0),
+        autopilot_timeout_s=ln.num("autopilot_timeout_s", 30.0, 1.0, 3600.0),
+        ready_timeout_s=ln.num("ready_timeout_s", 120.0, 1.0, 3600.0),
+        stale_s=sf.num("stale_s", 0.5, 0.05, 10.0),
+        link_timeout_s=sf.num("link_timeout_s", 1.0, 0.1, 30.0),
+        link_lost_exit_s=sf.num("link_lost_exit_s", 3.0, 0.1, 300.0),
+    )
+    return RoverConfig(vehicle, sensors, planner, src, service)

@@ -1,4 +1,4 @@
-"""SITL performance: CPU at real time with a 20 Hz sensor stream, and clock drift at speedup.
+"""SITL and service performance: CPU, clock drift, and the service's latency, CPU and memory.
 
     python -m sitl.benchmark --out out/bench-sitl [--seconds 30]
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import signal
@@ -55,8 +56,8 @@ class Result:
     collisions: int
 
 
-def _start(s: Scenario, stats: Path) -> tuple[subprocess.Popen[str], str]:
-    cmd = [sys.executable, "-m", "sitl.cli", "--world", str(ROOT / "configs/worlds/empty.toml"),
+def _start(s: Scenario, stats: Path, world: str = "empty") -> tuple[subprocess.Popen[str], str]:
+    cmd = [sys.executable, "-m", "sitl.cli", "--world", str(ROOT / f"configs/worlds/{world}.toml"),
            "--vehicle", str(ROOT / "configs/rover.toml"), "--sensors", str(ROOT / s.sensors),
            "--tcp", "0", "--speedup", str(s.speedup), "--lidar-hz", "20", "--stats", str(stats)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -127,6 +128,82 @@ def run(s: Scenario) -> Result:
                   st["drift_frac"], client_drift, count, sensors / max(sim_seen, 1e-9), st["collisions"])
 
 
+@dataclass
+class ServiceResult:
+    sensors: str
+    control_rate_hz: float
+    wall_s: float
+    cpu_frac_of_core: float
+    rss_mb_max: float
+    latency_ms_p50: float
+    latency_ms_p99: float
+    latency_samples: int
+    ticks_per_s: float
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+def run_service(sensors: str, rate_hz: float, seconds: float) -> ServiceResult:
+    """The SITL (paper world, real time) and rover-iba at ``rate_hz``, measured from outside."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "service.json"
+        s = Scenario("service", 1.0, sensors, seconds)
+        sitl, address = _start(s, Path(tmp) / "sitl.json", world="paper")
+        world_goal = "52.4,0"
+        svc = subprocess.Popen([sys.executable, "-m", "rover_iba.cli", "--connect", address, "--goal", world_goal,
+                                "--arm", "--rate", str(rate_hz), "--sensors", str(ROOT / sensors),
+                                "--config", str(ROOT / "configs/rover.toml"), "--stats", str(stats)],
+                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            time.sleep(12.0)  # boot (6 s), GUIDED, arm: then measure while it drives
+            cpu0, t0 = _proc_cpu_s(svc.pid), time.monotonic()
+            rss = 0.0
+            while time.monotonic() - t0 < seconds and svc.poll() is None:
+                rss = max(rss, _proc_rss_mb(svc.pid))
+                time.sleep(0.5)
+            cpu1, t1 = _proc_cpu_s(svc.pid), time.monotonic()
+        finally:
+            for proc in (svc, sitl):
+                if proc.poll() is None:
+                    os.kill(proc.pid, signal.SIGTERM)
+                proc.wait(20)
+        st = json.loads(stats.read_text())
+    return ServiceResult(Path(sensors).stem, rate_hz, t1 - t0, (cpu1 - cpu0) / (t1 - t0), rss,
+                         st["latency_ms_p50"], st["latency_ms_p99"], st["latency_samples"],
+                         st["ticks"] / max(st["drive_s"], 1e-9))
+
+
+def service_markdown(results: list[ServiceResult]) -> str:
+    lines = ["## Companion service", "",
+             "The same script starts the SITL on the paper world in real time and `rover-iba --connect tcp:...`"
+             " against it, and measures the service process from outside while it drives (after start-up):"
+             " CPU time over wall time from /proc, the largest resident set seen, and the service's own record of"
+             " the time from the arrival of the range message that released a control tick to the setpoint"
+             " it caused. Targets (issue 4): p99 ≤ 5 ms; at 20 Hz ≤ 10 % of one core and ≤ 80 MB.", "",
+             "| sensors | control rate | measured s | CPU (% of a core) | max RSS (MB) | latency p50 (ms) |"
+             " latency p99 (ms) | samples | ticks per driving s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r.sensors} | {r.control_rate_hz:g} Hz | {r.wall_s:.0f} | {100 * r.cpu_frac_of_core:.1f} |"
+                     f" {r.rss_mb_max:.0f} | {r.latency_ms_p50:.2f} | {r.latency_ms_p99:.2f} | {r.latency_samples} |"
+                     f" {r.ticks_per_s:.1f} |")
+    lines += ["", "On a Raspberry Pi 4 (Cortex-A72 at 1.5–1.8 GHz) expect several times the CPU time per tick of"
+              " this x86 machine, an estimate we have not measured: the per-tick work is the planner step and"
+              " pymavlink's pure-Python parsing, both single-threaded, so CPU share scales with the rate and"
+              " the latency with single-core speed, while memory does not change."]
+    return "\n".join(lines) + "\n"
+
+
 def markdown(results: list[Result], seconds: float) -> str:
     lines = ["## Bundled SITL", "",
              f"`python -m sitl.benchmark` (`make bench-sitl`) on this machine ({platform.machine()},"
@@ -151,12 +228,20 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/bench-sitl"))
     p.add_argument("--seconds", type=float, default=30.0, help="wall seconds per scenario")
+    p.add_argument("--no-service", action="store_true", help="only the SITL scenarios")
     args = p.parse_args(argv)
     scenarios = [Scenario("real time", 1.0, "configs/sensors/lidar72.toml", args.seconds),
                  Scenario("real time", 1.0, "configs/sensors/ardupilot8.toml", args.seconds),
                  Scenario("speedup 20", 20.0, "configs/sensors/lidar72.toml", args.seconds),
                  Scenario("speedup 20", 20.0, "configs/sensors/ardupilot8.toml", args.seconds),
                  Scenario("speedup 50", 50.0, "configs/sensors/lidar72.toml", args.seconds)]
+    services = [] if args.no_service else [run_service(sensors, rate, args.seconds)
+                                           for sensors, rate in (("configs/sensors/lidar72.toml", 20.0),
+                                                                 ("configs/sensors/ardupilot8.toml", 20.0),
+                                                                 ("configs/sensors/lidar72.toml", 10.0))]
+    for sr in services:
+        print(f"service {sr.sensors:10s} {sr.control_rate_hz:g} Hz cpu {100 * sr.cpu_frac_of_core:5.1f} % rss "
+              f"{sr.rss_mb_max:.0f} MB latency p99 {sr.latency_ms_p99:.2f} ms", flush=True)
     results = []
     for s in scenarios:
         r = run(s)
@@ -164,8 +249,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{100 * r.drift_frac_sitl:+.2f} %  client {100 * r.drift_frac_client:+.2f} %", flush=True)
         results.append(r)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps([asdict(r) for r in results], indent=1) + "\n")
-    (args.out / "sitl.md").write_text(markdown(results, args.seconds))
+    (args.out / "results.json").write_text(json.dumps({"sitl": [asdict(r) for r in results],
+                                                       "service": [asdict(r) for r in services]}, indent=1) + "\n")
+    (args.out / "sitl.md").write_text(markdown(results, args.seconds) + ("\n" + service_markdown(services)
+                                                                          if services else ""))
     print(f"wrote {args.out / 'sitl.md'}")
     return 0
 

@@ -47,6 +47,7 @@ class RunStats:
     setpoints_accepted: int = 0
     setpoints_ignored: int = 0
     encode_errors: int = 0
+    forwarded: int = 0
 
 
 class Server:
@@ -71,6 +72,7 @@ class Server:
         self.tcp_address: tuple[str, int] | None = None
         self.pty_path: str | None = None
         self._servers: list[asyncio.AbstractServer] = []
+        self._routes: dict[tuple[int, int], int] = {}  # (system, component) -> link it was heard on
 
     # --- links ---------------------------------------------------------------------------------
 
@@ -88,13 +90,32 @@ class Server:
         self.ap.link_closed(link.id)
 
     def receive(self, link: Link, data: bytes) -> None:
-        """Bytes from a client: parse, log, hand to the autopilot, send its replies."""
+        """Bytes from a client: parse, log, route, hand to the autopilot, send its replies."""
         for msg in link.codec.feed(data):
+            raw = bytes(msg.get_msgbuf())
             tlog = self._tlog
             if tlog is not None:
-                tlog.write(bytes(msg.get_msgbuf()))
+                tlog.write(raw)
+            self._route(link, msg, raw)
             self.ap.handle(link.id, msg)
         self.flush()
+
+    def _route(self, link: Link, msg: MAVMessage, raw: bytes) -> None:
+        """Forward as ArduPilot's MAVLink_routing does: broadcasts to every other channel, messages
+        for another system or component to the channels where it has been heard. So a ground
+        station sees the companion's HEARTBEAT and STATUSTEXT, and the other way round."""
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        self._routes[src] = link.id
+        target_sys = getattr(msg, "target_system", 0)
+        target_comp = getattr(msg, "target_component", 0)
+        own = target_sys == self.ap.system_id and target_comp in (0, 1)
+        for other in list(self.links.values()):
+            if other is link or other.id == 0 or own:
+                continue
+            if target_sys == 0 or any(lid == other.id and (s == target_sys and (target_comp == 0 or c == target_comp))
+                                      for (s, c), lid in self._routes.items()):
+                other.write(raw)
+                self.stats.forwarded += 1
 
     def send(self, link: Link, msg: MAVMessage, component: int = 1) -> None:
         link.codec.system_id = self.ap.system_id

@@ -131,3 +131,29 @@ class Client:
 
     def close(self) -> None:
         self.conn.close()
+
+
+@dataclass
+class ServiceProcess:
+    proc: subprocess.Popen[str]
+    log_path: Path
+
+    def log(self) -> str:
+        return self.log_path.read_text() if self.log_path.exists() else ""
+
+    def wait(self, timeout_s: float) -> int:
+        return int(self.proc.wait(timeout_s))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)
+
+
+def start_service(tmp_path: Path, connect: str, *args: str, speedup: float = 10.0) -> ServiceProcess:
+    """``rover-iba`` as a process (python -m rover_iba.cli), its log in a file."""
+    log = tmp_path / f"service-{time.monotonic_ns()}.log"
+    cmd = [sys.executable, "-m", "rover_iba.cli", "--connect", connect, "--speedup", str(speedup), *args]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
+    return ServiceProcess(proc, log)

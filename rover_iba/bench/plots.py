@@ -168,6 +168,17 @@ def plot_paths(path: Path, world: World, sensors: str, tracks: Sequence[Track],
     fig.savefig(path, bbox_inches="tight")
 
 
+def plot_live_run(path: Path, world: World, x_m: FloatArray, y_m: FloatArray, title: str) -> None:
+    """One ground-truth track over the world (the SITL demo's picture)."""
+    fig, ax = _world_figure(world)
+    draw_world(ax, world)
+    ax.plot(y_m, x_m, color="tab:red", linewidth=1.6, zorder=3, label="rover (SITL ground truth)")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+
+
 def plot_distance(path: Path, world: World, sensors: str, tracks: Sequence[Track]) -> None:
     """``<world>__<sensors>__distance.png``: distance to goal against time, per algorithm."""
     fig, ax = _new_figure(8.0, 4.5)

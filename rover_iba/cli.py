@@ -1,0 +1,150 @@
+"""``rover-iba``: the companion service on the command line.
+
+    rover-iba --connect udp:14550 --goal 52.4,0             # local NED metres from the EKF origin
+    rover-iba --connect tcp:127.0.0.1:5760 --goal-latlon -35.36279,149.16523
+    rover-iba --connect /dev/serial0:921600 --mission       # the waypoints stored on the vehicle
+    rover-iba --connect udp:14550 --serve                   # keep the link and wait for goals
+
+Exit codes: 0 goal reached, 1 vehicle not ready or refused, 2 bad usage or config,
+3 goal unreachable, 4 link lost, 5 the pilot took control, 130 interrupted. Each ends with one
+line saying why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from rover_iba.clock import Clock
+from rover_iba.config import RoverConfig, load_rover_config
+from rover_iba.errors import ConfigError, LinkError
+from rover_iba.link.endpoint import parse_endpoint
+from rover_iba.link.transport import make_transport
+from rover_iba.link.vehicle import Vehicle
+from rover_iba.planners import PLANNER_NAMES
+from rover_iba.service import GoalSpec, Outcome, Service, write_stats
+
+DEFAULT_CONFIG = Path("configs/rover.toml")
+
+
+class JsonFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return json.dumps({"t": round(record.created, 3), "level": record.levelname.lower(),
+                           "logger": record.name, "msg": record.getMessage()})
+
+
+def _pair(text: str) -> tuple[float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        a, b = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers A,B, got {text!r}") from None
+    if not all(abs(v) < 1e7 for v in (a, b)) or a != a or b != b:
+        raise argparse.ArgumentTypeError(f"expected two finite numbers, got {text!r}")
+    return a, b
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rover-iba", description="Bug-family obstacle avoidance for an ArduPilot "
+                                "rover, as a companion computer service over MAVLink.")
+    p.add_argument("--connect", help="udp:PORT, udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, DEVICE:BAUD "
+                   "(default: [link] connect of the config)")
+    goal = p.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--goal", type=_pair, metavar="N,E", help="goal in local NED metres from the EKF origin")
+    goal.add_argument("--goal-latlon", type=_pair, metavar="LAT,LON", help="goal in degrees")
+    goal.add_argument("--mission", action="store_true", help="follow the NAV_WAYPOINTs stored on the vehicle")
+    goal.add_argument("--serve", action="store_true", help="keep the link and wait for goals (MQTT: coming)")
+    p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
+    p.add_argument("--sensors", type=Path, help="sensor layout overriding the config's")
+    p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
+    p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
+    p.add_argument("--arm", action="store_true", help="arm the rover (off by default: arming is the operator's call)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="run the clock K times faster, only to match a simulator started with --speedup K")
+    p.add_argument("--stats", type=Path, help="write the run's statistics (JSON) here at the end")
+    p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    p.add_argument("--json-logs", action="store_true", help="one JSON object per log line")
+    return p
+
+
+def load_config(args: argparse.Namespace) -> RoverConfig:
+    path = args.config or (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
+    config = load_rover_config(path, args.sensors) if path else RoverConfig()
+    if args.connect:
+        config = replace(config, service=replace(config.service, connect=args.connect))
+    if args.rate is not None:
+        if not 1.0 <= args.rate <= 50.0:
+            raise ConfigError("--rate", "rate", f"expected 1..50 Hz, got {args.rate:g}")
+        config = replace(config, planner=replace(config.planner, control_rate_hz=args.rate))
+    if args.planner:
+        config = replace(config, planner=replace(config.planner, name=args.planner))
+    if not 0 < args.speedup <= 100:
+        raise ConfigError("--speedup", "speedup", f"expected 0 < K <= 100, got {args.speedup:g}")
+    return config
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter() if args.json_logs else
+                         logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
+    logging.basicConfig(level=args.log_level.upper(), handlers=[handler], force=True)
+    try:
+        config = load_config(args)
+        endpoint = parse_endpoint(config.service.connect)
+    except ConfigError as exc:
+        print(f"rover-iba: {exc}", file=sys.stderr)
+        return int(Outcome.USAGE)
+    if args.goal:
+        spec = GoalSpec(north_m=args.goal[0], east_m=args.goal[1])
+    elif args.goal_latlon:
+        lat, lon = args.goal_latlon
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            print(f"rover-iba: --goal-latlon: expected latitude -90..90 and longitude -180..180, got {lat},{lon}",
+                  file=sys.stderr)
+            return int(Outcome.USAGE)
+        spec = GoalSpec(lat_deg=lat, lon_deg=lon)
+    else:
+        spec = GoalSpec(mission=args.mission)
+    return asyncio.run(_run(config, endpoint, spec, args))
+
+
+async def _run(config: RoverConfig, endpoint: object, spec: GoalSpec, args: argparse.Namespace) -> int:
+    from rover_iba.link.endpoint import Endpoint
+    assert isinstance(endpoint, Endpoint)
+    clock = Clock(args.speedup)
+    vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
+                      range_max_age_s=config.service.stale_s)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    service = Service(config, vehicle, clock, arm=args.arm, stop=stop)
+    try:
+        await vehicle.start()
+    except LinkError as exc:
+        print(f"rover-iba: {exc}", file=sys.stderr)
+        return int(Outcome.LINK_LOST)
+    try:
+        if args.serve:
+            outcome = await service.serve()
+        else:
+            outcome = await service.run(spec)
+    finally:
+        await vehicle.close()
+    if args.stats:
+        write_stats(args.stats, service.stats)
+    st = service.stats
+    print(f"rover-iba: {st.message}: {st.outcome}, {st.time_s:.1f} s, path {st.path_length_m:.1f} m",
+          file=sys.stderr, flush=True)
+    return int(outcome)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""The service's clock: monotonic seconds, optionally scaled to match a sped-up simulator.
+
+A real rover runs in real time (scale 1). Against the bundled SITL at ``--speedup K`` the
+service runs its clock K times faster too, so rates, ages and timeouts all stay in the
+simulator's seconds; the scale is never more than a test convenience.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+
+class Clock:
+    def __init__(self, scale: float = 1.0) -> None:
+        if not 0 < scale <= 1000:
+            raise ValueError(f"clock scale must be in (0, 1000], got {scale}")
+        self.scale = scale
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.scale
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds) / self.scale)
+
+    def wall(self, seconds: float) -> float:
+        """Wall-clock seconds for a span of clock seconds (for asyncio timeouts)."""
+        return seconds / self.scale

@@ -1,0 +1,226 @@
+"""Byte transports for the MAVLink link, driven by the asyncio loop.
+
+Every transport has the same small surface: ``await open()``, ``send(bytes)`` (never blocks:
+if the OS buffer is full the frame is dropped and counted), ``await recv()`` (raises
+:class:`LinkError` once the link is closed) and ``close()``. :class:`MemoryTransport` is the
+in-memory twin used by tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any, Protocol
+
+from rover_iba.errors import LinkError
+from rover_iba.link.endpoint import Endpoint, LinkKind
+
+_CLOSED = b""
+
+
+class Transport(Protocol):
+    name: str
+    dropped_sends: int
+
+    async def open(self) -> None: ...
+
+    def send(self, data: bytes) -> None: ...
+
+    async def recv(self) -> bytes: ...
+
+    def close(self) -> None: ...
+
+
+class _Queued:
+    """Received chunks in a queue; an empty chunk marks the end."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.dropped_sends = 0
+        self._rx: asyncio.Queue[bytes] = asyncio.Queue()
+        self._closed = False
+
+    def _deliver(self, data: bytes) -> None:
+        if data and not self._closed:
+            self._rx.put_nowait(data)
+
+    def _end(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._rx.put_nowait(_CLOSED)
+
+    async def recv(self) -> bytes:
+        if self._closed and self._rx.empty():
+            raise LinkError(f"{self.name}: closed")
+        data = await self._rx.get()
+        if data == _CLOSED:
+            self._rx.put_nowait(_CLOSED)
+            raise LinkError(f"{self.name}: closed")
+        return data
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        self.owner.peer = (str(addr[0]), int(addr[1]))
+        self.owner._deliver(data)
+
+    def error_received(self, exc: Exception) -> None:
+        self.owner.dropped_sends += 1  # ICMP unreachable: the autopilot is not there (yet)
+
+
+class UdpTransport(_Queued):
+    """``udpin``: listen and reply to the last sender; ``udpout``: send to a fixed address."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(str(endpoint))
+        self.endpoint = endpoint
+        self.peer: tuple[str, int] | None = (
+            (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None)
+        self._transport: asyncio.DatagramTransport | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        local = ((self.endpoint.host, self.endpoint.port) if self.endpoint.kind is LinkKind.UDP_LISTEN
+                 else ("0.0.0.0" if self.endpoint.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+        try:
+            transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=local)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot bind {local[0]}:{local[1]}: {exc.strerror or exc}") from exc
+        self._transport = transport
+
+    def send(self, data: bytes) -> None:
+        if self._transport is None or self.peer is None or self._transport.is_closing():
+            self.dropped_sends += 1
+            return
+        self._transport.sendto(data, self.peer)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+        self._end()
+
+
+class TcpTransport(_Queued):
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(str(endpoint))
+        self.endpoint = endpoint
+        self._writer: asyncio.StreamWriter | None = None
+        self._reader_task: asyncio.Task[None] | None = None
+
+    async def open(self) -> None:
+        try:
+            reader, self._writer = await asyncio.open_connection(self.endpoint.host, self.endpoint.port)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: cannot connect: {exc.strerror or exc}") from exc
+        self._reader_task = asyncio.create_task(self._pump(reader), name=f"tcp-read {self.name}")
+
+    async def _pump(self, reader: asyncio.StreamReader) -> None:
+        try:
+            while data := await reader.read(65536):
+                self._deliver(data)
+        except OSError:
+            pass
+        self._end()
+
+    def send(self, data: bytes) -> None:
+        w = self._writer
+        if w is None or w.is_closing() or w.transport.get_write_buffer_size() > 1 << 20:
+            self.dropped_sends += 1
+            return
+        w.write(data)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._reader_task is not None:
+            self._reader_task.cancel()
+        self._end()
+
+
+class SerialTransport(_Queued):
+    """A serial port (pyserial), read when the loop says its descriptor is readable."""
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        super().__init__(str(endpoint))
+        self.endpoint = endpoint
+        self._port: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def open(self) -> None:
+        import serial  # pyserial: a runtime dependency, imported where it is used
+
+        try:
+            self._port = serial.Serial(self.endpoint.device, self.endpoint.baud, timeout=0, write_timeout=0)
+        except (OSError, serial.SerialException) as exc:
+            raise LinkError(f"{self.name}: cannot open: {exc}") from exc
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(self._port.fileno(), self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = self._port.read(65536)
+        except Exception:  # pyserial raises SerialException when the device goes away
+            self.close()
+            return
+        if data:
+            self._deliver(bytes(data))
+
+    def send(self, data: bytes) -> None:
+        if self._port is None:
+            self.dropped_sends += 1
+            return
+        try:
+            written = self._port.write(data)
+        except Exception:  # a full buffer (write timeout 0) or a vanished device
+            self.dropped_sends += 1
+            return
+        if written is not None and written < len(data):
+            self.dropped_sends += 1
+
+    def close(self) -> None:
+        if self._port is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._port.fileno())
+            with contextlib.suppress(Exception):
+                self._port.close()
+            self._port = None
+        self._end()
+
+
+class MemoryTransport(_Queued):
+    """One end of an in-memory link; ``pair()`` makes two connected ends."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.other: MemoryTransport | None = None
+
+    @classmethod
+    def pair(cls) -> tuple[MemoryTransport, MemoryTransport]:
+        a, b = cls("memory-a"), cls("memory-b")
+        a.other, b.other = b, a
+        return a, b
+
+    async def open(self) -> None:
+        return None
+
+    def send(self, data: bytes) -> None:
+        if self.other is None or self.other._closed:
+            self.dropped_sends += 1
+            return
+        self.other._deliver(data)
+
+    def close(self) -> None:
+        self._end()
+        if self.other is not None:
+            self.other._end()
+
+
+def make_transport(endpoint: Endpoint) -> Transport:
+    if endpoint.kind in (LinkKind.UDP_LISTEN, LinkKind.UDP_OUT):
+        return UdpTransport(endpoint)
+    if endpoint.kind is LinkKind.TCP:
+        return TcpTransport(endpoint)
+    return SerialTransport(endpoint)

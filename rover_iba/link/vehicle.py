@@ -1,0 +1,322 @@
+"""The autopilot as the companion sees it: one reader that dispatches every message, plus commands.
+
+:class:`Vehicle` owns a transport. Its reader task parses every frame (sans-IO
+:class:`FrameCodec`) and updates the latest state; nothing is ever waited for with a blocking
+``recv_match`` that would drop other messages. It finds the autopilot by its HEARTBEAT (an
+autopilot type other than MAV_AUTOPILOT_INVALID, so ground stations and other companions are
+ignored) and from then on takes vehicle state only from that system: pose and mode from the
+autopilot component, range messages from any component of the same system (a lidar bridge).
+Its own HEARTBEAT goes out at 1 Hz as MAV_TYPE_ONBOARD_CONTROLLER, component 191.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from rover_iba.clock import Clock
+from rover_iba.errors import CommandRejectedError, LinkError
+from rover_iba.link.transport import Transport
+from rover_iba.mavlink import dialect as d
+from rover_iba.mavlink.codec import pose_from_local_position_ned, setpoint_message
+from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
+from rover_iba.mavlink.framing import FrameCodec
+from rover_iba.range_picture import RangePicture, RangeSnapshot
+from rover_iba.types import Pose2D, VelocityCommand
+
+log = logging.getLogger("rover_iba.vehicle")
+M = mavlink
+NOT_AUTOPILOTS = {M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_CAMERA,
+                  M.MAV_TYPE_ADSB, M.MAV_TYPE_ANTENNA_TRACKER}
+RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+                5: "IN_PROGRESS", 6: "CANCELLED"}
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    seq: int
+    lat_deg: float
+    lon_deg: float
+
+
+class Vehicle:
+    def __init__(self, transport: Transport, clock: Clock, system_id: int = 1,
+                 component_id: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, range_max_age_s: float = 0.5,
+                 on_statustext: Callable[[int, str], None] | None = None) -> None:
+        self.transport = transport
+        self.clock = clock
+        self.codec = FrameCodec(system_id, component_id)
+        self.ranges = RangePicture(range_max_age_s)
+        self.on_statustext = on_statustext
+        self.target: tuple[int, int] | None = None   # the autopilot (system, component)
+        self.mode: int | None = None
+        self.armed = False
+        self.ekf_flags: int | None = None
+        self.origin: tuple[float, float] | None = None
+        self.home: tuple[float, float] | None = None
+        self.yaw_rad: float | None = None
+        self.yaw_t_s = -math.inf
+        self._local: MAVMessage | None = None
+        self._local_t_s = -math.inf
+        self.last_heard_t_s = -math.inf
+        self.dropped: Counter[str] = Counter()
+        self._acks: dict[int, asyncio.Future[int]] = {}
+        self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue()
+        self._found = asyncio.Event()
+        self.range_arrived = asyncio.Event()         # set on every accepted range message
+        self.range_arrived_perf: float | None = None  # its arrival, perf_counter seconds
+        self._tasks: list[asyncio.Task[None]] = []
+        self.closed = False
+
+    # --- life cycle -----------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        await self.transport.open()
+        self._tasks = [asyncio.create_task(self._read(), name="mavlink-reader"),
+                       asyncio.create_task(self._heartbeat(), name="mavlink-heartbeat")]
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, LinkError):
+                await task
+        self.transport.close()
+        self.closed = True
+
+    async def _read(self) -> None:
+        try:
+            while True:
+                data = await self.transport.recv()
+                now = self.clock.now()
+                for msg in self.codec.feed(data):
+                    self._dispatch(msg, now)
+        except LinkError as exc:
+            log.warning("link closed: %s", exc)
+            self.closed = True
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
+                                                  0, 0, M.MAV_STATE_ACTIVE, 3))
+            await self.clock.sleep(1.0)
+
+    def send(self, msg: MAVMessage) -> None:
+        self.transport.send(self.codec.encode(msg))
+
+    # --- incoming -------------------------------------------------------------------------------
+
+    def _dispatch(self, msg: MAVMessage, now: float) -> None:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.target is None:
+            if kind == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID and msg.type not in NOT_AUTOPILOTS:
+                self.target = src
+                self.codec.system_id = src[0]  # a companion shares its autopilot's system id
+                log.info("autopilot found: system %d component %d (type %d)", src[0], src[1], msg.type)
+                self._found.set()
+            else:
+                return
+        if src[0] != self.target[0]:
+            self.dropped["other system"] += 1
+            return
+        if kind in ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"):
+            if kind == "DISTANCE_SENSOR":
+                accepted = self.ranges.add_distance_sensor(msg, now)
+            else:
+                yaw = self.yaw_rad if self.yaw_rad is not None else math.nan
+                accepted = self.ranges.add_obstacle_distance(msg, yaw, now)
+            if accepted:
+                self.range_arrived_perf = time.perf_counter()
+                self.range_arrived.set()
+            return
+        if src[1] != self.target[1]:
+            return  # another component of the vehicle (camera, gimbal, ...): not our state
+        self.last_heard_t_s = now
+        handler = _HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, msg, now)
+
+    def _on_heartbeat(self, msg: MAVMessage, now: float) -> None:
+        self.mode = int(msg.custom_mode) if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
+        self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _on_local(self, msg: MAVMessage, now: float) -> None:
+        if pose_from_local_position_ned(msg, 0.0) is None:
+            self.dropped["local_position_ned: non-finite"] += 1
+            return
+        self._local, self._local_t_s = msg, now
+
+    def _on_attitude(self, msg: MAVMessage, now: float) -> None:
+        if not math.isfinite(msg.yaw):
+            self.dropped["attitude: non-finite"] += 1
+            return
+        self.yaw_rad, self.yaw_t_s = float(msg.yaw), now
+
+    def _on_ekf(self, msg: MAVMessage, now: float) -> None:
+        self.ekf_flags = int(msg.flags)
+
+    def _on_origin(self, msg: MAVMessage, now: float) -> None:
+        self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+
+    def _on_home(self, msg: MAVMessage, now: float) -> None:
+        self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+
+    def _on_ack(self, msg: MAVMessage, now: float) -> None:
+        if getattr(msg, "target_system", 0) not in (0, self.codec.system_id) or \
+                getattr(msg, "target_component", 0) not in (0, M.MAV_COMP_ID_ONBOARD_COMPUTER):
+            return  # the answer to somebody else's command (a ground station on the same bus)
+        future = self._acks.get(int(msg.command))
+        if future is not None and not future.done() and msg.result != M.MAV_RESULT_IN_PROGRESS:
+            future.set_result(int(msg.result))
+
+    def _on_statustext(self, msg: MAVMessage, now: float) -> None:
+        if self.on_statustext is not None:
+            self.on_statustext(int(msg.severity), str(msg.text))
+
+    def _on_mission(self, msg: MAVMessage, now: float) -> None:
+        self._mission.put_nowait(msg)
+
+    # --- state ----------------------------------------------------------------------------------
+
+    @property
+    def ekf_ready(self) -> bool:
+        f = self.ekf_flags
+        return f is not None and bool(f & d.EKF_POS_HORIZ_ABS) and not f & d.EKF_UNINITIALIZED
+
+    def pose(self, now: float) -> tuple[Pose2D | None, float]:
+        """The latest pose and its age (the older of position and attitude)."""
+        if self._local is None or self.yaw_rad is None:
+            return None, math.inf
+        pose = pose_from_local_position_ned(self._local, self.yaw_rad)
+        return pose, now - min(self._local_t_s, self.yaw_t_s)
+
+    def range_snapshot(self, now: float) -> RangeSnapshot | None:
+        return self.ranges.snapshot(now)
+
+    def link_age_s(self, now: float) -> float:
+        return now - self.last_heard_t_s
+
+    # --- commands -------------------------------------------------------------------------------
+
+    async def wait_autopilot(self, timeout_s: float) -> tuple[int, int]:
+        try:
+            await asyncio.wait_for(self._found.wait(), self.clock.wall(timeout_s))
+        except TimeoutError:
+            raise LinkError(f"no autopilot HEARTBEAT on {self.transport.name} within {timeout_s:g} s") from None
+        assert self.target is not None
+        return self.target
+
+    async def command(self, command: int, *params: float, timeout_s: float = 1.0, attempts: int = 3) -> int:
+        """COMMAND_LONG with retries (confirmation counts up); returns the MAV_RESULT."""
+        if self.target is None:
+            raise LinkError("no autopilot yet")
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        for confirmation in range(attempts):
+            future: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+            self._acks[command] = future
+            self.send(M.MAVLink_command_long_message(self.target[0], self.target[1], command, confirmation, *p))
+            try:
+                return await asyncio.wait_for(future, self.clock.wall(timeout_s))
+            except TimeoutError:
+                continue
+            finally:
+                self._acks.pop(command, None)
+        raise LinkError(f"no COMMAND_ACK for command {command} after {attempts} tries")
+
+    async def command_ok(self, command: int, *params: float, text: str = "") -> None:
+        result = await self.command(command, *params)
+        if result != M.MAV_RESULT_ACCEPTED:
+            raise CommandRejectedError(command, result, text or RESULT_NAMES.get(result, str(result)))
+
+    async def request_streams(self, rates_hz: dict[int, float]) -> bool:
+        """SET_MESSAGE_INTERVAL per message; REQUEST_DATA_STREAM groups if any is refused."""
+        ok = True
+        for msg_id, hz in rates_hz.items():
+            try:
+                result = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+            except LinkError:
+                result = -1
+            ok = ok and result == M.MAV_RESULT_ACCEPTED
+        if not ok and self.target is not None:
+            fastest = int(max(rates_hz.values()))
+            for stream in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1, M.MAV_DATA_STREAM_EXTRA3,
+                           M.MAV_DATA_STREAM_EXTENDED_STATUS):
+                self.send(M.MAVLink_request_data_stream_message(self.target[0], self.target[1], stream, fastest, 1))
+        return ok
+
+    async def request_message(self, msg_id: int) -> None:
+        with contextlib.suppress(LinkError):
+            await self.command(M.MAV_CMD_REQUEST_MESSAGE, msg_id)
+
+    async def set_mode(self, mode: RoverMode) -> None:
+        await self.command_ok(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode),
+                              text=f"mode {mode.name} refused")
+
+    async def arm(self) -> None:
+        await self.command_ok(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0, text="arming refused")
+
+    def send_setpoint(self, command: VelocityCommand) -> None:
+        if self.target is None:
+            return
+        t_ms = int(self.clock.now() * 1000) & 0xFFFFFFFF
+        self.send(setpoint_message(command, t_ms, self.target[0], self.target[1]))
+
+    def say(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
+        """A STATUSTEXT for the ground station (Mission Planner / QGC show it)."""
+        self.send(M.MAVLink_statustext_message(severity, text.encode("utf-8", "replace")[:50]))
+
+    async def download_mission(self, timeout_s: float = 2.0) -> list[Waypoint]:
+        """The vehicle's mission; NAV_WAYPOINT items after home (seq 0) in global frames."""
+        if self.target is None:
+            raise LinkError("no autopilot yet")
+        while not self._mission.empty():
+            self._mission.get_nowait()
+        sys_id, comp = self.target
+        count = await self._mission_reply(lambda: self.send(M.MAVLink_mission_request_list_message(sys_id, comp, 0)),
+                                          "MISSION_COUNT", None, timeout_s)
+        points: list[Waypoint] = []
+        for seq in range(int(count.count)):
+            item = await self._mission_reply(
+                lambda seq=seq: self.send(M.MAVLink_mission_request_int_message(sys_id, comp, seq, 0)),  # type: ignore[misc]
+                "MISSION_ITEM_INT", seq, timeout_s)
+            if (seq > 0 and item.command == M.MAV_CMD_NAV_WAYPOINT and item.frame in (0, 3, 5, 6, 10, 11)
+                    and abs(item.x) <= 900_000_000 and abs(item.y) <= 1_800_000_000):
+                points.append(Waypoint(seq, item.x * 1e-7, item.y * 1e-7))
+        self.send(M.MAVLink_mission_ack_message(sys_id, comp, M.MAV_MISSION_ACCEPTED, 0))
+        return points
+
+    async def _mission_reply(self, ask: Callable[[], None], kind: str, seq: int | None,
+                             timeout_s: float) -> MAVMessage:
+        for _ in range(3):
+            ask()
+            deadline = self.clock.now() + timeout_s
+            while (left := deadline - self.clock.now()) > 0:
+                try:
+                    msg = await asyncio.wait_for(self._mission.get(), self.clock.wall(left))
+                except TimeoutError:
+                    break
+                if msg.get_type() == kind and (seq is None or msg.seq == seq):
+                    return msg
+        raise LinkError(f"mission download: no {kind} from the vehicle")
+
+
+_HANDLERS: dict[str, Callable[[Vehicle, MAVMessage, float], None]] = {
+    "HEARTBEAT": Vehicle._on_heartbeat,
+    "LOCAL_POSITION_NED": Vehicle._on_local,
+    "ATTITUDE": Vehicle._on_attitude,
+    "EKF_STATUS_REPORT": Vehicle._on_ekf,
+    "GPS_GLOBAL_ORIGIN": Vehicle._on_origin,
+    "HOME_POSITION": Vehicle._on_home,
+    "COMMAND_ACK": Vehicle._on_ack,
+    "STATUSTEXT": Vehicle._on_statustext,
+    "MISSION_COUNT": Vehicle._on_mission,
+    "MISSION_ITEM_INT": Vehicle._on_mission,
+    "MISSION_ACK": Vehicle._on_mission,
+}

@@ -1,0 +1,372 @@
+"""The companion service: one fixed-rate control loop from MAVLink state to GUIDED setpoints.
+
+Start-up (each step bounded and announced): find the autopilot, ask for pose, attitude and
+ranges at ``stream_rate_hz``, wait for the EKF origin and an absolute position, resolve the
+goal (local NED, lat/lon through the EKF origin, or the vehicle's mission), switch to GUIDED
+and, only when asked (``--arm``), arm.
+
+The loop runs at the planner's control rate. Each tick is released by the first range message
+after three quarters of the period (or at one and a quarter periods if none comes), so the
+setpoint follows the data that causes it within a few milliseconds. Safety lives here, not in
+the planners: stale pose or ranges give zero-velocity setpoints; a silent autopilot is a lost
+link (nothing but stops is sent, and only fresh data resumes); a mode other than GUIDED means
+the pilot has taken over and the service stops commanding at once and never switches back; a
+signal sends zero velocity and HOLD. Events go to the log and, as STATUSTEXT, to the ground
+station.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rover_iba.clock import Clock
+from rover_iba.config import RoverConfig
+from rover_iba.errors import CommandRejectedError, LinkError
+from rover_iba.link.vehicle import Vehicle
+from rover_iba.mavlink.dialect import RoverMode, mavlink
+from rover_iba.mavlink.geodesy import ned_from_latlon
+from rover_iba.planners import make_planner
+from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
+
+log = logging.getLogger("rover_iba.service")
+M = mavlink
+STOP = VelocityCommand(0.0, 0.0)
+
+
+class Outcome(enum.IntEnum):
+    """The process exit code of each way a run can end."""
+
+    REACHED = 0
+    NOT_READY = 1        # the vehicle never became ready, or refused GUIDED / arming
+    USAGE = 2            # bad command line or configuration
+    UNREACHABLE = 3
+    LINK_LOST = 4
+    PILOT_OVERRIDE = 5   # the mode left GUIDED (or the rover was disarmed) under us
+    INTERRUPTED = 130    # SIGINT / SIGTERM
+
+
+@dataclass(frozen=True)
+class GoalSpec:
+    """A goal as the user gave it: local NED metres, or lat/lon, or 'the vehicle's mission'."""
+
+    north_m: float | None = None
+    east_m: float | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    mission: bool = False
+
+
+@dataclass
+class RunStats:
+    outcome: str = ""
+    message: str = ""
+    time_s: float = 0.0
+    path_length_m: float = 0.0
+    goals_reached: int = 0
+    drive_s: float = 0.0   # time spent in the control loop (the rest is start-up and shutdown)
+    ticks: int = 0
+    stale_ticks: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+    range_drops: dict[str, int] = field(default_factory=dict)
+    link_drops: dict[str, int] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        lat = np.array(self.latency_ms) if self.latency_ms else np.array([math.nan])
+        doc = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
+        doc["latency_ms_p50"] = float(np.percentile(lat, 50))
+        doc["latency_ms_p99"] = float(np.percentile(lat, 99))
+        doc["latency_samples"] = len(self.latency_ms)
+        return json.dumps(doc, sort_keys=True, default=str, allow_nan=False) if self.latency_ms else \
+            json.dumps({**doc, "latency_ms_p50": None, "latency_ms_p99": None}, sort_keys=True, default=str)
+
+
+class RunEnded(Exception):
+    def __init__(self, outcome: Outcome, message: str) -> None:
+        super().__init__(message)
+        self.outcome = outcome
+        self.message = message
+
+
+class Service:
+    def __init__(self, config: RoverConfig, vehicle: Vehicle, clock: Clock, planner: str | None = None,
+                 arm: bool = False, stop: asyncio.Event | None = None) -> None:
+        self.config = config
+        self.vehicle = vehicle
+        self.clock = clock
+        self.planner_name = planner or config.planner.name
+        self.arm = arm
+        self.stop = stop or asyncio.Event()
+        self.stats = RunStats()
+        self._announced: set[str] = set()
+        vehicle.on_statustext = self._autopilot_text
+
+    # --- reporting ------------------------------------------------------------------------------
+
+    def _autopilot_text(self, severity: int, text: str) -> None:
+        log.log(logging.WARNING if severity <= M.MAV_SEVERITY_WARNING else logging.INFO, "autopilot: %s", text)
+
+    def event(self, text: str, severity: int = M.MAV_SEVERITY_INFO, once: str | None = None) -> None:
+        """Log and tell the ground station (STATUSTEXT 'rover-iba: ...')."""
+        if once is not None:
+            if once in self._announced:
+                return
+            self._announced.add(once)
+        log.log(logging.WARNING if severity <= M.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
+        if not self.vehicle.closed:
+            self.vehicle.say(f"rover-iba: {text}", severity)
+
+    # --- start-up -------------------------------------------------------------------------------
+
+    async def _wait(self, what: str, ready: Callable[[], bool], timeout_s: float,
+                    outcome: Outcome = Outcome.NOT_READY) -> None:
+        start = self.clock.now()
+        next_say = start
+        while not ready():
+            now = self.clock.now()
+            if self.stop.is_set():
+                raise RunEnded(Outcome.INTERRUPTED, "interrupted")
+            if self.vehicle.closed:
+                raise RunEnded(Outcome.LINK_LOST, f"link closed while waiting for {what}")
+            if now - start > timeout_s:
+                raise RunEnded(outcome, f"gave up waiting for {what} after {timeout_s:g} s")
+            if now >= next_say:
+                log.info("waiting for %s", what)
+                next_say = now + 5.0
+            await self.clock.sleep(0.05)
+
+    async def prepare(self) -> None:
+        svc = self.config.service
+        await self._wait(f"an autopilot HEARTBEAT on {self.vehicle.transport.name}",
+                         lambda: self.vehicle.target is not None, svc.autopilot_timeout_s, Outcome.LINK_LOST)
+        assert self.vehicle.target is not None
+        sysid, compid = self.vehicle.target
+        log.info("autopilot %d/%d on %s", sysid, compid, self.vehicle.transport.name)
+        rate = svc.stream_rate_hz
+        try:
+            ok = await self.vehicle.request_streams({M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: rate,
+                                                     M.MAVLINK_MSG_ID_ATTITUDE: rate,
+                                                     M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rate,
+                                                     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0})
+        except LinkError as exc:
+            raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
+        if not ok:
+            log.warning("SET_MESSAGE_INTERVAL refused; asked with REQUEST_DATA_STREAM instead")
+        await self._wait("EKF origin and absolute position (EKF_STATUS_REPORT)",
+                         lambda: self.vehicle.ekf_ready, svc.ready_timeout_s)
+        await self._wait("LOCAL_POSITION_NED and ATTITUDE",
+                         lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
+
+    async def resolve_goals(self, spec: GoalSpec) -> list[Point2D]:
+        if spec.north_m is not None and spec.east_m is not None:
+            return [Point2D(spec.north_m, spec.east_m)]
+        origin = await self._origin()
+        if spec.lat_deg is not None and spec.lon_deg is not None:
+            return [Point2D(*ned_from_latlon(origin[0], origin[1], spec.lat_deg, spec.lon_deg))]
+        try:
+            points = await self.vehicle.download_mission()
+        except LinkError as exc:
+            raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
+        if not points:
+            raise RunEnded(Outcome.USAGE, "the vehicle's mission has no NAV_WAYPOINT after home")
+        log.info("mission: %d waypoints", len(points))
+        return [Point2D(*ned_from_latlon(origin[0], origin[1], p.lat_deg, p.lon_deg)) for p in points]
+
+    async def _origin(self) -> tuple[float, float]:
+        for _ in range(3):
+            if self.vehicle.origin is not None:
+                return self.vehicle.origin
+            await self.vehicle.request_message(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            await self.clock.sleep(0.5)
+        if self.vehicle.origin is None:
+            raise RunEnded(Outcome.NOT_READY, "the vehicle did not send GPS_GLOBAL_ORIGIN (needed for lat/lon goals)")
+        return self.vehicle.origin
+
+    async def engage(self) -> None:
+        v = self.vehicle
+        try:
+            if v.mode != RoverMode.GUIDED:
+                await v.set_mode(RoverMode.GUIDED)
+            if self.arm and not v.armed:
+                await v.arm()
+        except CommandRejectedError as exc:
+            raise RunEnded(Outcome.NOT_READY, f"{exc} (see the autopilot's PreArm messages above)") from None
+        except LinkError as exc:
+            raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
+        await self._wait("GUIDED mode in the HEARTBEAT", lambda: v.mode == RoverMode.GUIDED, 5.0)
+        if not v.armed:
+            log.info("the rover is disarmed: arm it from the ground station (or run with --arm)")
+        await self._wait("the rover to be armed", lambda: v.armed, self.config.service.ready_timeout_s)
+
+    # --- the loop -------------------------------------------------------------------------------
+
+    async def _next_tick(self, last_t: float, dt: float) -> bool:
+        """Sleep to 3/4 of the period, then until a range message arrives (at most 5/4).
+        True when a range message released the tick."""
+        await self.clock.sleep(last_t + 0.75 * dt - self.clock.now())
+        self.vehicle.range_arrived.clear()
+        left = last_t + 1.25 * dt - self.clock.now()
+        if left > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.vehicle.range_arrived.wait(), self.clock.wall(left))
+        return self.vehicle.range_arrived.is_set()
+
+    async def drive_to(self, goal: Point2D) -> Outcome:
+        v, svc = self.vehicle, self.config.service
+        planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner)
+        now = self.clock.now()
+        pose, _ = v.pose(now)
+        assert pose is not None
+        planner.reset(pose, goal)
+        self.event(f"driving to N{goal.x_m:.1f} E{goal.y_m:.1f} ({self.planner_name})")
+        dt = 1.0 / self.config.planner.control_rate_hz
+        last_t = now - dt
+        last_pose = pose
+        mode = ""
+        lost_since: float | None = None
+        while True:
+            released_by_range = await self._next_tick(last_t, dt)
+            now = self.clock.now()
+            last_t = now
+            self.stats.ticks += 1
+            if self.stop.is_set():
+                return Outcome.INTERRUPTED
+            if v.closed or v.link_age_s(now) > svc.link_timeout_s:
+                lost_since = now if lost_since is None else lost_since
+                if not v.closed:
+                    v.send_setpoint(STOP)
+                self.event("link to the autopilot lost", M.MAV_SEVERITY_CRITICAL, once="lost")
+                if v.closed or now - lost_since > svc.link_lost_exit_s:
+                    raise RunEnded(Outcome.LINK_LOST, f"no message from the autopilot for {v.link_age_s(now):.1f} s")
+                continue
+            if v.mode != RoverMode.GUIDED or not v.armed:
+                why = "disarmed" if v.mode == RoverMode.GUIDED else f"mode {mode_name(v.mode)}"
+                raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control ({why}); stopped commanding")
+            pose, pose_age = v.pose(now)
+            ranges = v.range_snapshot(now)
+            stale = pose is None or pose_age > svc.stale_s or ranges is None or now - ranges.oldest_t_s > svc.stale_s
+            if lost_since is not None and stale:
+                v.send_setpoint(STOP)
+                continue
+            lost_since = None
+            self._announced.discard("lost")
+            if stale:
+                self.stats.stale_ticks += 1
+                v.send_setpoint(STOP)
+                what = "pose" if pose is None or pose_age > svc.stale_s else "ranges"
+                self.event(f"stale {what}, stopped", M.MAV_SEVERITY_WARNING, once="stale")
+                continue
+            self._announced.discard("stale")
+            assert pose is not None and ranges is not None
+            cmd = planner.step(Observation(now, pose, ranges.scan))
+            if cmd.status is PlanStatus.RUNNING:
+                v.send_setpoint(cmd)
+                if released_by_range and v.range_arrived_perf is not None:
+                    self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
+            else:
+                v.send_setpoint(STOP)
+            self.stats.path_length_m += math.hypot(pose.x_m - last_pose.x_m, pose.y_m - last_pose.y_m)
+            last_pose = pose
+            if cmd.mode != mode:
+                self._announce_mode(mode, cmd.mode)
+                mode = cmd.mode
+            if cmd.status is PlanStatus.REACHED:
+                self.event(f"goal reached (N{goal.x_m:.1f} E{goal.y_m:.1f})")
+                return Outcome.REACHED
+            if cmd.status is PlanStatus.UNREACHABLE:
+                self.event(f"goal unreachable: {cmd.note or 'no way found'}", M.MAV_SEVERITY_WARNING)
+                return Outcome.UNREACHABLE
+
+    def _announce_mode(self, old: str, new: str) -> None:
+        if new.startswith("follow"):
+            side = "left" if "left" in new else "right"
+            self.event(f"obstacle met, following {side}")
+        elif old.startswith("follow") and new == "motion_to_goal":
+            self.event("leaving the obstacle toward the goal")
+
+    async def run(self, spec: GoalSpec) -> Outcome:
+        start = self.clock.now()
+        outcome = Outcome.REACHED
+        try:
+            await self.prepare()
+            goals = await self.resolve_goals(spec)
+            await self.engage()
+            self.event(f"started with {self.planner_name}, {len(goals)} goal(s)")
+            for goal in goals:
+                t_drive = self.clock.now()
+                try:
+                    outcome = await self.drive_to(goal)
+                finally:
+                    self.stats.drive_s += self.clock.now() - t_drive
+                if outcome is not Outcome.REACHED:
+                    break
+                self.stats.goals_reached += 1
+            self.stats.message = {Outcome.REACHED: "goal reached", Outcome.UNREACHABLE: "goal unreachable",
+                                  Outcome.INTERRUPTED: "interrupted"}.get(outcome, outcome.name.lower())
+        except RunEnded as end:
+            outcome = end.outcome
+            self.stats.message = end.message
+            if outcome is Outcome.PILOT_OVERRIDE:
+                self.event(end.message, M.MAV_SEVERITY_WARNING)
+        finally:
+            await self._finish(outcome)
+        self.stats.outcome = outcome.name.lower()
+        self.stats.time_s = self.clock.now() - start
+        self.stats.range_drops = dict(self.vehicle.ranges.dropped)
+        self.stats.link_drops = dict(self.vehicle.dropped)
+        return outcome
+
+    async def serve(self) -> Outcome:
+        """Hold the link with zero motion until interrupted or lost. Goals will arrive through the
+        MQTT bridge (issue 5); until then this mode never moves the rover."""
+        start = self.clock.now()
+        try:
+            await self.prepare()
+            self.event("serving: waiting for goals")
+            while not self.stop.is_set():
+                now = self.clock.now()
+                if self.vehicle.closed or self.vehicle.link_age_s(now) > self.config.service.link_lost_exit_s:
+                    raise RunEnded(Outcome.LINK_LOST, "no message from the autopilot")
+                await self.clock.sleep(0.1)
+            outcome, self.stats.message = Outcome.INTERRUPTED, "interrupted"
+        except RunEnded as end:
+            outcome, self.stats.message = end.outcome, end.message
+        self.stats.outcome = outcome.name.lower()
+        self.stats.time_s = self.clock.now() - start
+        return outcome
+
+    async def _finish(self, outcome: Outcome) -> None:
+        """Zero velocity, and HOLD unless the pilot chose a mode or the link is gone."""
+        v = self.vehicle
+        if v.closed or v.target is None:
+            return
+        v.send_setpoint(STOP)
+        if outcome in (Outcome.PILOT_OVERRIDE, Outcome.LINK_LOST, Outcome.USAGE) or v.mode != RoverMode.GUIDED:
+            return
+        try:
+            await asyncio.wait_for(v.set_mode(RoverMode.HOLD), self.clock.wall(3.0))
+            log.info("mode HOLD")
+        except (LinkError, CommandRejectedError, TimeoutError) as exc:
+            log.warning("could not switch to HOLD: %s", exc)
+
+
+def mode_name(mode: int | None) -> str:
+    try:
+        return RoverMode(mode).name if mode is not None else "unknown"
+    except ValueError:
+        return str(mode)
+
+
+def write_stats(path: Path, stats: RunStats) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(stats.to_json() + "\n", encoding="utf-8")

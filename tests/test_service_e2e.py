@@ -1,0 +1,210 @@
+"""The companion service and the SITL as real processes over loopback: the product end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import load_rover_config
+from rover_iba.world import load_world
+from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
+from tests.sitl_process import Client, free_udp_port, run_sitl, start_service
+
+M = mavutil.mavlink
+pytestmark = pytest.mark.slow
+SPEEDUP = 5.0
+CASES = [("paper", LIDAR72), ("u-trap", LIDAR72), ("h-shape", LIDAR72), ("rooms", LIDAR72),
+         ("clutter", LIDAR72), ("goal-enclosed", LIDAR72), ("paper", ARDUPILOT8)]
+EXIT = {"reached": 0, "unreachable": 3}
+
+
+def goal_arg(world: str) -> str:
+    g = load_world(WORLDS / f"{world}.toml").goal
+    return f"{g.x_m},{g.y_m}"
+
+
+def collided(trajectory: Path) -> list[dict[str, str]]:
+    return [r for r in csv.DictReader(trajectory.open()) if r["collided"] != "0"]
+
+
+def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) -> None:
+    """All cases at once (each its own SITL and service on its own ports), then compared."""
+    from contextlib import ExitStack
+    runs = []
+    with ExitStack() as stack:
+        for world, sensors in CASES:
+            port = free_udp_port()
+            traj = tmp_path / f"{world}-{sensors.stem}.csv"
+            stack.enter_context(run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--sensors",
+                                         str(sensors), "--trajectory", str(traj), "--lidar-hz", "20",
+                                         world=world, speedup=SPEEDUP))
+            stats = tmp_path / f"{world}-{sensors.stem}.json"
+            svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_arg(world), "--arm",
+                                "--sensors", str(sensors), "--stats", str(stats), speedup=SPEEDUP)
+            runs.append((world, sensors, svc, traj, stats))
+        codes = {}
+        for world, sensors, svc, _, _ in runs:
+            try:
+                codes[(world, sensors.stem)] = svc.wait(150)
+            finally:
+                svc.stop()
+    for world, sensors, svc, traj, stats in runs:
+        offline = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(ROVER_TOML, sensors),
+                              record=False)
+        assert codes[(world, sensors.stem)] == EXIT[offline.outcome], (world, sensors.stem, svc.log()[-2000:])
+        assert not collided(traj), (world, sensors.stem)
+        st = json.loads(stats.read_text())
+        assert st["outcome"] == offline.outcome and st["stale_ticks"] <= 3
+        if offline.outcome == "reached":
+            assert st["path_length_m"] == pytest.approx(offline.path_length_m, rel=0.15)
+
+
+@pytest.mark.parametrize("link", ["tcp", "udp", "serial"])
+def test_every_link_kind_drives_the_rover(tmp_path: Path, link: str) -> None:
+    port = free_udp_port()
+    extra = ["--out", f"udp:127.0.0.1:{port}"] if link == "udp" else []
+    with run_sitl(tmp_path, *extra, world="single-block", speedup=SPEEDUP, pty=link == "serial") as sitl:
+        connect = (f"tcp:{sitl.tcp}" if link == "tcp" else f"udp:127.0.0.1:{port}" if link == "udp"
+                   else f"{sitl.pty}:921600")
+        svc = start_service(tmp_path, connect, "--goal", goal_arg("single-block"), "--arm", speedup=SPEEDUP)
+        try:
+            assert svc.wait(90) == 0, svc.log()[-2000:]
+        finally:
+            svc.stop()
+        log = svc.log()
+        assert "obstacle met" in log and "goal reached" in log and "mode HOLD" in log
+
+
+def test_mission_uploaded_by_another_client_is_followed(tmp_path: Path) -> None:
+    traj = tmp_path / "traj.csv"
+    with run_sitl(tmp_path, "--trajectory", str(traj), world="empty", speedup=SPEEDUP) as sitl:
+        gcs = Client("tcp:" + sitl.tcp)
+        gcs.wait_for("EKF_STATUS_REPORT", 30, lambda m: m.flags & 16)
+        home = gcs.wait_for("HOME_POSITION", 5) if "HOME_POSITION" not in gcs.latest else gcs.latest["HOME_POSITION"]
+        from rover_iba.mavlink.geodesy import latlon_from_ned
+        points = [(6.0, 3.0), (10.0, -2.0)]
+        items = [(home.latitude, home.longitude)] + [
+            tuple(round(v * 1e7) for v in latlon_from_ned(home.latitude * 1e-7, home.longitude * 1e-7, n, e))
+            for n, e in points]
+        gcs.conn.mav.mission_count_send(1, 1, len(items), 0)
+        for _ in items:
+            req = gcs.wait_for("MISSION_REQUEST_INT", 5)
+            lat, lon = items[req.seq]
+            gcs.conn.mav.mission_item_int_send(1, 1, req.seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                               M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, int(lat), int(lon), 0, 0)
+        assert gcs.wait_for("MISSION_ACK", 5).type == M.MAV_MISSION_ACCEPTED
+        gcs.close()
+        svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--mission", "--arm", speedup=SPEEDUP)
+        try:
+            assert svc.wait(90) == 0, svc.log()[-2000:]
+        finally:
+            svc.stop()
+        assert svc.log().count("INFO goal reached (") == 2
+    rows = list(csv.DictReader(traj.open()))
+    for n, e in points:  # the rover passed within the goal tolerance (+ slack) of each waypoint
+        assert min((float(r["x_m"]) - n) ** 2 + (float(r["y_m"]) - e) ** 2 for r in rows) < 0.45 ** 2
+
+
+def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> None:
+    with run_sitl(tmp_path, world="long-wall", speedup=SPEEDUP) as sitl:
+        svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--goal", goal_arg("long-wall"), "--arm",
+                            speedup=SPEEDUP)
+        pilot = Client("tcp:" + sitl.tcp)
+        try:
+            pilot.wait_for("HEARTBEAT", 30, lambda m: m.custom_mode == 15 and m.base_mode & 128)
+            pilot.pump(1.0)  # let it drive for a few simulated seconds
+            assert pilot.command(M.MAV_CMD_DO_SET_MODE, 1, 0) == M.MAV_RESULT_ACCEPTED
+            t0 = time.monotonic()
+            assert svc.wait(10) == 5, svc.log()[-2000:]
+            assert time.monotonic() - t0 < 2.0
+            pilot.pump(1.0)  # ... and it never switches back
+            assert pilot.latest["HEARTBEAT"].custom_mode == 0
+        finally:
+            svc.stop()
+            pilot.close()
+        assert "pilot took control" in svc.log()
+
+
+def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:
+    port = free_udp_port()
+    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", world="long-wall", speedup=2.0) as sitl:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_arg("long-wall"), "--arm",
+                            speedup=2.0)
+        try:
+            deadline = time.monotonic() + 30
+            while "driving to" not in svc.log() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            time.sleep(1.0)
+            sitl.stop(signal.SIGKILL)
+            t0 = time.monotonic()
+            assert svc.wait(10) == 4, svc.log()[-2000:]
+            assert time.monotonic() - t0 < 4.0  # (1 s + 3 s) simulated at x2, plus slack
+        finally:
+            svc.stop()
+        assert "link to the autopilot lost" in svc.log()
+
+
+def test_bad_usage_and_config_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "rover.toml"
+    bad.write_text(ROVER_TOML.read_text().replace("stale_s = 0.5", "stale_s = -1"))
+    for args in (["--goal", "1,2", "--config", str(bad)], ["--goal", "1,2", "--connect", "bogus"]):
+        svc = start_service(tmp_path, "udp:14551", *args)
+        assert svc.wait(20) == 2
+        assert "rover-iba:" in svc.log()
+
+
+def test_the_demo_runs_the_sitl_and_the_service_and_draws_the_run(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from tests.sitl_process import ROOT
+    out = subprocess.run([sys.executable, "-m", "sitl.demo", "--world", str(WORLDS / "single-block.toml"),
+                          "--speedup", "10", "--out", str(tmp_path / "demo")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stdout[-1500:] + out.stderr[-1500:]
+    assert "outcome:      goal reached (exit 0)" in out.stdout and "collisions:   0" in out.stdout
+    assert (tmp_path / "demo" / "live_run.png").stat().st_size > 10_000
+
+
+def test_sigint_stops_the_rover_and_holds(tmp_path: Path) -> None:
+    with run_sitl(tmp_path, world="long-wall", speedup=SPEEDUP) as sitl:
+        svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--goal", goal_arg("long-wall"), "--arm", speedup=SPEEDUP)
+        gcs = Client("tcp:" + sitl.tcp)
+        try:
+            gcs.wait_for("HEARTBEAT", 30, lambda m: m.custom_mode == 15 and m.base_mode & 128)
+            gcs.pump(1.0)
+            svc.proc.send_signal(signal.SIGINT)
+            assert svc.wait(10) == 130, svc.log()[-2000:]
+            gcs.wait_for("HEARTBEAT", 5, lambda m: m.custom_mode == 4)  # HOLD
+            gcs.conn.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 100_000, 0, 0, 0, 0, 0)
+            gcs.pump(0.5)
+            assert abs(gcs.wait_for("LOCAL_POSITION_NED", 5).vx) < 0.05
+        finally:
+            svc.stop()
+            gcs.close()
+
+
+def test_serve_holds_the_link_without_moving(tmp_path: Path) -> None:
+    with run_sitl(tmp_path, world="empty", speedup=SPEEDUP) as sitl:
+        svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--serve", speedup=SPEEDUP)
+        gcs = Client("tcp:" + sitl.tcp)
+        try:
+            deadline = time.monotonic() + 30
+            while "serving: waiting for goals" not in svc.log() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert "serving: waiting for goals" in svc.log()
+            gcs.wait_for("STATUSTEXT", 5, lambda m: m.text.startswith("rover-iba: serving"))
+            svc.proc.send_signal(signal.SIGTERM)
+            assert svc.wait(10) == 130
+            pos = gcs.wait_for("LOCAL_POSITION_NED", 5)
+            assert abs(pos.x) < 1e-3 and abs(pos.y) < 1e-3
+        finally:
+            svc.stop()
+            gcs.close()
