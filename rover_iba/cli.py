@@ -61,7 +61,6 @@ def build_parser() -> argparse.ArgumentParser:
     goal.add_argument("--mission", action="store_true", help="follow the NAV_WAYPOINTs stored on the vehicle")
     goal.add_argument("--serve", action="store_true", help="keep the link and wait for goals (MQTT: coming)")
     p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
-    p.add_argument("--sensors", type=Path, help="sensor layout overriding the config's")
     p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
     p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
     p.add_argument("--arm", action="store_true", help="arm the rover (off by default: arming is the operator's call)")
@@ -75,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def load_config(args: argparse.Namespace) -> RoverConfig:
     path = args.config or (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
-    config = load_rover_config(path, args.sensors) if path else RoverConfig()
+    config = load_rover_config(path) if path else RoverConfig()
     if args.connect:
         config = replace(config, service=replace(config.service, connect=args.connect))
     if args.rate is not None:
@@ -84,6 +83,9 @@ def load_config(args: argparse.Namespace) -> RoverConfig:
         config = replace(config, planner=replace(config.planner, control_rate_hz=args.rate))
     if args.planner:
         config = replace(config, planner=replace(config.planner, name=args.planner))
+    if config.planner.name not in PLANNER_NAMES:
+        raise ConfigError(config.source, "planner.name",
+                          f"expected one of {', '.join(PLANNER_NAMES)}, got {config.planner.name!r}")
     if not 0 < args.speedup <= 100:
         raise ConfigError("--speedup", "speedup", f"expected 0 < K <= 100, got {args.speedup:g}")
     return config

@@ -6,17 +6,19 @@ Sources (shared/reference/ardupilot-rover-mavlink.md):
   proximity sectors (ids 10-17, orientation = sector). Each (component, id) is one beam.
 * OBSTACLE_DISTANCE: up to 72 slots from a lidar (bridge), body or north frame.
 
-A lidar is the denser source, so while an OBSTACLE_DISTANCE is fresh the picture is built from
-it alone (ArduPilot's proximity sectors are then derived from the same lidar and add nothing);
-otherwise from the DISTANCE_SENSOR beams. Every reading older than ``max_age_s`` is left out;
-what cannot be used is dropped and counted by reason, never passed on.
+While an OBSTACLE_DISTANCE is fresh the picture is the lidar's slots plus every rangefinder;
+ArduPilot's proximity sectors are left out then, since they are derived from the same lidar.
+Without a fresh lidar it is every DISTANCE_SENSOR beam. Each source keeps its place once seen,
+so the scan has a stable layout; a reading older than ``max_age_s`` is NaN (unknown), and the
+snapshot says how old its oldest source is, so the service can stop on any stale one. What
+cannot be used is dropped and counted by reason, never passed on.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from rover_iba.mavlink.codec import (
     BeamReading,
@@ -24,7 +26,7 @@ from rover_iba.mavlink.codec import (
     beams_from_obstacle_distance,
     scan_from_beams,
 )
-from rover_iba.mavlink.dialect import MAVMessage
+from rover_iba.mavlink.dialect import PROXIMITY_ID_FIRST, PROXIMITY_SECTORS, MAVMessage
 from rover_iba.types import RangeScan
 
 
@@ -55,9 +57,9 @@ class RangePicture:
         return True
 
     def add_obstacle_distance(self, msg: MAVMessage, yaw_rad: float, t_s: float) -> bool:
-        beams, dropped, why = beams_from_obstacle_distance(msg, yaw_rad)
-        if dropped:
-            self.dropped["obstacle_distance: slot below minimum"] += dropped
+        beams, invalid, why = beams_from_obstacle_distance(msg, yaw_rad)
+        if invalid:
+            self.dropped["obstacle_distance: slot out of limits"] += invalid
         if not beams:
             self.dropped[f"obstacle_distance: {why or 'no valid slot'}"] += 1
             return False
@@ -66,17 +68,22 @@ class RangePicture:
         return True
 
     def snapshot(self, now_s: float) -> RangeSnapshot | None:
-        """The freshest usable picture, or None when no reading is young enough."""
-        if self._lidar is not None and now_s - self._lidar[1] <= self.max_age_s:
+        """The current picture, or None when no reading at all is young enough."""
+        lidar_fresh = self._lidar is not None and now_s - self._lidar[1] <= self.max_age_s
+        sources: list[tuple[BeamReading, float]] = []
+        if lidar_fresh and self._lidar is not None:
             beams, t = self._lidar
-            return RangeSnapshot(scan_from_beams(sorted(beams, key=lambda b: b.bearing_rad)), t, t,
-                                 "obstacle_distance")
-        fresh = [(b, t) for b, t in self._beams.values() if now_s - t <= self.max_age_s]
-        if not fresh:
+            sources += [(b, t) for b in beams]
+        for (_, sensor_id), (beam, t) in sorted(self._beams.items()):
+            if lidar_fresh and PROXIMITY_ID_FIRST <= sensor_id < PROXIMITY_ID_FIRST + PROXIMITY_SECTORS:
+                continue
+            sources.append((beam, t))
+        times = [t for _, t in sources]
+        if not sources or now_s - max(times) > self.max_age_s:
             return None
-        fresh.sort(key=lambda bt: bt[0].bearing_rad)
-        times = [t for _, t in fresh]
-        return RangeSnapshot(scan_from_beams([b for b, _ in fresh]), max(times), min(times), "distance_sensor")
+        beams = [b if now_s - t <= self.max_age_s else replace(b, range_m=math.nan) for b, t in sources]
+        return RangeSnapshot(scan_from_beams(beams), max(times), min(times),
+                             "obstacle_distance" if lidar_fresh else "distance_sensor")
 
     def newest_age_s(self, now_s: float) -> float:
         times = [t for _, t in self._beams.values()]

@@ -24,15 +24,17 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig
-from rover_iba.errors import CommandRejectedError, LinkError
+from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
@@ -42,6 +44,8 @@ from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
 log = logging.getLogger("rover_iba.service")
 M = mavlink
 STOP = VelocityCommand(0.0, 0.0)
+LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
+T = TypeVar("T")
 
 
 class Outcome(enum.IntEnum):
@@ -77,7 +81,7 @@ class RunStats:
     drive_s: float = 0.0   # time spent in the control loop (the rest is start-up and shutdown)
     ticks: int = 0
     stale_ticks: int = 0
-    latency_ms: list[float] = field(default_factory=list)
+    latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
 
@@ -128,6 +132,21 @@ class Service:
 
     # --- start-up -------------------------------------------------------------------------------
 
+    async def _unless_stopped(self, aw: Awaitable[T]) -> T:
+        """Await ``aw`` unless SIGINT/SIGTERM comes first (then it is cancelled)."""
+        work = asyncio.ensure_future(aw)
+        stopper = asyncio.create_task(self.stop.wait())
+        try:
+            await asyncio.wait({work, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopper.cancel()
+        if not work.done():
+            work.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await work
+            raise RunEnded(Outcome.INTERRUPTED, "interrupted")
+        return work.result()
+
     async def _wait(self, what: str, ready: Callable[[], bool], timeout_s: float,
                     outcome: Outcome = Outcome.NOT_READY) -> None:
         start = self.clock.now()
@@ -162,10 +181,15 @@ class Service:
             raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
         if not ok:
             log.warning("SET_MESSAGE_INTERVAL refused; asked with REQUEST_DATA_STREAM instead")
+        # HEARTBEAT at 5 Hz, so a pilot's mode change is seen within 0.2 s (not fatal if refused)
+        with contextlib.suppress(LinkError):
+            await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 200_000)
         await self._wait("EKF origin and absolute position (EKF_STATUS_REPORT)",
                          lambda: self.vehicle.ekf_ready, svc.ready_timeout_s)
         await self._wait("LOCAL_POSITION_NED and ATTITUDE",
                          lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
+        await self._wait("range messages (DISTANCE_SENSOR or OBSTACLE_DISTANCE)",
+                         lambda: self.vehicle.range_snapshot(self.clock.now()) is not None, svc.ready_timeout_s)
 
     async def resolve_goals(self, spec: GoalSpec) -> list[Point2D]:
         if spec.north_m is not None and spec.east_m is not None:
@@ -197,12 +221,22 @@ class Service:
         try:
             if v.mode != RoverMode.GUIDED:
                 await v.set_mode(RoverMode.GUIDED)
-            if self.arm and not v.armed:
-                await v.arm()
         except CommandRejectedError as exc:
-            raise RunEnded(Outcome.NOT_READY, f"{exc} (see the autopilot's PreArm messages above)") from None
+            raise RunEnded(Outcome.NOT_READY, str(exc)) from None
         except LinkError as exc:
             raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
+        deadline = self.clock.now() + self.config.service.ready_timeout_s
+        while self.arm and not v.armed:
+            try:
+                await v.arm()
+                break
+            except CommandRejectedError as exc:
+                if self.clock.now() > deadline:
+                    raise RunEnded(Outcome.NOT_READY, f"{exc} (see the autopilot's PreArm messages above)") from None
+                log.info("arming refused (%s); trying again in 2 s", exc)
+                await self.clock.sleep(2.0)
+            except LinkError as exc:
+                raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
         await self._wait("GUIDED mode in the HEARTBEAT", lambda: v.mode == RoverMode.GUIDED, 5.0)
         if not v.armed:
             log.info("the rover is disarmed: arm it from the ground station (or run with --arm)")
@@ -298,9 +332,10 @@ class Service:
         start = self.clock.now()
         outcome = Outcome.REACHED
         try:
-            await self.prepare()
-            goals = await self.resolve_goals(spec)
-            await self.engage()
+            make_planner(self.planner_name, self.config.vehicle, self.config.planner)  # fails before GUIDED
+            await self._unless_stopped(self.prepare())
+            goals = await self._unless_stopped(self.resolve_goals(spec))
+            await self._unless_stopped(self.engage())
             self.event(f"started with {self.planner_name}, {len(goals)} goal(s)")
             for goal in goals:
                 t_drive = self.clock.now()
@@ -318,6 +353,11 @@ class Service:
             self.stats.message = end.message
             if outcome is Outcome.PILOT_OVERRIDE:
                 self.event(end.message, M.MAV_SEVERITY_WARNING)
+        except ConfigError as exc:
+            outcome, self.stats.message = Outcome.USAGE, str(exc)
+        except Exception as exc:  # a bug must still end in a stop, HOLD and one line, not a moving rover
+            log.exception("unexpected error")
+            outcome, self.stats.message = Outcome.NOT_READY, f"unexpected error: {exc!r}"
         finally:
             await self._finish(outcome)
         self.stats.outcome = outcome.name.lower()
@@ -331,7 +371,7 @@ class Service:
         MQTT bridge (issue 5); until then this mode never moves the rover."""
         start = self.clock.now()
         try:
-            await self.prepare()
+            await self._unless_stopped(self.prepare())
             self.event("serving: waiting for goals")
             while not self.stop.is_set():
                 now = self.clock.now()
@@ -346,12 +386,15 @@ class Service:
         return outcome
 
     async def _finish(self, outcome: Outcome) -> None:
-        """Zero velocity, and HOLD unless the pilot chose a mode or the link is gone."""
+        """Zero velocity, and HOLD unless the pilot chose a mode or the link is gone. The mode is
+        checked on a fresh HEARTBEAT first, so a pilot's last-moment change is never overridden."""
         v = self.vehicle
-        if v.closed or v.target is None:
+        if v.closed or v.target is None or outcome in (Outcome.PILOT_OVERRIDE, Outcome.LINK_LOST):
+            return
+        if v.mode != RoverMode.GUIDED:
             return
         v.send_setpoint(STOP)
-        if outcome in (Outcome.PILOT_OVERRIDE, Outcome.LINK_LOST, Outcome.USAGE) or v.mode != RoverMode.GUIDED:
+        if outcome is Outcome.USAGE or not await v.fresh_heartbeat() or v.mode != RoverMode.GUIDED:
             return
         try:
             await asyncio.wait_for(v.set_mode(RoverMode.HOLD), self.clock.wall(3.0))

@@ -96,7 +96,12 @@ class Autopilot:
         self.sensors = RangeSimulator(config.sensors)
         self.sensor_kind = sensor_kind(config)
         saved = self.params.saved_extra().get("mission")
-        items = [MissionItem.from_json(d) for d in saved] if isinstance(saved, list) else None
+        items: list[MissionItem] | None = None
+        if isinstance(saved, list):
+            try:
+                items = [MissionItem.from_json(d) for d in saved]
+            except ValueError as exc:
+                self.params.load_errors.append(f"stored mission ignored: {exc}")
         self.mission = MissionStore(items)
         self.links: dict[int, LinkState] = {}
         self.outbox: list[Outgoing] = []
@@ -333,7 +338,10 @@ class Autopilot:
             p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
         else:
             p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        result = self._command(link, msg, int(msg.command), p)
+        try:
+            result = self._command(link, msg, int(msg.command), p)
+        except (ValueError, TypeError, OverflowError, KeyError, IndexError):
+            result = int(M.MAV_RESULT_FAILED)  # still answered: every command gets its ACK
         self._ack(link, msg, int(msg.command), result)
 
     def _command(self, link: int, msg: MAVMessage, cmd: int, p: tuple[float, ...]) -> int:

@@ -161,7 +161,7 @@ def run_service(sensors: str, rate_hz: float, seconds: float) -> ServiceResult:
         sitl, address = _start(s, Path(tmp) / "sitl.json", world="paper")
         world_goal = "52.4,0"
         svc = subprocess.Popen([sys.executable, "-m", "rover_iba.cli", "--connect", address, "--goal", world_goal,
-                                "--arm", "--rate", str(rate_hz), "--sensors", str(ROOT / sensors),
+                                "--arm", "--rate", str(rate_hz),
                                 "--config", str(ROOT / "configs/rover.toml"), "--stats", str(stats)],
                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:

@@ -85,10 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     except RoverIbaError as exc:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 2
-    for warning in params.load_errors:
-        print(f"rover-iba-sitl: {warning}", file=sys.stderr)
     boot = BootTimes.like_ardupilot() if args.boot == "ardupilot" else BootTimes()
     ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz)
+    for warning in params.load_errors:
+        print(f"rover-iba-sitl: {warning}", file=sys.stderr)
     try:
         return asyncio.run(_serve(ap, args))
     except OSError as exc:

@@ -48,10 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     traj, stats = args.out / "sitl_trajectory.csv", args.out / "service_stats.json"
     port = free_udp_port()
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--world", str(args.world), "--vehicle",
-                             str(args.vehicle), "--no-tcp", "--out", f"udp:127.0.0.1:{port}", "--speedup",
-                             str(args.speedup), "--lidar-hz", "20", "--trajectory", str(traj)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(args.out / "sitl.log", "w"))  # noqa: SIM115
+    with open(args.out / "sitl.log", "w") as sitl_log:
+        sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--world", str(args.world), "--vehicle",
+                                 str(args.vehicle), "--no-tcp", "--out", f"udp:127.0.0.1:{port}", "--speedup",
+                                 str(args.speedup), "--lidar-hz", "20", "--trajectory", str(traj)],
+                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=sitl_log)
     print(f"SITL: world {world.name}, x{args.speedup:g}, sending to udp:127.0.0.1:{port} (pid {sitl.pid})")
     cmd = [sys.executable, "-m", "rover_iba.cli", "--connect", f"udp:127.0.0.1:{port}", "--config",
            str(args.vehicle), "--goal", f"{world.goal.x_m},{world.goal.y_m}", "--planner", args.planner,

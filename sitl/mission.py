@@ -46,8 +46,11 @@ class MissionItem:
         if not (math.isfinite(m.x) and math.isfinite(m.y)):
             return None
         scale = 1e7 if m.frame in GLOBAL_ITEM_FRAMES else 1e4
+        x, y = m.x * scale, m.y * scale
+        if not (abs(x) < 2**31 and abs(y) < 2**31):
+            return None
         return cls(m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2,
-                   m.param3, m.param4, round(m.x * scale), round(m.y * scale), m.z)
+                   m.param3, m.param4, round(x), round(y), m.z)
 
     def int_message(self, target_system: int, target_component: int) -> MAVMessage:
         return mavlink.MAVLink_mission_item_int_message(
@@ -67,12 +70,33 @@ class MissionItem:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> MissionItem:
-        fields: dict[str, Any] = {k: (math.nan if d[k] is None else d[k]) for k in cls.__dataclass_fields__}
-        return cls(**fields)
+        """An item from the storage file; raises ValueError when the entry is not a valid item."""
+        try:
+            fields: dict[str, Any] = {k: (math.nan if d[k] is None else d[k]) for k in cls.__dataclass_fields__}
+        except (KeyError, TypeError):
+            raise ValueError(f"not a mission item: {d!r}"[:120]) from None
+        for k, v in fields.items():
+            want = float if k in ("param1", "param2", "param3", "param4", "z") else int
+            if isinstance(v, bool) or not isinstance(v, want if want is int else (int, float)):
+                raise ValueError(f"mission item field {k}: {v!r}")
+        item = cls(**fields)
+        if _invalid(item) is not None:
+            raise ValueError(f"mission item {item.seq} out of range")
+        return item
 
 
-def _valid(item: MissionItem) -> bool:
-    return math.isfinite(item.z) and 0 <= item.frame <= 21 and 0 <= item.command <= 65535
+def _invalid(item: MissionItem) -> int | None:
+    """The MAV_MISSION_RESULT that refuses an item, or None when it can be stored."""
+    if item.frame in GLOBAL_ITEM_FRAMES:
+        if abs(item.x) > 900_000_000:
+            return int(mavlink.MAV_MISSION_INVALID_PARAM5_X)
+        if abs(item.y) > 1_800_000_000:
+            return int(mavlink.MAV_MISSION_INVALID_PARAM6_Y)
+    if not math.isfinite(item.z):
+        return int(mavlink.MAV_MISSION_INVALID_PARAM7)
+    if not 0 <= item.frame <= 21:
+        return int(mavlink.MAV_MISSION_UNSUPPORTED_FRAME)
+    return None
 
 
 @dataclass
@@ -127,9 +151,10 @@ class MissionStore:
             if up is None or mtype != mavlink.MAV_MISSION_TYPE_MISSION:
                 return []
             item = MissionItem.from_int(msg) if kind == "MISSION_ITEM_INT" else MissionItem.from_float(msg)
-            if item is None or not _valid(item):
+            refusal = int(mavlink.MAV_MISSION_INVALID) if item is None else _invalid(item)
+            if refusal is not None or item is None:
                 del self._uploads[link]
-                return [self._ack(peer, mavlink.MAV_MISSION_INVALID, mtype)]
+                return [self._ack(peer, refusal or int(mavlink.MAV_MISSION_INVALID), mtype)]
             if item.seq != len(up.items):
                 return [self._request(peer, len(up.items))]
             up.items.append(item)

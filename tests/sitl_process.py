@@ -79,6 +79,19 @@ def run_sitl(tmp_path: Path, *args: str, world: str = "empty", speedup: float = 
         yield sitl
     finally:
         sitl.stop()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+def frames_from(tlog: Path, component: int) -> list[Any]:
+    """Every frame a given component sent, from a SITL tlog (it logs what clients send)."""
+    log: Any = mavutil.mavlink_connection(str(tlog))
+    out = []
+    while (m := log.recv_msg()) is not None:
+        if m.get_type() != "BAD_DATA" and m.get_srcComponent() == component:
+            out.append(m)
+    log.close()
+    return out
 
 
 class Client:

@@ -6,6 +6,7 @@ import asyncio
 import math
 from typing import Any
 
+import numpy as np
 import pytest
 
 from rover_iba.clock import Clock
@@ -67,20 +68,25 @@ def lidar_scan(value: float) -> RangeScan:
     return RangeScan.from_sequences(b, [math.radians(5)] * n, [value] * n, [0.2] * n, [12.0] * n)
 
 
-def test_range_picture_prefers_a_fresh_lidar_and_ages_out() -> None:
+def test_range_picture_merges_sources_keeps_layout_and_ages_out() -> None:
     pic = RangePicture(max_age_s=0.5)
     for k in range(8):
         assert pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), 1.0)
+    assert pic.add_distance_sensor(wire(distance_sensor_message(0, 0, 4, 1.5, 0.2, 6.0, 0.3)), 1.0)  # rear sonar
     snap = pic.snapshot(1.2)
-    assert snap is not None and snap.source == "distance_sensor" and len(snap.scan) == 8
-    assert list(snap.scan.bearing_rad) == sorted(snap.scan.bearing_rad)
+    assert snap is not None and snap.source == "distance_sensor" and len(snap.scan) == 9
     assert pic.add_obstacle_distance(wire(obstacle_distance_message(0, lidar_scan(4.0)), 158), 0.0, 1.3)
-    snap = pic.snapshot(1.4)
-    assert snap is not None and snap.source == "obstacle_distance" and len(snap.scan) == 72
+    snap = pic.snapshot(1.4)  # the lidar plus the sonar; the 8 sectors derived from the lidar are left out
+    assert snap is not None and snap.source == "obstacle_distance" and len(snap.scan) == 73
+    assert snap.scan.range_m[-1] == pytest.approx(1.5) and snap.oldest_t_s == 1.0
+    # one sector keeps reporting, the others fall silent: same layout, the silent ones NaN
     assert pic.add_distance_sensor(wire(distance_sensor_message(0, 10, 0, 2.0, 0.2, 8.0, 0.78)), 1.7)
-    later = pic.snapshot(1.85)  # the lidar is 0.55 s old: back to the one fresh sector
-    assert later is not None and later.source == "distance_sensor" and len(later.scan) == 1
-    assert pic.snapshot(2.25) is None  # everything older than 0.5 s
+    later = pic.snapshot(1.85)
+    assert later is not None and later.source == "distance_sensor" and len(later.scan) == 9
+    fresh = ~np.isnan(later.scan.range_m)
+    assert fresh.sum() == 1 and later.scan.range_m[fresh][0] == 2.0
+    assert later.oldest_t_s == 1.0  # so the service sees a stale source and stops
+    assert pic.snapshot(2.25) is None  # nothing younger than 0.5 s
     assert pic.newest_age_s(2.25) == pytest.approx(0.55)
 
 

@@ -69,7 +69,8 @@ def test_framing_counts_corruption_and_never_raises() -> None:
         for m in rx.feed(bytes(chunk)):
             assert m.get_type() != "BAD_DATA"
     assert rx.counters.bad_frames > 100
-    assert rx.feed(good)[0].get_type() == "HEARTBEAT"  # still in sync afterwards
+    # back in sync once any half-frame the junk announced (at most 280 bytes) has been consumed
+    assert "HEARTBEAT" in [m.get_type() for m in rx.feed(good * 15)]
 
 
 def test_sequence_numbers_advance_per_codec() -> None:
@@ -128,13 +129,29 @@ def test_obstacle_distance_round_trip() -> None:
     msg = wire(obstacle_distance_message(99, _scan(ranges)))
     assert msg.increment == 5 and msg.increment_f == pytest.approx(5.0) and msg.frame == M.MAV_FRAME_BODY_FRD
     assert msg.distances[6] == d.UINT16_MAX and msg.distances[5] == msg.max_distance + 1
-    beams, dropped, _ = beams_from_obstacle_distance(msg, 0.0)
-    assert dropped == 0 and len(beams) == 71
+    beams, invalid, _ = beams_from_obstacle_distance(msg, 0.0)
+    assert invalid == 0 and len(beams) == 72  # every slot keeps its place; unknown is NaN
     by_bearing = {round(math.degrees(b.bearing_rad)) % 360: b.range_m for b in beams}
-    assert math.isinf(by_bearing[25]) and 30 not in by_bearing
+    assert math.isinf(by_bearing[25]) and math.isnan(by_bearing[30])
     for i, r in enumerate(ranges):
         if math.isfinite(r):
             assert by_bearing[(5 * i) % 360] == pytest.approx(r, abs=0.006)
+
+
+def test_obstacle_distance_touching_junk_and_offset() -> None:
+    distances = [d.UINT16_MAX] * 72
+    distances[0], distances[1], distances[2], distances[3] = 0, 1201, 5000, 10  # touching, free, junk, < min
+    distances[4] = 250
+    msg = M.MAVLink_obstacle_distance_message(0, 0, distances, 0, 20, 1200, increment_f=10.0, angle_offset=-20.0,
+                                              frame=M.MAV_FRAME_BODY_FRD)
+    beams, invalid, _ = beams_from_obstacle_distance(msg, 0.0)
+    assert len(beams) == 36 and invalid == 2
+    r = [b.range_m for b in beams[:5]]
+    assert r[0] == 0.0 and math.isinf(r[1]) and math.isnan(r[2]) and math.isnan(r[3]) and r[4] == 2.5
+    assert math.degrees(beams[0].bearing_rad) == pytest.approx(-20.0)
+    assert math.degrees(beams[4].bearing_rad) == pytest.approx(20.0)
+    all_unknown = M.MAVLink_obstacle_distance_message(0, 0, [d.UINT16_MAX] * 72, 5, 20, 1200)
+    assert beams_from_obstacle_distance(all_unknown, 0.0) == ([], 0, "no valid slot")
 
 
 def test_obstacle_distance_north_aligned_is_rotated() -> None:
@@ -142,7 +159,8 @@ def test_obstacle_distance_north_aligned_is_rotated() -> None:
     distances[18] = 300  # 90 deg: east
     msg = M.MAVLink_obstacle_distance_message(0, 0, distances, 5, 20, 1200, increment_f=0.0,
                                               angle_offset=0.0, frame=M.MAV_FRAME_GLOBAL)
-    (beam,), _, _ = beams_from_obstacle_distance(msg, math.radians(90))  # facing east
+    beams, _, _ = beams_from_obstacle_distance(msg, math.radians(90))  # facing east
+    (beam,) = [b for b in beams if not math.isnan(b.range_m)]
     assert beam.bearing_rad == pytest.approx(0.0, abs=1e-9) and beam.range_m == 3.0
 
 

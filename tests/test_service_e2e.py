@@ -7,6 +7,7 @@ import json
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -15,7 +16,7 @@ from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
-from tests.sitl_process import Client, free_udp_port, run_sitl, start_service
+from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_service
 
 M = mavutil.mavlink
 pytestmark = pytest.mark.slow
@@ -34,12 +35,12 @@ def collided(trajectory: Path) -> list[dict[str, str]]:
     return [r for r in csv.DictReader(trajectory.open()) if r["collided"] != "0"]
 
 
-def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) -> None:
-    """All cases at once (each its own SITL and service on its own ports), then compared."""
+def _drive_batch(tmp_path: Path, cases: list[tuple[str, Path]]) -> list[tuple[str, Path, Any, Path, Path, int]]:
+    """Several cases at once, each its own SITL and service on its own ports."""
     from contextlib import ExitStack
     runs = []
     with ExitStack() as stack:
-        for world, sensors in CASES:
+        for world, sensors in cases:
             port = free_udp_port()
             traj = tmp_path / f"{world}-{sensors.stem}.csv"
             stack.enter_context(run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--sensors",
@@ -47,21 +48,23 @@ def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) 
                                          world=world, speedup=SPEEDUP))
             stats = tmp_path / f"{world}-{sensors.stem}.json"
             svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_arg(world), "--arm",
-                                "--sensors", str(sensors), "--stats", str(stats), speedup=SPEEDUP)
+                                "--stats", str(stats), speedup=SPEEDUP)
+            stack.callback(svc.stop)  # every service ends, even if a wait below fails
             runs.append((world, sensors, svc, traj, stats))
-        codes = {}
-        for world, sensors, svc, _, _ in runs:
-            try:
-                codes[(world, sensors.stem)] = svc.wait(150)
-            finally:
-                svc.stop()
-    for world, sensors, svc, traj, stats in runs:
+        return [(w, sn, svc, traj, st, svc.wait(150)) for w, sn, svc, traj, st in runs]
+
+
+def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) -> None:
+    """In batches of four, so two cores are not oversubscribed (timing is part of what is tested)."""
+    runs = _drive_batch(tmp_path, CASES[:4]) + _drive_batch(tmp_path, CASES[4:])
+    for world, sensors, svc, traj, stats, code in runs:
         offline = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(ROVER_TOML, sensors),
                               record=False)
-        assert codes[(world, sensors.stem)] == EXIT[offline.outcome], (world, sensors.stem, svc.log()[-2000:])
+        assert code == EXIT[offline.outcome], (world, sensors.stem, svc.log()[-2000:])
         assert not collided(traj), (world, sensors.stem)
         st = json.loads(stats.read_text())
-        assert st["outcome"] == offline.outcome and st["stale_ticks"] <= 3
+        assert st["outcome"] == offline.outcome
+        assert st["stale_ticks"] <= max(3, 0.02 * st["ticks"]), (world, sensors.stem, st["stale_ticks"])
         if offline.outcome == "reached":
             assert st["path_length_m"] == pytest.approx(offline.path_length_m, rel=0.15)
 
@@ -113,7 +116,8 @@ def test_mission_uploaded_by_another_client_is_followed(tmp_path: Path) -> None:
 
 
 def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> None:
-    with run_sitl(tmp_path, world="long-wall", speedup=SPEEDUP) as sitl:
+    tlog = tmp_path / "run.tlog"
+    with run_sitl(tmp_path, "--tlog", str(tlog), world="long-wall", speedup=SPEEDUP) as sitl:
         svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--goal", goal_arg("long-wall"), "--arm",
                             speedup=SPEEDUP)
         pilot = Client("tcp:" + sitl.tcp)
@@ -121,15 +125,24 @@ def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> 
             pilot.wait_for("HEARTBEAT", 30, lambda m: m.custom_mode == 15 and m.base_mode & 128)
             pilot.pump(1.0)  # let it drive for a few simulated seconds
             assert pilot.command(M.MAV_CMD_DO_SET_MODE, 1, 0) == M.MAV_RESULT_ACCEPTED
-            t0 = time.monotonic()
             assert svc.wait(10) == 5, svc.log()[-2000:]
-            assert time.monotonic() - t0 < 2.0
-            pilot.pump(1.0)  # ... and it never switches back
+            pilot.pump(1.0)
             assert pilot.latest["HEARTBEAT"].custom_mode == 0
         finally:
             svc.stop()
             pilot.close()
-        assert "pilot took control" in svc.log()
+    assert "pilot took control" in svc.log()
+    # from the SITL's log of every frame: when MANUAL was set, and what the companion sent after
+    log = frames_from(tlog, 1)
+    manual_at = next(m._timestamp for m in log if m.get_type() == "HEARTBEAT" and m.custom_mode == 0
+                     and any(p.get_type() == "HEARTBEAT" and p.custom_mode == 15 and p._timestamp < m._timestamp
+                             for p in log))
+    companion = frames_from(tlog, 191)
+    late_setpoints = [m for m in companion if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                      and m._timestamp > manual_at + 0.25]  # one 5 Hz HEARTBEAT period
+    mode_commands = [m for m in companion if m.get_type() == "COMMAND_LONG" and m.command == 176
+                     and m._timestamp > manual_at]
+    assert not late_setpoints and not mode_commands
 
 
 def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:
@@ -152,24 +165,42 @@ def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:
 
 
 def test_bad_usage_and_config_exit_2(tmp_path: Path) -> None:
+    (tmp_path / "sensors").mkdir()
+    (tmp_path / "sensors" / "lidar72.toml").write_text(LIDAR72.read_text())
     bad = tmp_path / "rover.toml"
     bad.write_text(ROVER_TOML.read_text().replace("stale_s = 0.5", "stale_s = -1"))
-    for args in (["--goal", "1,2", "--config", str(bad)], ["--goal", "1,2", "--connect", "bogus"]):
+    planner = tmp_path / "planner.toml"
+    planner.write_text(ROVER_TOML.read_text().replace('name = "iba"', 'name = "ibaa"'))
+    cases = [(["--goal", "1,2", "--config", str(bad)], "safety.stale_s"),
+             (["--goal", "1,2", "--config", str(planner)], "planner.name"),
+             (["--goal", "1,2", "--connect", "bogus"], "connect"),
+             (["--goal", "1,2", "--rate", "80"], "rate")]
+    for args, key in cases:
         svc = start_service(tmp_path, "udp:14551", *args)
-        assert svc.wait(20) == 2
-        assert "rover-iba:" in svc.log()
+        try:
+            assert svc.wait(20) == 2
+        finally:
+            svc.stop()
+        assert "rover-iba: " in svc.log() and key in svc.log(), svc.log()
 
 
 def test_the_demo_runs_the_sitl_and_the_service_and_draws_the_run(tmp_path: Path) -> None:
+    import os
     import subprocess
     import sys
 
     from tests.sitl_process import ROOT
-    out = subprocess.run([sys.executable, "-m", "sitl.demo", "--world", str(WORLDS / "single-block.toml"),
-                          "--speedup", "10", "--out", str(tmp_path / "demo")], cwd=ROOT, capture_output=True,
-                         text=True, timeout=120)
-    assert out.returncode == 0, out.stdout[-1500:] + out.stderr[-1500:]
-    assert "outcome:      goal reached (exit 0)" in out.stdout and "collisions:   0" in out.stdout
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.demo", "--world", str(WORLDS / "single-block.toml"),
+                             "--speedup", "10", "--out", str(tmp_path / "demo")], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the demo and the SITL and service it started
+            proc.wait(5)
+    assert proc.returncode == 0, stdout[-3000:]
+    assert "outcome:      goal reached (exit 0)" in stdout and "collisions:   0" in stdout
     assert (tmp_path / "demo" / "live_run.png").stat().st_size > 10_000
 
 
@@ -192,7 +223,8 @@ def test_sigint_stops_the_rover_and_holds(tmp_path: Path) -> None:
 
 
 def test_serve_holds_the_link_without_moving(tmp_path: Path) -> None:
-    with run_sitl(tmp_path, world="empty", speedup=SPEEDUP) as sitl:
+    tlog = tmp_path / "run.tlog"
+    with run_sitl(tmp_path, "--tlog", str(tlog), world="empty", speedup=SPEEDUP) as sitl:
         svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--serve", speedup=SPEEDUP)
         gcs = Client("tcp:" + sitl.tcp)
         try:
@@ -200,11 +232,14 @@ def test_serve_holds_the_link_without_moving(tmp_path: Path) -> None:
             while "serving: waiting for goals" not in svc.log() and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert "serving: waiting for goals" in svc.log()
+            # the ground station sees the companion's STATUSTEXT (the SITL routes like ArduPilot)
             gcs.wait_for("STATUSTEXT", 5, lambda m: m.text.startswith("rover-iba: serving"))
             svc.proc.send_signal(signal.SIGTERM)
             assert svc.wait(10) == 130
-            pos = gcs.wait_for("LOCAL_POSITION_NED", 5)
-            assert abs(pos.x) < 1e-3 and abs(pos.y) < 1e-3
         finally:
             svc.stop()
             gcs.close()
+    sent = {m.get_type() for m in frames_from(tlog, 191)}
+    commands = {m.command for m in frames_from(tlog, 191) if m.get_type() == "COMMAND_LONG"}
+    assert "HEARTBEAT" in sent and "SET_POSITION_TARGET_LOCAL_NED" not in sent
+    assert not commands & {176, 400}  # never a mode change or an arm

@@ -448,7 +448,13 @@ def test_mission_bad_items_refused() -> None:
     h.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
     bad = M.MAVLink_mission_item_int_message(1, 1, 0, 3, 16, 0, 1, 0, 0, 0, 0, 1, 1, math.inf)
     (ack,) = h.send(bad)
-    assert ack.type == M.MAV_MISSION_INVALID
+    assert ack.type == M.MAV_MISSION_INVALID_PARAM7
+    for x, y, result in ((1e30, 1.0, M.MAV_MISSION_INVALID), (95.0, 1.0, M.MAV_MISSION_INVALID_PARAM5_X),
+                         (1.0, 200.0, M.MAV_MISSION_INVALID_PARAM6_Y)):
+        h.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
+        (ack,) = h.send(M.MAVLink_mission_item_message(1, 1, 0, 3, 16, 0, 1, 0, 0, 0, 0, x, y, 0.0))
+        assert ack.type == result, (x, y)
+    assert len(download(h)) == 1  # nothing of that was stored
     (ack,) = h.send(M.MAVLink_mission_count_message(1, 1, 2, M.MAV_MISSION_TYPE_FENCE))
     assert ack.type == M.MAV_MISSION_UNSUPPORTED
     (count,) = h.send(M.MAVLink_mission_request_list_message(1, 1, M.MAV_MISSION_TYPE_RALLY))
@@ -526,6 +532,15 @@ def test_mutated_frames_never_crash_and_never_move_a_disarmed_rover() -> None:
             h.ap.step(0.02)
     assert parsed > 4000
     assert h.ap.pose == start
+
+
+def test_a_corrupt_stored_mission_is_ignored_with_a_warning(tmp_path: Path) -> None:
+    store = tmp_path / "eeprom.json"
+    store.write_text('{"params": {"GUID_TIMEOUT": 2.0}, "mission": [{"seq": 0}, "junk"]}')
+    params = ParamStore(store)
+    h = Harness(params=params)
+    assert h.ap.mission.items == [] and any("stored mission ignored" in e for e in params.load_errors)
+    assert h.ap.params["GUID_TIMEOUT"] == 2.0
 
 
 def test_get_home_position_and_mavftp_refusal() -> None:

@@ -190,24 +190,28 @@ def test_params_persist_across_a_restart(tmp_path: Path) -> None:
 def test_hostile_bytes_do_not_crash_or_move_it(tmp_path: Path) -> None:
     stats = tmp_path / "stats.json"
     with run_sitl(tmp_path, "--stats", str(stats), speedup=5) as sitl:
+        c = Client("tcp:" + sitl.tcp)
+        wait_ready(c)  # ready to arm: an intact force-arm now would arm it
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 15) == M.MAV_RESULT_ACCEPTED
         host, port = sitl.tcp.split(":")
         with socket.create_connection((host, int(port))) as raw:
-            rng = os.urandom
-            good = M.MAVLink(None, 255, 190)
-            frame = M.MAVLink_command_long_message(1, 1, 400, 0, 1, 21196, 0, 0, 0, 0, 0).pack(good)
+            mav = M.MAVLink(None, 255, 190)
+            arm = M.MAVLink_command_long_message(1, 1, 400, 0, 1, 21196, 0, 0, 0, 0, 0).pack(mav)
             for i in range(400):
-                raw.sendall(rng(64))
-                bad = bytearray(frame)
+                raw.sendall(os.urandom(64))
+                bad = bytearray(arm)
                 bad[12 + i % 20] ^= 0xFF  # payload changed, CRC now wrong: must be dropped
                 raw.sendall(bytes(bad))
-            raw.sendall(b"\xfd\xff" + rng(300))  # a frame claiming 255 bytes, truncated
-        c = Client("tcp:" + sitl.tcp)
-        wait_ready(c)
-        beat = c.latest["HEARTBEAT"]
+            for v in (math.nan, math.inf, 1e30):  # valid frames, hostile values: ignored or capped
+                raw.sendall(M.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, 1, 0x0DC7, 0, 0, 0, v, v, 0, 0, 0, 0, 0, 0).pack(mav))
+            raw.sendall(b"\xfd\xff" + os.urandom(300))  # a frame claiming 255 bytes, truncated
+        c.pump(1.0)
+        beat = c.wait_for("HEARTBEAT", 5)
         assert not beat.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # no corrupted force-arm got through
         pos = c.wait_for("LOCAL_POSITION_NED")
         assert math.hypot(pos.x, pos.y) < 1e-3
         c.close()
         assert sitl.stop() == 0
     st = json.loads(stats.read_text())
-    assert st["bad_frames"] >= 300 and st["collisions"] == 0
+    assert st["bad_frames"] >= 300 and st["collisions"] == 0 and st["setpoints_accepted"] <= 1

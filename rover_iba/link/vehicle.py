@@ -52,6 +52,7 @@ class Vehicle:
         self.transport = transport
         self.clock = clock
         self.codec = FrameCodec(system_id, component_id)
+        self.component_id = component_id
         self.ranges = RangePicture(range_max_age_s)
         self.on_statustext = on_statustext
         self.target: tuple[int, int] | None = None   # the autopilot (system, component)
@@ -69,6 +70,8 @@ class Vehicle:
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue()
         self._found = asyncio.Event()
+        self.heartbeat_seen = asyncio.Event()  # set on every autopilot HEARTBEAT
+        self.heartbeat_t_s = -math.inf
         self.range_arrived = asyncio.Event()         # set on every accepted range message
         self.range_arrived_perf: float | None = None  # its arrival, perf_counter seconds
         self._tasks: list[asyncio.Task[None]] = []
@@ -146,6 +149,8 @@ class Vehicle:
     def _on_heartbeat(self, msg: MAVMessage, now: float) -> None:
         self.mode = int(msg.custom_mode) if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
         self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.heartbeat_t_s = now
+        self.heartbeat_seen.set()
 
     def _on_local(self, msg: MAVMessage, now: float) -> None:
         if pose_from_local_position_ned(msg, 0.0) is None:
@@ -170,7 +175,7 @@ class Vehicle:
 
     def _on_ack(self, msg: MAVMessage, now: float) -> None:
         if getattr(msg, "target_system", 0) not in (0, self.codec.system_id) or \
-                getattr(msg, "target_component", 0) not in (0, M.MAV_COMP_ID_ONBOARD_COMPUTER):
+                getattr(msg, "target_component", 0) not in (0, self.component_id):
             return  # the answer to somebody else's command (a ground station on the same bus)
         future = self._acks.get(int(msg.command))
         if future is not None and not future.done() and msg.result != M.MAV_RESULT_IN_PROGRESS:
@@ -251,6 +256,15 @@ class Vehicle:
                 self.send(M.MAVLink_request_data_stream_message(self.target[0], self.target[1], stream, fastest, 1))
         return ok
 
+    async def fresh_heartbeat(self, timeout_s: float = 1.5) -> bool:
+        """Wait for the next autopilot HEARTBEAT (so mode and armed are current)."""
+        self.heartbeat_seen.clear()
+        try:
+            await asyncio.wait_for(self.heartbeat_seen.wait(), self.clock.wall(timeout_s))
+        except TimeoutError:
+            return False
+        return True
+
     async def request_message(self, msg_id: int) -> None:
         with contextlib.suppress(LinkError):
             await self.command(M.MAV_CMD_REQUEST_MESSAGE, msg_id)
@@ -287,7 +301,8 @@ class Vehicle:
                 lambda seq=seq: self.send(M.MAVLink_mission_request_int_message(sys_id, comp, seq, 0)),  # type: ignore[misc]
                 "MISSION_ITEM_INT", seq, timeout_s)
             if (seq > 0 and item.command == M.MAV_CMD_NAV_WAYPOINT and item.frame in (0, 3, 5, 6, 10, 11)
-                    and abs(item.x) <= 900_000_000 and abs(item.y) <= 1_800_000_000):
+                    and abs(item.x) <= 900_000_000 and abs(item.y) <= 1_800_000_000
+                    and (item.x, item.y) != (0, 0)):  # 0,0 means "here" to ArduPilot, not a goal
                 points.append(Waypoint(seq, item.x * 1e-7, item.y * 1e-7))
         self.send(M.MAVLink_mission_ack_message(sys_id, comp, M.MAV_MISSION_ACCEPTED, 0))
         return points

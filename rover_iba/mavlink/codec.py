@@ -181,10 +181,13 @@ def obstacle_distance_message(time_usec: int, scan: RangeScan) -> MAVMessage | N
 
 
 def beams_from_obstacle_distance(msg: MAVMessage, yaw_rad: float) -> tuple[list[BeamReading], int, str]:
-    """OBSTACLE_DISTANCE as body-frame beams; returns (beams, dropped slot count, reason if all dropped).
+    """OBSTACLE_DISTANCE as body-frame beams: (beams, invalid slot count, reason if none usable).
 
-    increment_f wins when non-zero. A north-aligned frame (MAV_FRAME_GLOBAL or LOCAL_NED) is
-    rotated into the body frame with the vehicle's yaw. Unknown slots are simply absent.
+    Every slot of the sweep (360 / increment of them, at most 72) becomes a beam, so the scan
+    keeps its length from one message to the next: UINT16_MAX (unknown) and invalid values
+    (below min_distance, or above max_distance + 1, which only "no obstacle" may use) are NaN,
+    the invalid ones counted. increment_f wins when non-zero. A north-aligned frame
+    (MAV_FRAME_GLOBAL or LOCAL_NED) is rotated into the body frame with the vehicle's yaw.
     """
     inc = msg.increment_f if _finite(msg.increment_f) and msg.increment_f > 0 else float(msg.increment)
     if not _finite(inc) or inc <= 0.0:
@@ -206,23 +209,25 @@ def beams_from_obstacle_distance(msg: MAVMessage, yaw_rad: float) -> tuple[list[
     count = min(len(msg.distances), math.floor(360.0 / inc + 1e-9))
     fov = math.radians(inc)
     beams: list[BeamReading] = []
-    dropped = 0
+    invalid = 0
     for i in range(count):
         d = msg.distances[i]
         if d == UINT16_MAX:
-            continue
-        if d == 0:
+            rng = math.nan
+        elif d == 0:
             rng = 0.0
-        elif d > hi:
+        elif d == hi + 1:
             rng = math.inf
-        elif d < lo:
-            dropped += 1
-            continue
-        else:
+        elif lo <= d <= hi:
             rng = d / 100.0
+        else:
+            invalid += 1
+            rng = math.nan
         bearing = wrap_angle(math.radians(offset + i * inc) + rotate)
         beams.append(BeamReading(bearing, fov, rng, lo / 100.0, hi / 100.0))
-    return beams, dropped, ""
+    if all(math.isnan(b.range_m) for b in beams):
+        return [], invalid, "no valid slot"
+    return beams, invalid, ""
 
 
 # --- guided targets --------------------------------------------------------------------------

@@ -47,7 +47,7 @@ YAW_IGNORE = 0b0100_0000_0000
 YAW_RATE_IGNORE = 0b1000_0000_0000
 
 TYPE_MASK_VELOCITY = 0x0DC7          # 3527: speed and course from (vx, vy)
-TYPE_MASK_VELOCITY_ALT = 0x0DE7      # 3559: the same with the force bit set, as some GCSs send
+TYPE_MASK_VELOCITY_ALT = 0x0DE7      # 3559: the same with vz also marked ignored (bit 5), as some GCSs send
 TYPE_MASK_VELOCITY_YAW_RATE = 0x05C7  # 1479: speed (sign of vx) and turn rate
 TYPE_MASK_VELOCITY_YAW = 0x09C7      # 2503: speed and heading
 TYPE_MASK_POSITION = 0x0DFC          # 3580: drive to (x, y)
