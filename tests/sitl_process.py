@@ -170,3 +170,45 @@ def start_service(tmp_path: Path, connect: str, *args: str, speedup: float = 10.
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
     return ServiceProcess(proc, log)
+
+
+class UdpRelay:
+    """A loopback UDP relay between the SITL (which sends to ``sitl_side``) and a service
+    listening on ``service_port``; ``cut()`` drops everything both ways, as a broken radio would."""
+
+    def __init__(self, service_port: int) -> None:
+        import select
+        import threading
+        self._select = select.select
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # the SITL sends here
+        self.a.bind(("127.0.0.1", 0))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # we send to the service from here
+        self.b.bind(("127.0.0.1", 0))
+        self.sitl_side = int(self.a.getsockname()[1])
+        self.service = ("127.0.0.1", service_port)
+        self.sitl_peer: tuple[str, int] | None = None
+        self.open = True
+        self._run = True
+        self._thread = threading.Thread(target=self._pump, name="udp-relay", daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        while self._run:
+            ready, _, _ = self._select([self.a, self.b], [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65536)
+                if s is self.a:
+                    self.sitl_peer = addr
+                    if self.open:
+                        self.b.sendto(data, self.service)
+                elif self.open and self.sitl_peer is not None:
+                    self.a.sendto(data, self.sitl_peer)
+
+    def cut(self) -> None:
+        self.open = False
+
+    def close(self) -> None:
+        self._run = False
+        self._thread.join(2)
+        self.a.close()
+        self.b.close()
