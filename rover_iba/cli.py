@@ -24,7 +24,7 @@ from pathlib import Path
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError, LinkError
-from rover_iba.link.endpoint import parse_endpoint
+from rover_iba.link.endpoint import Endpoint, parse_endpoint
 from rover_iba.link.transport import make_transport
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.planners import PLANNER_NAMES
@@ -117,9 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     return asyncio.run(_run(config, endpoint, spec, args))
 
 
-async def _run(config: RoverConfig, endpoint: object, spec: GoalSpec, args: argparse.Namespace) -> int:
-    from rover_iba.link.endpoint import Endpoint
-    assert isinstance(endpoint, Endpoint)
+async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: argparse.Namespace) -> int:
     clock = Clock(args.speedup)
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
                       range_max_age_s=config.service.stale_s)

@@ -86,13 +86,12 @@ class RunStats:
     link_drops: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> str:
-        lat = np.array(self.latency_ms) if self.latency_ms else np.array([math.nan])
-        doc = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
-        doc["latency_ms_p50"] = float(np.percentile(lat, 50))
-        doc["latency_ms_p99"] = float(np.percentile(lat, 99))
-        doc["latency_samples"] = len(self.latency_ms)
-        return json.dumps(doc, sort_keys=True, default=str, allow_nan=False) if self.latency_ms else \
-            json.dumps({**doc, "latency_ms_p50": None, "latency_ms_p99": None}, sort_keys=True, default=str)
+        doc: dict[str, object] = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
+        lat = np.array(self.latency_ms)
+        doc["latency_ms_p50"] = float(np.percentile(lat, 50)) if len(lat) else None
+        doc["latency_ms_p99"] = float(np.percentile(lat, 99)) if len(lat) else None
+        doc["latency_samples"] = len(lat)
+        return json.dumps(doc, sort_keys=True, default=str, allow_nan=False)
 
 
 class RunEnded(Exception):

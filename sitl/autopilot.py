@@ -39,7 +39,7 @@ from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Pose2D, RangeScan, wrap_angle
 from rover_iba.world import World
 from sitl.mission import MissionItem, MissionStore
-from sitl.params import ParamStore
+from sitl.params import ParamStore, param_type
 from sitl.streams import StreamSchedule
 
 M = mavlink
@@ -67,6 +67,7 @@ class Counters:
     handled: int = 0
     ignored_not_for_us: int = 0
     ignored_sysid: int = 0
+    handler_errors: int = 0
     setpoints_accepted: int = 0
     setpoints_ignored: int = 0
     commands: int = 0
@@ -316,7 +317,7 @@ class Autopilot:
             handler(self, link, msg)
         except (ValueError, TypeError, OverflowError, KeyError, IndexError):
             # a field pymavlink let through that no handler can use; never fatal
-            self.counters.ignored_not_for_us += 1
+            self.counters.handler_errors += 1
 
     def _on_heartbeat(self, link: int, msg: MAVMessage) -> None:
         if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]) and msg.type == M.MAV_TYPE_GCS:
@@ -598,7 +599,6 @@ class Autopilot:
         return None if builder is None else builder(self)
 
     def param_value(self, name: str) -> MAVMessage:
-        from sitl.params import param_type
         spec = self.params.spec(name)
         assert spec is not None
         names = list(self.params.values)

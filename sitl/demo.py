@@ -15,7 +15,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,16 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from rover_iba.world import load_world
+from sitl.links import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 EXIT_MEANING = {0: "goal reached", 1: "vehicle not ready", 2: "bad usage", 3: "goal unreachable",
                 4: "link lost", 5: "pilot took control", 130: "interrupted"}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -108,12 +108,18 @@ class Server:
         self._routes[src] = link.id
         target_sys = getattr(msg, "target_system", 0)
         target_comp = getattr(msg, "target_component", 0)
-        own = target_sys == self.ap.system_id and target_comp in (0, 1)
-        for other in list(self.links.values()):
-            if other is link or other.id == 0 or own:
-                continue
-            if target_sys == 0 or any(lid == other.id and (s == target_sys and (target_comp == 0 or c == target_comp))
-                                      for (s, c), lid in self._routes.items()):
+        if target_sys == self.ap.system_id and target_comp in (0, 1):
+            return  # for the autopilot itself
+        if target_sys == 0:
+            dests = set(self.links)
+        else:
+            dests = {lid for (s, c), lid in self._routes.items()
+                     if s == target_sys and (target_comp == 0 or c == target_comp)}
+        dests.discard(link.id)
+        dests.discard(0)  # the tlog already has it
+        for lid in dests:
+            other = self.links.get(lid)
+            if other is not None:
                 other.write(raw)
                 self.stats.forwarded += 1
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from rover_iba.mavlink import dialect as d
 from rover_iba.mavlink.codec import (
+    TargetKind,
     attitude_message,
     bearing_orientation,
     distance_sensor_message,
@@ -126,7 +127,7 @@ def mission_current(ap: Autopilot) -> list[MAVMessage]:
 def nav_controller_output(ap: Autopilot) -> list[MAVMessage]:
     t = ap.target
     bearing = dist = 0
-    if t is not None and t.kind.value == "position":
+    if t is not None and t.kind is TargetKind.POSITION:
         dx, dy = t.north_m - ap.pose.x_m, t.east_m - ap.pose.y_m
         bearing = int(math.degrees(math.atan2(dy, dx)))
         dist = int(min(math.hypot(dx, dy), 65535))
@@ -182,7 +183,7 @@ def _when_origin(build: Callable[[Autopilot], MAVMessage]) -> Callable[[Autopilo
 def _position_target(ap: Autopilot) -> list[MAVMessage]:
     t = ap.target
     vx = vy = 0.0
-    if t is not None and t.kind.value == "heading_speed":
+    if t is not None and t.kind is TargetKind.HEADING_SPEED:
         vx, vy = t.speed_mps * math.cos(t.heading_rad), t.speed_mps * math.sin(t.heading_rad)
     return [M.MAVLink_position_target_local_ned_message(ap.time_boot_ms, M.MAV_FRAME_LOCAL_NED, d.TYPE_MASK_VELOCITY,
                                                         0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]

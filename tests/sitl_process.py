@@ -16,13 +16,13 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from sitl.links import free_udp_port
+
+__all__ = ["Client", "ServiceProcess", "SitlProcess", "UdpRelay", "frames_from", "free_udp_port", "run_sitl",
+           "start_service"]
+
 ROOT = Path(__file__).resolve().parent.parent
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
