@@ -3,6 +3,8 @@
 #
 #   make demo        the SITL on the paper's scene with rover-iba driving it over UDP, then the
 #                    same scene offline with all six algorithms -> out/demo/
+#   make fleet-demo  an MQTT broker, three SITL rovers and three services; goals sent through
+#                    the broker with rover-iba-fleet, the fleet table until all arrive
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
@@ -23,7 +25,7 @@ LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 
-.PHONY: help venv demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -37,7 +39,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt]'
 	@touch $@
 
 demo: venv
@@ -51,6 +53,9 @@ demo: venv
 	@echo
 	@cat out/demo/summary.md
 	@echo "Figures: out/demo/live_run.png (the MAVLink run), out/demo/plots/paper__lidar72__paths.png"
+
+fleet-demo: venv
+	$(PY) -m sitl.fleet_demo --speedup 10 --out out/fleet-demo
 
 test: venv
 	$(PY) -m pytest -q tests/

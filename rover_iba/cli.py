@@ -3,7 +3,8 @@
     rover-iba --connect udp:14550 --goal 52.4,0             # local NED metres from the EKF origin
     rover-iba --connect tcp:127.0.0.1:5760 --goal-latlon -35.36279,149.16523
     rover-iba --connect /dev/serial0:921600 --mission       # the waypoints stored on the vehicle
-    rover-iba --connect udp:14550 --serve                   # keep the link and wait for goals
+    rover-iba --connect udp:14550 --serve --mqtt mqtt://127.0.0.1:1883 --vehicle-id rover1
+                                                            # goals from an MQTT broker
 
 Exit codes: 0 goal reached, 1 vehicle not ready or refused, 2 bad usage or config,
 3 goal unreachable, 4 link lost, 5 the pilot took control, 130 interrupted. Each ends with one
@@ -14,12 +15,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig, load_rover_config
@@ -29,6 +32,10 @@ from rover_iba.link.transport import make_transport
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.planners import PLANNER_NAMES
 from rover_iba.service import GoalSpec, Outcome, Service, write_stats
+from rover_iba.serving import Serving
+
+if TYPE_CHECKING:
+    from rover_iba.mqtt.bridge import BridgeOptions
 
 DEFAULT_CONFIG = Path("configs/rover.toml")
 
@@ -59,7 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     goal.add_argument("--goal", type=_pair, metavar="N,E", help="goal in local NED metres from the EKF origin")
     goal.add_argument("--goal-latlon", type=_pair, metavar="LAT,LON", help="goal in degrees")
     goal.add_argument("--mission", action="store_true", help="follow the NAV_WAYPOINTs stored on the vehicle")
-    goal.add_argument("--serve", action="store_true", help="keep the link and wait for goals (MQTT: coming)")
+    goal.add_argument("--serve", action="store_true", help="keep the link and drive to goals from MQTT")
+    p.add_argument("--mqtt", metavar="URL", help="with --serve: broker mqtt://HOST[:PORT] or mqtts://HOST[:PORT] "
+                   "(default: [mqtt] url of the config); credentials come from the config or environment")
+    p.add_argument("--vehicle-id", help="with --serve: this rover's id on the broker (default: [mqtt] vehicle_id)")
+    p.add_argument("--mqtt-insecure", action="store_true",
+                   help="allow a broker that is not on loopback without TLS")
     p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
     p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
     p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
@@ -103,6 +115,21 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"rover-iba: {exc}", file=sys.stderr)
         return int(Outcome.USAGE)
+    if (args.mqtt or args.vehicle_id or args.mqtt_insecure) and not args.serve:
+        print("rover-iba: --mqtt, --vehicle-id and --mqtt-insecure go with --serve", file=sys.stderr)
+        return int(Outcome.USAGE)
+    bridge_opts = None
+    if args.serve and (args.mqtt or config.mqtt.url):
+        try:
+            from rover_iba.mqtt.bridge import bridge_options
+        except ImportError:
+            print("rover-iba: the MQTT bridge needs aiomqtt: pip install 'rover-iba[mqtt]'", file=sys.stderr)
+            return int(Outcome.USAGE)
+        try:
+            bridge_opts = bridge_options(config.mqtt, args.mqtt, args.vehicle_id, args.mqtt_insecure, config.source)
+        except ConfigError as exc:
+            print(f"rover-iba: {exc}", file=sys.stderr)
+            return int(Outcome.USAGE)
     if args.goal:
         spec = GoalSpec(north_m=args.goal[0], east_m=args.goal[1])
     elif args.goal_latlon:
@@ -114,10 +141,11 @@ def main(argv: list[str] | None = None) -> int:
         spec = GoalSpec(lat_deg=lat, lon_deg=lon)
     else:
         spec = GoalSpec(mission=args.mission)
-    return asyncio.run(_run(config, endpoint, spec, args))
+    return asyncio.run(_run(config, endpoint, spec, args, bridge_opts))
 
 
-async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: argparse.Namespace) -> int:
+async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: argparse.Namespace,
+               bridge_opts: BridgeOptions | None) -> int:
     clock = Clock(args.speedup)
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
                       range_max_age_s=config.service.stale_s)
@@ -133,7 +161,7 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
         return int(Outcome.LINK_LOST)
     try:
         if args.serve:
-            outcome = await service.serve()
+            outcome = await _serve(service, clock, bridge_opts)
         else:
             outcome = await service.run(spec)
     finally:
@@ -144,6 +172,23 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
     print(f"rover-iba: {st.message}: {st.outcome}, {st.time_s:.1f} s, path {st.path_length_m:.1f} m",
           file=sys.stderr, flush=True)
     return int(outcome)
+
+
+async def _serve(service: Service, clock: Clock, bridge_opts: BridgeOptions | None) -> Outcome:
+    serving = Serving(service)
+    if bridge_opts is None:
+        return await serving.serve()
+    from rover_iba.mqtt.bridge import Bridge
+    bridge = Bridge(bridge_opts, serving, clock)
+    done = asyncio.Event()
+    task = asyncio.create_task(bridge.run(done), name="mqtt-bridge")
+    try:
+        return await serving.serve()
+    finally:
+        done.set()  # last state and online = false, then the connection closes
+        with contextlib.suppress(TimeoutError, Exception):
+            await asyncio.wait_for(task, 5.0)
+        logging.getLogger("rover_iba.mqtt").info("MQTT: %s", dict(sorted(bridge.counts.items())))
 
 
 if __name__ == "__main__":

@@ -81,12 +81,33 @@ class ServiceSettings:
 
 
 @dataclass(frozen=True)
+class MqttSettings:
+    """The MQTT bridge (``[mqtt]``; docs/mqtt.md). No ``url``: no bridge. Secrets stay out of
+    this file: the password comes from ``password_file`` or ``ROVER_IBA_MQTT_PASSWORD``."""
+
+    url: str = ""                      # mqtt://HOST[:PORT] or mqtts://HOST[:PORT]
+    vehicle_id: str = ""
+    username: str = ""
+    password_file: str = ""            # paths are resolved relative to the config file
+    ca_file: str = ""
+    cert_file: str = ""
+    key_file: str = ""
+    state_rate_hz: float = 4.0         # retained state, 2-5 Hz
+    keepalive_s: int = 10
+    geofence_radius_m: float = 500.0   # goals farther than this from home are refused
+    geofence_polygon: tuple[tuple[float, float], ...] = ()  # local NED (north, east) metres
+    goal_burst: int = 3
+    goal_rate_per_s: float = 2.0
+
+
+@dataclass(frozen=True)
 class RoverConfig:
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
     sensors: SensorLayout = field(default_factory=lambda: ring_layout("lidar72", 72, 5.0, 0.2, 12.0))
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     source: str = "<defaults>"
     service: ServiceSettings = field(default_factory=ServiceSettings)
+    mqtt: MqttSettings = field(default_factory=MqttSettings)
 
 
 def ring_layout(name: str, count: int, fov_deg: float, min_range_m: float, max_range_m: float,
@@ -128,6 +149,25 @@ class _Table:
         if not isinstance(v, str) or not v:
             raise ConfigError(self.source, self.key(k), f"expected a non-empty string, got {v!r}")
         return v
+
+    def opt_str(self, k: str) -> str:
+        v = self.data.get(k, "")
+        if not isinstance(v, str):
+            raise ConfigError(self.source, self.key(k), f"expected a string, got {v!r}")
+        return v
+
+    def path(self, k: str, base: Path) -> str:
+        v = self.opt_str(k)
+        return str(base / v) if v else ""
+
+    def polygon(self, k: str) -> tuple[tuple[float, float], ...]:
+        v = self.data.get(k, [])
+        ok = isinstance(v, list) and (not v or len(v) >= 3) and all(
+            isinstance(p, list) and len(p) == 2 and all(
+                isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in p) for p in v)
+        if not ok:
+            raise ConfigError(self.source, self.key(k), "expected at least 3 [north_m, east_m] pairs of numbers")
+        return tuple((float(p[0]), float(p[1])) for p in v)
 
     def sub(self, k: str, allowed: set[str]) -> _Table:
         v = self.data.get(k, {})
@@ -186,7 +226,7 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     """``configs/rover.toml``; ``sensors.layout`` is resolved relative to the file."""
     p = Path(path)
     src = str(p)
-    top = _Table(src, _read_toml(p), "", {"vehicle", "sensors", "planner", "link", "safety"})
+    top = _Table(src, _read_toml(p), "", {"vehicle", "sensors", "planner", "link", "safety", "mqtt"})
     v = top.sub("vehicle", {"radius_m", "max_speed_mps", "max_yaw_rate_deg_s", "max_accel_mps2",
                             "max_decel_mps2"})
     vehicle = VehicleLimits(
@@ -223,4 +263,25 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         link_timeout_s=sf.num("link_timeout_s", 1.0, 0.1, 30.0),
         link_lost_exit_s=sf.num("link_lost_exit_s", 3.0, 0.1, 300.0),
     )
-    return RoverConfig(vehicle, sensors, planner, src, service)
+    return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
+
+
+def _mqtt_settings(top: _Table, base: Path) -> MqttSettings:
+    m = top.sub("mqtt", {"url", "vehicle_id", "username", "password_file", "ca_file", "cert_file", "key_file",
+                         "state_rate_hz", "keepalive_s", "geofence_radius_m", "geofence_polygon", "goal_burst",
+                         "goal_rate_per_s"})
+    return MqttSettings(
+        url=m.opt_str("url"),
+        vehicle_id=m.opt_str("vehicle_id"),
+        username=m.opt_str("username"),
+        password_file=m.path("password_file", base),
+        ca_file=m.path("ca_file", base),
+        cert_file=m.path("cert_file", base),
+        key_file=m.path("key_file", base),
+        state_rate_hz=m.num("state_rate_hz", 4.0, 2.0, 5.0),
+        keepalive_s=m.int_("keepalive_s", 10, 2, 600),
+        geofence_radius_m=m.num("geofence_radius_m", 500.0, 1.0, 100_000.0),
+        geofence_polygon=m.polygon("geofence_polygon"),
+        goal_burst=m.int_("goal_burst", 3, 1, 100),
+        goal_rate_per_s=m.num("goal_rate_per_s", 2.0, 0.01, 100.0),
+    )

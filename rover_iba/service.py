@@ -28,7 +28,7 @@ from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
+from rover_iba.orders import Geofence, Orders
 from rover_iba.planners import make_planner
 from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
 
@@ -46,6 +47,7 @@ M = mavlink
 STOP = VelocityCommand(0.0, 0.0)
 LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
 T = TypeVar("T")
+Listener = Callable[[str, dict[str, Any]], None]
 
 
 class Outcome(enum.IntEnum):
@@ -84,6 +86,8 @@ class RunStats:
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
+    goals_accepted: int = 0
+    goals_refused: int = 0
 
     def to_json(self) -> str:
         doc: dict[str, object] = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
@@ -113,6 +117,13 @@ class Service:
         self.stats = RunStats()
         self._announced: set[str] = set()
         vehicle.on_statustext = self._autopilot_text
+        self.orders = Orders()           # goals and commands from outside (--serve)
+        self.listeners: list[Listener] = []   # event observers (the MQTT bridge)
+        self.goal_id: str | None = None  # the goal being driven to
+        self.goal_point: Point2D | None = None
+        self.goal_version = 0            # the orders' version of the goal being driven to
+        self.planner_mode = "idle"
+        self.geofence = Geofence(config.mqtt.geofence_radius_m, polygon=config.mqtt.geofence_polygon)
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -129,9 +140,18 @@ class Service:
         if not self.vehicle.closed:
             self.vehicle.say(f"rover-iba: {text}", severity)
 
+    def notify(self, event: str, **fields: Any) -> None:
+        """Tell the listeners (the MQTT bridge's event topic) about ``event`` for the current goal."""
+        doc = {"goal_id": self.goal_id, "t_s": self.clock.now(), **fields}
+        for listener in self.listeners:
+            try:
+                listener(event, doc)
+            except Exception:  # an observer's bug must never reach the control loop
+                log.exception("event listener failed")
+
     # --- start-up -------------------------------------------------------------------------------
 
-    async def _unless_stopped(self, aw: Awaitable[T]) -> T:
+    async def unless_stopped(self, aw: Awaitable[T]) -> T:
         """Await ``aw`` unless SIGINT/SIGTERM comes first (then it is cancelled)."""
         work = asyncio.ensure_future(aw)
         stopper = asyncio.create_task(self.stop.wait())
@@ -254,76 +274,114 @@ class Service:
                 await asyncio.wait_for(self.vehicle.range_arrived.wait(), self.clock.wall(left))
         return self.vehicle.range_arrived.is_set()
 
-    async def drive_to(self, goal: Point2D) -> Outcome:
-        v, svc = self.vehicle, self.config.service
+    async def drive_to(self, goal: Point2D, goal_id: str | None = None) -> Outcome | None:
+        """Drive to ``goal``: the outcome, or None when the orders withdrew the goal (``hold``).
+        While serving, a new goal in the orders replaces this one on the next tick and
+        ``stop``/``resume`` pause it."""
+        v, svc, orders = self.vehicle, self.config.service, self.orders
         planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner)
         now = self.clock.now()
         pose, _ = v.pose(now)
         assert pose is not None
         planner.reset(pose, goal)
+        self.goal_id, self.goal_point, version = goal_id, goal, orders.version
+        self.goal_version = version
         self.event(f"driving to N{goal.x_m:.1f} E{goal.y_m:.1f} ({self.planner_name})")
         dt = 1.0 / self.config.planner.control_rate_hz
         last_t = now - dt
         last_pose = pose
         mode = ""
+        paused = False
         lost_since: float | None = None
-        while True:
-            released_by_range = await self._next_tick(last_t, dt)
-            now = self.clock.now()
-            last_t = now
-            self.stats.ticks += 1
-            if self.stop.is_set():
-                return Outcome.INTERRUPTED
-            if v.closed or v.link_age_s(now) > svc.link_timeout_s:
-                lost_since = now if lost_since is None else lost_since
-                if not v.closed:
+        try:
+            while True:
+                released_by_range = await self._next_tick(last_t, dt)
+                now = self.clock.now()
+                last_t = now
+                self.stats.ticks += 1
+                if self.stop.is_set():
+                    return Outcome.INTERRUPTED
+                if v.closed or v.link_age_s(now) > svc.link_timeout_s:
+                    lost_since = now if lost_since is None else lost_since
+                    if not v.closed:
+                        v.send_setpoint(STOP)
+                    if "lost" not in self._announced:
+                        self.notify("failsafe", reason="link to the autopilot lost")
+                    self.event("link to the autopilot lost", M.MAV_SEVERITY_CRITICAL, once="lost")
+                    if v.closed or now - lost_since > svc.link_lost_exit_s:
+                        raise RunEnded(Outcome.LINK_LOST,
+                                       f"no message from the autopilot for {v.link_age_s(now):.1f} s")
+                    continue
+                if v.mode != RoverMode.GUIDED or not v.armed:
+                    why = "disarmed" if v.mode == RoverMode.GUIDED else f"mode {mode_name(v.mode)}"
+                    raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control ({why}); stopped commanding")
+                pose, pose_age = v.pose(now)
+                ranges = v.range_snapshot(now)
+                stale = (pose is None or pose_age > svc.stale_s or ranges is None
+                         or now - ranges.oldest_t_s > svc.stale_s)
+                if lost_since is not None and stale:
                     v.send_setpoint(STOP)
-                self.event("link to the autopilot lost", M.MAV_SEVERITY_CRITICAL, once="lost")
-                if v.closed or now - lost_since > svc.link_lost_exit_s:
-                    raise RunEnded(Outcome.LINK_LOST, f"no message from the autopilot for {v.link_age_s(now):.1f} s")
-                continue
-            if v.mode != RoverMode.GUIDED or not v.armed:
-                why = "disarmed" if v.mode == RoverMode.GUIDED else f"mode {mode_name(v.mode)}"
-                raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control ({why}); stopped commanding")
-            pose, pose_age = v.pose(now)
-            ranges = v.range_snapshot(now)
-            stale = pose is None or pose_age > svc.stale_s or ranges is None or now - ranges.oldest_t_s > svc.stale_s
-            if lost_since is not None and stale:
-                v.send_setpoint(STOP)
-                continue
-            lost_since = None
-            self._announced.discard("lost")
-            if stale:
-                self.stats.stale_ticks += 1
-                v.send_setpoint(STOP)
-                what = "pose" if pose is None or pose_age > svc.stale_s else "ranges"
-                self.event(f"stale {what}, stopped", M.MAV_SEVERITY_WARNING, once="stale")
-                continue
-            self._announced.discard("stale")
-            assert pose is not None and ranges is not None
-            cmd = planner.step(Observation(now, pose, ranges.scan))
-            if cmd.status is PlanStatus.RUNNING:
-                v.send_setpoint(cmd)
-                if released_by_range and v.range_arrived_perf is not None:
-                    self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
-            else:
-                v.send_setpoint(STOP)
-            self.stats.path_length_m += math.hypot(pose.x_m - last_pose.x_m, pose.y_m - last_pose.y_m)
-            last_pose = pose
-            if cmd.mode != mode:
-                self._announce_mode(mode, cmd.mode)
-                mode = cmd.mode
-            if cmd.status is PlanStatus.REACHED:
-                self.event(f"goal reached (N{goal.x_m:.1f} E{goal.y_m:.1f})")
-                return Outcome.REACHED
-            if cmd.status is PlanStatus.UNREACHABLE:
-                self.event(f"goal unreachable: {cmd.note or 'no way found'}", M.MAV_SEVERITY_WARNING)
-                return Outcome.UNREACHABLE
+                    continue
+                lost_since = None
+                self._announced.discard("lost")
+                if stale:
+                    self.stats.stale_ticks += 1
+                    v.send_setpoint(STOP)
+                    what = "pose" if pose is None or pose_age > svc.stale_s else "ranges"
+                    if "stale" not in self._announced:
+                        self.notify("failsafe", reason=f"stale {what}")
+                    self.event(f"stale {what}, stopped", M.MAV_SEVERITY_WARNING, once="stale")
+                    continue
+                self._announced.discard("stale")
+                assert pose is not None and ranges is not None
+                if orders.version != version:        # a new goal, or none (hold)
+                    if orders.goal is None:
+                        v.send_setpoint(STOP)
+                        return None
+                    goal, self.goal_id, version = orders.goal.point, orders.goal.id, orders.version
+                    self.goal_point, self.goal_version = goal, version
+                    planner.reset(pose, goal)
+                    self.event(f"new goal: driving to N{goal.x_m:.1f} E{goal.y_m:.1f}")
+                if orders.paused:
+                    v.send_setpoint(STOP)
+                    if not paused:
+                        self.event("stopped by the operator")
+                        paused, self.planner_mode = True, "paused"
+                    continue
+                if paused:                          # resume: plan afresh from where it stopped
+                    paused = False
+                    planner.reset(pose, goal)
+                    self.event("resumed")
+                cmd = planner.step(Observation(now, pose, ranges.scan))
+                if cmd.status is PlanStatus.RUNNING:
+                    v.send_setpoint(cmd)
+                    if released_by_range and v.range_arrived_perf is not None:
+                        self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
+                else:
+                    v.send_setpoint(STOP)
+                self.stats.path_length_m += math.hypot(pose.x_m - last_pose.x_m, pose.y_m - last_pose.y_m)
+                last_pose = pose
+                self.planner_mode = cmd.mode
+                if cmd.mode != mode:
+                    self._announce_mode(mode, cmd.mode)
+                    mode = cmd.mode
+                if cmd.status is PlanStatus.REACHED:
+                    self.event(f"goal reached (N{goal.x_m:.1f} E{goal.y_m:.1f})")
+                    self.notify("reached", x_m=goal.x_m, y_m=goal.y_m)
+                    return Outcome.REACHED
+                if cmd.status is PlanStatus.UNREACHABLE:
+                    reason = cmd.note or "no way found"
+                    self.event(f"goal unreachable: {reason}", M.MAV_SEVERITY_WARNING)
+                    self.notify("unreachable", reason=reason)
+                    return Outcome.UNREACHABLE
+        finally:
+            self.planner_mode = "idle"
 
     def _announce_mode(self, old: str, new: str) -> None:
         if new.startswith("follow"):
             side = "left" if "left" in new else "right"
             self.event(f"obstacle met, following {side}")
+            self.notify("obstacle", side=side, nearest_m=self.nearest_obstacle_m())
         elif old.startswith("follow") and new == "motion_to_goal":
             self.event("leaving the obstacle toward the goal")
 
@@ -332,14 +390,15 @@ class Service:
         outcome = Outcome.REACHED
         try:
             make_planner(self.planner_name, self.config.vehicle, self.config.planner)  # fails before GUIDED
-            await self._unless_stopped(self.prepare())
-            goals = await self._unless_stopped(self.resolve_goals(spec))
-            await self._unless_stopped(self.engage())
+            await self.unless_stopped(self.prepare())
+            goals = await self.unless_stopped(self.resolve_goals(spec))
+            await self.unless_stopped(self.engage())
             self.event(f"started with {self.planner_name}, {len(goals)} goal(s)")
             for goal in goals:
                 t_drive = self.clock.now()
                 try:
-                    outcome = await self.drive_to(goal)
+                    result = await self.drive_to(goal)
+                    outcome = Outcome.INTERRUPTED if result is None else result
                 finally:
                     self.stats.drive_s += self.clock.now() - t_drive
                 if outcome is not Outcome.REACHED:
@@ -358,33 +417,26 @@ class Service:
             log.exception("unexpected error")
             outcome, self.stats.message = Outcome.NOT_READY, f"unexpected error: {exc!r}"
         finally:
-            await self._finish(outcome)
+            await self.finish(outcome)
         self.stats.outcome = outcome.name.lower()
         self.stats.time_s = self.clock.now() - start
         self.stats.range_drops = dict(self.vehicle.ranges.dropped)
         self.stats.link_drops = dict(self.vehicle.dropped)
         return outcome
 
-    async def serve(self) -> Outcome:
-        """Hold the link with zero motion until interrupted or lost. Goals will arrive through the
-        MQTT bridge (issue 5); until then this mode never moves the rover."""
-        start = self.clock.now()
-        try:
-            await self._unless_stopped(self.prepare())
-            self.event("serving: waiting for goals")
-            while not self.stop.is_set():
-                now = self.clock.now()
-                if self.vehicle.closed or self.vehicle.link_age_s(now) > self.config.service.link_lost_exit_s:
-                    raise RunEnded(Outcome.LINK_LOST, "no message from the autopilot")
-                await self.clock.sleep(0.1)
-            outcome, self.stats.message = Outcome.INTERRUPTED, "interrupted"
-        except RunEnded as end:
-            outcome, self.stats.message = end.outcome, end.message
-        self.stats.outcome = outcome.name.lower()
-        self.stats.time_s = self.clock.now() - start
-        return outcome
+    def link_ok(self) -> bool:
+        v = self.vehicle
+        return not v.closed and v.link_age_s(self.clock.now()) <= self.config.service.link_timeout_s
 
-    async def _finish(self, outcome: Outcome) -> None:
+    def nearest_obstacle_m(self) -> float | None:
+        snap = self.vehicle.range_snapshot(self.clock.now())
+        if snap is None:
+            return None
+        r = snap.scan.range_m
+        finite = r[np.isfinite(r)]
+        return float(finite.min()) if finite.size else None
+
+    async def finish(self, outcome: Outcome) -> None:
         """Zero velocity, and HOLD unless the pilot chose a mode or the link is gone. The mode is
         checked on a fresh HEARTBEAT first, so a pilot's last-moment change is never overridden."""
         v = self.vehicle

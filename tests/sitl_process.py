@@ -163,12 +163,15 @@ class ServiceProcess:
             self.proc.wait(5)
 
 
-def start_service(tmp_path: Path, connect: str, *args: str, speedup: float = 10.0) -> ServiceProcess:
-    """``rover-iba`` as a process (python -m rover_iba.cli), its log in a file."""
+def start_service(tmp_path: Path, connect: str, *args: str, speedup: float = 10.0,
+                  env: dict[str, str] | None = None) -> ServiceProcess:
+    """``rover-iba`` as a process (python -m rover_iba.cli), its log in a file; ``env`` is added
+    to the environment (the MQTT credentials travel this way, never on the command line)."""
     log = tmp_path / f"service-{time.monotonic_ns()}.log"
     cmd = [sys.executable, "-m", "rover_iba.cli", "--connect", connect, "--speedup", str(speedup), *args]
     with open(log, "w") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, **(env or {})})
     return ServiceProcess(proc, log)
 
 

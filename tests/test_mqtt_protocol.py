@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from rover_iba.mqtt.protocol import (
     STATE_FIELDS,
     CommandRequest,
-    Geofence,
     GoalRequest,
     RateLimiter,
     Refusal,
@@ -23,6 +22,7 @@ from rover_iba.mqtt.protocol import (
     parse_goal,
     state_payload,
 )
+from rover_iba.orders import Geofence
 
 
 def test_topics_and_vehicle_ids() -> None:

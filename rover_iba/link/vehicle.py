@@ -202,6 +202,12 @@ class Vehicle:
         pose = pose_from_local_position_ned(self._local, self.yaw_rad)
         return pose, now - min(self._local_t_s, self.yaw_t_s)
 
+    def ground_speed_mps(self) -> float | None:
+        """Horizontal speed from the latest LOCAL_POSITION_NED (None before the first)."""
+        if self._local is None:
+            return None
+        return math.hypot(float(self._local.vx), float(self._local.vy))
+
     def range_snapshot(self, now: float) -> RangeSnapshot | None:
         return self.ranges.snapshot(now)
 

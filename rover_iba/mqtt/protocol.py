@@ -24,10 +24,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from rover_iba.geometry import point_in_polygon
-
 ROOT = "rover-iba"
 VEHICLE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 GOAL_ID = re.compile(r"^[\x21-\x7e]{1,64}$")  # printable ASCII, no spaces
@@ -76,25 +72,6 @@ class GoalRequest:
 class CommandRequest:
     id: str | None
     command: str
-
-
-@dataclass(frozen=True)
-class Geofence:
-    """Where goals may lie, in local NED metres: within ``radius_m`` of ``centre`` and, when a
-    polygon is given, inside it too. By default 500 m around the origin (home)."""
-
-    radius_m: float = 500.0
-    centre_n_m: float = 0.0
-    centre_e_m: float = 0.0
-    polygon: tuple[tuple[float, float], ...] = ()
-
-    def refuses(self, north_m: float, east_m: float) -> str | None:
-        d = math.hypot(north_m - self.centre_n_m, east_m - self.centre_e_m)
-        if d > self.radius_m:
-            return f"outside the geofence: {d:.0f} m from its centre, limit {self.radius_m:g} m"
-        if self.polygon and not point_in_polygon(north_m, east_m, np.array(self.polygon, dtype=float)):
-            return "outside the geofence polygon"
-        return None
 
 
 class RateLimiter:

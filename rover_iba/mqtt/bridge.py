@@ -1,0 +1,220 @@
+"""The MQTT bridge: goals and commands in, state, events and acks out, through one broker.
+
+One aiomqtt client per service (``rover-iba --serve --mqtt mqtt://127.0.0.1:1883 --vehicle-id
+rover1``). :meth:`Bridge.handle` is the whole of the incoming side and touches no socket: it
+turns a message into an ack, offering what parses to :class:`~rover_iba.serving.Serving`. The
+asyncio shell around it (:meth:`Bridge.run`) owns the connection: the last will (``online`` =
+``false``, retained), ``online`` = ``true`` on every connect, state at ``state_rate_hz``
+(retained), events as they happen (QoS 1, kept while the broker is away and sent on reconnect),
+and reconnection with exponential backoff. Nothing here can move the rover: the broker going
+away changes nothing the control loop reads.
+
+Sessions are clean: goals published while the rover was offline are not delivered later, and a
+retained goal or command is refused, so only a live request can move a rover.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+from typing import Any
+
+import aiomqtt
+
+from rover_iba.clock import Clock
+from rover_iba.config import MqttSettings
+from rover_iba.errors import ConfigError
+from rover_iba.mqtt.broker import BrokerLogin, broker_login, make_client
+from rover_iba.mqtt.protocol import (
+    VEHICLE_ID,
+    CommandRequest,
+    RateLimiter,
+    Refusal,
+    Topics,
+    ack_payload,
+    event_payload,
+    parse_command,
+    parse_goal,
+    state_payload,
+)
+from rover_iba.service import GoalSpec
+from rover_iba.serving import Serving
+
+log = logging.getLogger("rover_iba.mqtt")
+PENDING_EVENTS = 1000      # events kept while the broker is away (oldest dropped, counted)
+INCOMING_QUEUE = 100       # messages waiting to be handled (a flood is dropped by aiomqtt)
+BACKOFF_MIN_S = 0.5
+BACKOFF_MAX_S = 15.0
+
+
+@dataclass(frozen=True)
+class BridgeOptions:
+    login: BrokerLogin
+    vehicle_id: str
+    state_rate_hz: float = 4.0
+    keepalive_s: int = 10
+    goal_burst: int = 3
+    goal_rate_per_s: float = 2.0
+
+
+def bridge_options(settings: MqttSettings, url: str | None, vehicle_id: str | None, insecure: bool,
+                   source: str, env: dict[str, str] | None = None) -> BridgeOptions:
+    """The bridge's settings, checked: the command line over ``[mqtt]``."""
+    vid = vehicle_id or settings.vehicle_id
+    if not VEHICLE_ID.match(vid):
+        raise ConfigError("--vehicle-id" if vehicle_id else source, "mqtt.vehicle_id",
+                          f"expected 1-64 letters, digits, '-' or '_', got {vid!r}")
+    login = broker_login(settings, url, insecure, source, env)
+    return BridgeOptions(login, vid, settings.state_rate_hz, settings.keepalive_s, settings.goal_burst,
+                         settings.goal_rate_per_s)
+
+
+class Bridge:
+    def __init__(self, options: BridgeOptions, serving: Serving, clock: Clock) -> None:
+        self.options = options
+        self.serving = serving
+        self.clock = clock
+        self.topics = Topics.for_vehicle(options.vehicle_id)
+        self.limiter = RateLimiter(options.goal_rate_per_s, options.goal_burst)
+        self.counts: Counter[str] = Counter()
+        self.refusals: Counter[str] = Counter()
+        self.connected = False
+        self._events: deque[bytes] = deque()
+        self._wake = asyncio.Event()
+        self._random = random.Random()
+        serving.svc.listeners.append(self._on_event)
+
+    # --- sans-IO core ---------------------------------------------------------------------------
+
+    def handle(self, topic: str, payload: bytes, retain: bool = False) -> bytes | None:
+        """One incoming message: its ack payload (None for a topic that is not ours)."""
+        if topic == self.topics.goal:
+            self.counts["goals_received"] += 1
+            return self._handle_goal(payload, retain)
+        if topic == self.topics.command:
+            self.counts["commands_received"] += 1
+            return self._handle_command(payload, retain)
+        self.counts["ignored"] += 1
+        return None
+
+    def _handle_goal(self, payload: bytes, retain: bool) -> bytes:
+        if retain:
+            return self._refuse(Refusal(None, "retained goal refused: publish goals without the retain flag"))
+        # the rate limit is on the broker's side of the world: wall time, whatever the --speedup
+        req = parse_goal(payload, time.monotonic(), self.limiter)
+        if isinstance(req, Refusal):
+            return self._refuse(req)
+        spec = GoalSpec(north_m=req.north_m, east_m=req.east_m, lat_deg=req.lat_deg, lon_deg=req.lon_deg)
+        reason = self.serving.offer_goal(req.id, spec)
+        return self._refuse(Refusal(req.id, reason)) if reason else self._accept(req.id)
+
+    def _handle_command(self, payload: bytes, retain: bool) -> bytes:
+        if retain:
+            return self._refuse(Refusal(None, "retained command refused: publish commands without the retain flag"))
+        req = parse_command(payload)
+        if isinstance(req, Refusal):
+            return self._refuse(req)
+        assert isinstance(req, CommandRequest)
+        reason = self.serving.offer_command(req.command)
+        return self._refuse(Refusal(req.id, reason)) if reason else self._accept(req.id)
+
+    def _accept(self, request_id: str | None) -> bytes:
+        self.counts["accepted"] += 1
+        return ack_payload(request_id, True)
+
+    def _refuse(self, refusal: Refusal) -> bytes:
+        self.counts["refused"] += 1
+        kind = refusal.reason.split(":")[0][:40]
+        self.refusals[kind] += 1
+        log.warning("MQTT request %s refused: %s (%d refused so far)", refusal.id, refusal.reason,
+                    self.counts["refused"])
+        return ack_payload(refusal.id, False, refusal.reason)
+
+    def _on_event(self, event: str, fields: dict[str, Any]) -> None:
+        doc = dict(fields)
+        payload = event_payload(event, doc.pop("goal_id", None), float(doc.pop("t_s", self.clock.now())), **doc)
+        if len(self._events) >= PENDING_EVENTS:
+            self._events.popleft()
+            self.counts["events_dropped"] += 1
+        self._events.append(payload)
+        self._wake.set()
+
+    def state(self) -> bytes:
+        return state_payload(self.serving.snapshot())
+
+    # --- the asyncio shell ----------------------------------------------------------------------
+
+    def _client(self) -> aiomqtt.Client:
+        o = self.options
+        return make_client(o.login, f"rover-iba-{o.vehicle_id}", o.keepalive_s,
+                           aiomqtt.Will(self.topics.online, b"false", qos=1, retain=True), INCOMING_QUEUE)
+
+    async def run(self, done: asyncio.Event) -> None:
+        """Stay connected until ``done``: reconnect with backoff, then say ``online`` = false."""
+        backoff = BACKOFF_MIN_S
+        while not done.is_set():
+            try:
+                async with self._client() as client:
+                    self.connected = True
+                    self.counts["connects"] += 1
+                    log.info("MQTT: connected to %s as %s", self.options.login.address, self.options.vehicle_id)
+                    backoff = BACKOFF_MIN_S
+                    await self._session(client, done)
+                    await client.publish(self.topics.state, self.state(), qos=1, retain=True)
+                    await client.publish(self.topics.online, b"false", qos=1, retain=True)
+                    return
+            except aiomqtt.MqttError as exc:
+                if self.connected:
+                    log.warning("MQTT: lost %s (%s); reconnecting", self.options.login.address, exc)
+                else:
+                    log.warning("MQTT: cannot reach %s (%s); retrying in %.1f s", self.options.login.address, exc,
+                                backoff)
+            finally:
+                self.connected = False
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(done.wait(), backoff * self._random.uniform(0.8, 1.2))
+            backoff = min(BACKOFF_MAX_S, backoff * 2.0)
+
+    async def _session(self, client: aiomqtt.Client, done: asyncio.Event) -> None:
+        t = self.topics
+        await client.publish(t.online, b"true", qos=1, retain=True)
+        await client.subscribe([(t.goal, 1), (t.command, 1)])
+        receiver = asyncio.create_task(self._receive(client), name="mqtt-receive")
+        try:
+            period_s = 1.0 / self.options.state_rate_hz
+            next_state = self.clock.now()
+            while not done.is_set():
+                if receiver.done():
+                    receiver.result()  # re-raises the broker's loss
+                    raise aiomqtt.MqttError("the broker's message stream ended")
+                if self.clock.now() >= next_state:
+                    await client.publish(t.state, self.state(), qos=0, retain=True)
+                    self.counts["states"] += 1
+                    next_state += period_s
+                    next_state = max(next_state, self.clock.now())
+                while self._events:
+                    await client.publish(t.event, self._events[0], qos=1)
+                    self._events.popleft()   # only once the broker has it
+                    self.counts["events"] += 1
+                self._wake.clear()
+                left = self.clock.wall(max(0.0, next_state - self.clock.now()))
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), min(left, 0.1))
+        finally:
+            receiver.cancel()
+            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                await receiver
+
+    async def _receive(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            raw = message.payload
+            payload = bytes(raw) if isinstance(raw, bytes | bytearray) else b"" if raw is None else str(raw).encode()
+            ack = self.handle(message.topic.value, payload, bool(message.retain))
+            if ack is not None:
+                await client.publish(self.topics.ack, ack, qos=1)
+                self.counts["acks"] += 1

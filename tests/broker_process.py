@@ -1,0 +1,88 @@
+"""The test side of MQTT: a broker (sitl.broker) and an operator client that records all it hears.
+Tests that check authentication or ACLs are marked ``need_mosquitto``."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import aiomqtt
+import pytest
+
+from rover_iba.mqtt.broker import BrokerLogin, make_client
+from sitl.broker import MOSQUITTO, ROOT, Broker, run_broker
+
+__all__ = ["ROOT", "Broker", "Operator", "need_mosquitto", "run_broker"]
+need_mosquitto = pytest.mark.skipif(MOSQUITTO is None, reason="authentication and ACLs need mosquitto")
+
+
+def _matches(match: Callable[[Any], bool], doc: Any) -> bool:
+    """A state with nulls (no pose yet) or an ack without a field does not match; never an error."""
+    try:
+        return bool(match(doc))
+    except (KeyError, TypeError, AttributeError):
+        return False
+
+
+@dataclass
+class Heard:
+    topic: str
+    doc: Any
+    retain: bool
+    t: float
+
+
+class Operator:
+    """An MQTT client that records everything under rover-iba/# (or what it is allowed to see)."""
+
+    def __init__(self, login: BrokerLogin, name: str = "test-operator") -> None:
+        self.client = make_client(login, f"{name}-{os.urandom(3).hex()}", max_queued_incoming=10_000)
+        self.heard: list[Heard] = []
+        self._task: asyncio.Task[None] | None = None
+
+    async def __aenter__(self) -> Operator:
+        await self.client.__aenter__()
+        await self.client.subscribe("rover-iba/#", qos=1)
+        self._task = asyncio.create_task(self._collect())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                await self._task
+        with contextlib.suppress(aiomqtt.MqttError):
+            await self.client.__aexit__(None, None, None)
+
+    async def _collect(self) -> None:
+        async for m in self.client.messages:
+            raw = m.payload if isinstance(m.payload, bytes) else b""
+            try:
+                doc = json.loads(raw)
+            except ValueError:
+                doc = raw
+            self.heard.append(Heard(m.topic.value, doc, bool(m.retain), time.monotonic()))
+
+    async def send(self, topic: str, payload: bytes | str | dict[str, Any], retain: bool = False) -> None:
+        data = json.dumps(payload) if isinstance(payload, dict) else payload
+        await self.client.publish(topic, data, qos=1, retain=retain)
+
+    async def wait_for(self, topic: str, match: Callable[[Any], bool] = lambda d: True, timeout_s: float = 10.0,
+                       after: float = 0.0) -> Heard:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for h in self.heard:
+                if h.topic == topic and h.t >= after and _matches(match, h.doc):
+                    return h
+            await asyncio.sleep(0.02)
+        seen = [(h.topic, h.doc) for h in self.heard if h.topic == topic][-5:]
+        raise AssertionError(f"nothing on {topic} matched within {timeout_s} s; last seen: {seen}")
+
+    def on(self, topic: str) -> list[Any]:
+        return [h.doc for h in self.heard if h.topic == topic]
