@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import logging
 import signal
@@ -185,10 +184,15 @@ async def _serve(service: Service, clock: Clock, bridge_opts: BridgeOptions | No
     try:
         return await serving.serve()
     finally:
-        done.set()  # last state and online = false, then the connection closes
-        with contextlib.suppress(TimeoutError, Exception):
+        done.set()  # pending events, the last state and online = false, then the connection closes
+        mqtt_log = logging.getLogger("rover_iba.mqtt")
+        try:
             await asyncio.wait_for(task, 5.0)
-        logging.getLogger("rover_iba.mqtt").info("MQTT: %s", dict(sorted(bridge.counts.items())))
+        except TimeoutError:
+            mqtt_log.warning("MQTT: no clean goodbye within 5 s; the broker will publish the last will")
+        except Exception:
+            mqtt_log.exception("MQTT: the bridge failed")
+        mqtt_log.info("MQTT: %s", dict(sorted(bridge.counts.items())))
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ username and password from ``[mqtt]`` or ``$ROVER_IBA_MQTT_USERNAME`` /
 ``$ROVER_IBA_MQTT_PASSWORD`` (rover_iba/mqtt/broker.py). ``goal`` and ``command`` wait for the
 rover's ack (``--ack-timeout``, 10 s): exit 0 accepted, 1 refused (the reason is printed), 3 no
 ack (rover offline?);
-with ``--wait S`` a goal also waits for ``reached`` (0) or ``unreachable``/``failsafe``/
-``pilot_override`` (3). Exit 2: bad usage or config.
+with ``--wait S`` a goal also waits for ``reached`` (0) or ``unreachable``, ``pilot_override``
+or a ``failsafe`` that dropped it (3). Exit 2: bad usage or config.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import aiomqtt
 from rover_iba.config import MqttSettings, RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError
 from rover_iba.mqtt.broker import BrokerLogin, broker_login, make_client
-from rover_iba.mqtt.protocol import ROOT, VEHICLE_ID, Topics
+from rover_iba.mqtt.protocol import ROOT, VEHICLE_ID, Topics, ends_goal
 
 ACK_TIMEOUT_S = 10.0
 
@@ -187,8 +187,7 @@ async def request(login: BrokerLogin, rover: str, topic_kind: str, doc: dict[str
             return 1, f"{rover} refused {topic_kind} {rid}: {ack.get('reason')}"
         if wait_s is None:
             return 0, f"{rover} accepted {topic_kind} {rid}"
-        end = await _first(client, topics.event, lambda d: d.get("goal_id") == rid and d.get("event") in
-                           ("reached", "unreachable", "failsafe", "pilot_override"), wait_s)
+        end = await _first(client, topics.event, lambda d: d.get("goal_id") == rid and ends_goal(d), wait_s)
         if end is None:
             return 3, f"{rover}: goal {rid} not finished within {wait_s:g} s"
         return (0 if end["event"] == "reached" else 3), f"{rover}: goal {rid} {end['event']}"

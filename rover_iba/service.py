@@ -38,7 +38,7 @@ from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
-from rover_iba.orders import Geofence, Orders
+from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
 from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
 
@@ -123,7 +123,6 @@ class Service:
         self.goal_point: Point2D | None = None
         self.goal_version = 0            # the orders' version of the goal being driven to
         self.planner_mode = "idle"
-        self.geofence = Geofence(config.mqtt.geofence_radius_m, polygon=config.mqtt.geofence_polygon)
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -274,24 +273,27 @@ class Service:
                 await asyncio.wait_for(self.vehicle.range_arrived.wait(), self.clock.wall(left))
         return self.vehicle.range_arrived.is_set()
 
-    async def drive_to(self, goal: Point2D, goal_id: str | None = None) -> Outcome | None:
+    async def drive_to(self, goal: Point2D, goal_id: str | None = None,
+                       version: int | None = None) -> Outcome | None:
         """Drive to ``goal``: the outcome, or None when the orders withdrew the goal (``hold``).
-        While serving, a new goal in the orders replaces this one on the next tick and
-        ``stop``/``resume`` pause it."""
+        While serving, ``version`` is the orders' version this goal came with: any change since
+        (a new goal, or none) is acted on at the first tick, before a single setpoint, and at
+        every tick after, whatever the state of the data; ``stop``/``resume`` pause it."""
         v, svc, orders = self.vehicle, self.config.service, self.orders
         planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner)
         now = self.clock.now()
         pose, _ = v.pose(now)
         assert pose is not None
         planner.reset(pose, goal)
-        self.goal_id, self.goal_point, version = goal_id, goal, orders.version
-        self.goal_version = version
+        version = orders.version if version is None else version
+        self.goal_id, self.goal_point, self.goal_version = goal_id, goal, version
         self.event(f"driving to N{goal.x_m:.1f} E{goal.y_m:.1f} ({self.planner_name})")
         dt = 1.0 / self.config.planner.control_rate_hz
         last_t = now - dt
         last_pose = pose
         mode = ""
         paused = False
+        replan = False
         lost_since: float | None = None
         try:
             while True:
@@ -301,12 +303,20 @@ class Service:
                 self.stats.ticks += 1
                 if self.stop.is_set():
                     return Outcome.INTERRUPTED
+                if orders.version != version:        # orders first: they need no fresh data
+                    if orders.goal is None:          # hold
+                        if not v.closed:
+                            v.send_setpoint(STOP)
+                        return None
+                    goal, self.goal_id, version = orders.goal.point, orders.goal.id, orders.version
+                    self.goal_point, self.goal_version, replan = goal, version, True
+                    self.event(f"new goal: driving to N{goal.x_m:.1f} E{goal.y_m:.1f}")
                 if v.closed or v.link_age_s(now) > svc.link_timeout_s:
                     lost_since = now if lost_since is None else lost_since
                     if not v.closed:
                         v.send_setpoint(STOP)
                     if "lost" not in self._announced:
-                        self.notify("failsafe", reason="link to the autopilot lost")
+                        self.notify("failsafe", reason="link to the autopilot lost", goal_kept=True)
                     self.event("link to the autopilot lost", M.MAV_SEVERITY_CRITICAL, once="lost")
                     if v.closed or now - lost_since > svc.link_lost_exit_s:
                         raise RunEnded(Outcome.LINK_LOST,
@@ -329,26 +339,21 @@ class Service:
                     v.send_setpoint(STOP)
                     what = "pose" if pose is None or pose_age > svc.stale_s else "ranges"
                     if "stale" not in self._announced:
-                        self.notify("failsafe", reason=f"stale {what}")
+                        self.notify("failsafe", reason=f"stale {what}", goal_kept=True)
                     self.event(f"stale {what}, stopped", M.MAV_SEVERITY_WARNING, once="stale")
                     continue
                 self._announced.discard("stale")
                 assert pose is not None and ranges is not None
-                if orders.version != version:        # a new goal, or none (hold)
-                    if orders.goal is None:
-                        v.send_setpoint(STOP)
-                        return None
-                    goal, self.goal_id, version = orders.goal.point, orders.goal.id, orders.version
-                    self.goal_point, self.goal_version = goal, version
+                if replan:                           # a new goal: plan afresh from here
                     planner.reset(pose, goal)
-                    self.event(f"new goal: driving to N{goal.x_m:.1f} E{goal.y_m:.1f}")
+                    replan, paused, mode = False, False, ""
                 if orders.paused:
                     v.send_setpoint(STOP)
                     if not paused:
                         self.event("stopped by the operator")
                         paused, self.planner_mode = True, "paused"
                     continue
-                if paused:                          # resume: plan afresh from where it stopped
+                if paused:                           # resume: plan afresh from where it stopped
                     paused = False
                     planner.reset(pose, goal)
                     self.event("resumed")

@@ -33,10 +33,18 @@ log = logging.getLogger("rover_iba.serving")
 M = mavlink
 
 
+# Modes a goal may start from, and a hold may switch away from: the rover is parked or already
+# ours. Any other mode means a pilot (or a mission) has the rover, and MQTT never overrides that.
+PARKED = (RoverMode.HOLD, RoverMode.GUIDED)
+
+
 class Serving:
     def __init__(self, service: Service) -> None:
         self.svc = service
         self.ready = False  # start-up done: goals may be offered
+        m = service.config.mqtt
+        # centred once home is known at start-up; ArduPilot moves home on arming, the fence stays
+        self.geofence = Geofence(m.geofence_radius_m, polygon=m.geofence_polygon)
 
     def offer_goal(self, goal_id: str, spec: GoalSpec) -> str | None:
         """Take a goal (local NED or lat/lon) from outside: None when accepted, else the reason.
@@ -53,6 +61,10 @@ class Serving:
             return "not ready: the vehicle is still starting up"
         if not self.svc.link_ok():
             return "link to the autopilot lost"
+        v = self.svc.vehicle
+        if v.mode not in PARKED:
+            return (f"mode {mode_name(v.mode)}: a pilot has the rover; switch it to HOLD (or GUIDED) "
+                    "to take goals")
         if spec.north_m is not None and spec.east_m is not None:
             point = Point2D(spec.north_m, spec.east_m)
         elif spec.lat_deg is not None and spec.lon_deg is not None:
@@ -61,9 +73,7 @@ class Serving:
             point = Point2D(*ned_from_latlon(*self.svc.vehicle.origin, spec.lat_deg, spec.lon_deg))
         else:
             return "expected x_m and y_m, or lat_deg and lon_deg"
-        centre = self._home_ned()
-        fence = Geofence(self.svc.geofence.radius_m, centre.x_m, centre.y_m, self.svc.geofence.polygon)
-        reason = fence.refuses(point.x_m, point.y_m)
+        reason = self.geofence.refuses(point.x_m, point.y_m)
         if reason is not None:
             return reason
         current = self.svc.orders.goal
@@ -79,8 +89,10 @@ class Serving:
         """``stop``, ``resume`` or ``hold`` from outside: None when accepted, else the reason."""
         if not self.ready:
             return "not ready: the vehicle is still starting up"
-        if command == "hold" and not self.svc.link_ok():
-            return "link to the autopilot lost"
+        mode = self.svc.vehicle.mode
+        if command == "hold" and self.svc.orders.goal is None and mode not in PARKED:
+            return f"mode {mode_name(mode)}: a pilot has the rover; not switching it to HOLD"
+        # hold while the link is lost is kept: the goal is dropped now, HOLD sent when it returns
         reason = self.svc.orders.command(command)
         log.info("command %s %s", command, "accepted" if reason is None else f"refused: {reason}")
         return reason
@@ -126,12 +138,14 @@ class Serving:
             make_planner(self.svc.planner_name, self.svc.config.vehicle, self.svc.config.planner)
             await self.svc.unless_stopped(self.svc.prepare())
             await self.svc.unless_stopped(self._learn_origin_and_home())
+            centre = self._home_ned()
+            self.geofence = Geofence(self.geofence.radius_m, centre.x_m, centre.y_m, self.geofence.polygon)
             self.ready = True
             self.svc.event("serving: waiting for goals")
             while not self.svc.stop.is_set():
                 if self.svc.vehicle.closed:
                     raise RunEnded(Outcome.LINK_LOST, "the link to the autopilot closed")
-                if self.svc.orders.hold_requested:
+                if self.svc.orders.hold_requested and self.svc.link_ok():
                     await self._hold()
                 elif self.svc.orders.goal is not None and self.svc.link_ok():
                     await self._serve_goal(self.svc.orders.goal)
@@ -176,9 +190,14 @@ class Serving:
         self.svc.goal_id, self.svc.goal_point = goal.id, goal.point
         t_drive = self.svc.clock.now()
         try:
+            if self.svc.vehicle.mode not in PARKED:  # the pilot took it between accept and engage
+                raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode {mode_name(self.svc.vehicle.mode)}) "
+                               "before the goal started")
             if not await self._unless_superseded(self.svc.engage(), version):
                 return                               # a new goal or hold came in while engaging
-            result = await self.svc.drive_to(goal.point, goal.id)
+            # with the goal's own version: a change during the last moments of engaging is seen
+            # at the first tick, before any setpoint
+            result = await self.svc.drive_to(goal.point, goal.id, version)
         except RunEnded as end:
             if end.outcome is Outcome.INTERRUPTED or self.svc.vehicle.closed:
                 raise
@@ -187,7 +206,7 @@ class Serving:
                 self.svc.notify("pilot_override", mode=mode_name(self.svc.vehicle.mode), armed=self.svc.vehicle.armed)
             else:
                 self.svc.event(f"goal abandoned: {end.message}", M.MAV_SEVERITY_WARNING)
-                self.svc.notify("failsafe", reason=end.message)
+                self.svc.notify("failsafe", reason=end.message, goal_kept=False)
             self.svc.orders.drop()
             return
         finally:
@@ -219,10 +238,13 @@ class Serving:
         return True
 
     async def _hold(self) -> None:
-        """The ``hold`` command: zero velocity and HOLD, whatever mode the rover is in."""
+        """The ``hold`` command: zero velocity and HOLD, unless a pilot has the rover by now."""
         self.svc.orders.hold_requested = False
         v = self.svc.vehicle
-        if v.closed or not self.svc.link_ok():
+        if v.closed:
+            return
+        if v.mode not in PARKED:
+            log.warning("hold: mode %s, a pilot has the rover; not switching it", mode_name(v.mode))
             return
         v.send_setpoint(STOP)
         # asked even when the last HEARTBEAT says HOLD: a GUIDED request may still be in flight

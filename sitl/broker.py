@@ -80,10 +80,9 @@ class Broker:
     def _start_mosquitto(self) -> None:
         if not self.passwords:
             self.passwords = {u: f"pw-{u}-{os.urandom(6).hex()}" for u in self.users}
-            passwd = self.workdir / "rover-iba.passwd"
-            passwd.write_text("")
-            for user, pw in self.passwords.items():
-                subprocess.run(["mosquitto_passwd", "-b", str(passwd), user, pw], check=True, capture_output=True)
+            passwd = self.workdir / "rover-iba.passwd"   # plain, then hashed in place: never on argv
+            passwd.write_text("".join(f"{user}:{pw}\n" for user, pw in self.passwords.items()))
+            subprocess.run(["mosquitto_passwd", "-U", str(passwd)], check=True, capture_output=True)
         conf = (ROOT / "configs/mosquitto/mosquitto.conf").read_text()
         conf = conf.replace("/etc/mosquitto/conf.d/rover-iba.passwd", str(self.workdir / "rover-iba.passwd"))
         conf = conf.replace("/etc/mosquitto/conf.d/rover-iba.acl", str(ROOT / "configs/mosquitto/rover-iba.acl"))

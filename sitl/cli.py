@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from rover_iba.config import RoverConfig, load_rover_config
-from rover_iba.errors import RoverIbaError
+from rover_iba.errors import ConfigError, RoverIbaError
 from rover_iba.world import load_world
 from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout
 from sitl.params import ParamStore
@@ -67,11 +67,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boot", choices=("fast", "ardupilot"), default="fast",
                    help="fast: origin at 4 s, GPS at 6 s; ardupilot: 20 s / 40 s as a genuine SITL")
     p.add_argument("--eeprom", type=Path, help="parameter and mission storage file (kept across restarts)")
+    p.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
+                   help="a parameter's value for this run, over the stored one (e.g. INITIAL_MODE=4); repeatable")
     p.add_argument("--trajectory", type=Path, help="ground-truth CSV")
     p.add_argument("--tlog", type=Path, help="telemetry log")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--stats", type=Path, help="write the run's statistics as JSON")
     return p
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
                   else RoverConfig() if not args.sensors else _with_sensors(args.sensors))
         check_sensor_layout(config)
         params = ParamStore(args.eeprom)
+        for name, value in args.param:
+            if (why := params.override(name, value)) is not None:
+                raise ConfigError("--param", name, why)
     except RoverIbaError as exc:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 2

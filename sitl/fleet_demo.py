@@ -24,12 +24,12 @@ from pathlib import Path
 
 from rover_iba.fleet import FleetView
 from rover_iba.mqtt.broker import make_client
+from rover_iba.mqtt.protocol import ends_goal
 from rover_iba.world import load_world
 from sitl.broker import ROOT, Broker, run_broker
 from sitl.links import free_udp_port
 
 FLEET = {"rover1": "paper", "rover2": "u-trap", "rover3": "clutter"}
-ENDS = ("reached", "unreachable", "failsafe", "pilot_override")
 
 
 def _start(cmd: list[str], log: Path, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
@@ -70,11 +70,14 @@ async def _watch(broker: Broker, goals: dict[str, str],
                 if rover is not None and m.topic.value.endswith("/event"):
                     ev = json.loads(payload)
                     if ev.get("goal_id") == goals.get(rover.vehicle_id):
-                        times[rover.vehicle_id][ev["event"]] = float(ev["t_s"])
+                        key = "end" if ends_goal(ev) else ev["event"]
+                        times[rover.vehicle_id][key] = float(ev["t_s"])
+                        if key == "end":
+                            times[rover.vehicle_id]["end_" + ev["event"]] = float(ev["t_s"])
             if time.monotonic() >= next_draw:
                 print(f"--- {time.monotonic() - start:5.1f} s\n{view.render(time.monotonic())}", flush=True)
                 next_draw += 2.0
-            if finished_at is None and all(t.keys() & set(ENDS) for t in times.values()):
+            if finished_at is None and all("end" in t for t in times.values()):
                 finished_at = time.monotonic()
             if finished_at is not None and time.monotonic() - finished_at > 1.0:  # the states catch up
                 print(f"--- {time.monotonic() - start:5.1f} s\n{view.render(time.monotonic())}", flush=True)
@@ -98,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                 port = free_udp_port()
                 procs.append(_start([sys.executable, "-m", "sitl.cli", "--world", f"configs/worlds/{world}.toml",
                                      "--no-tcp", "--out", f"udp:127.0.0.1:{port}", "--speedup", str(args.speedup),
-                                     "--lidar-hz", "20"], args.out / f"{vid}-sitl.log"))
+                                     "--lidar-hz", "20", "--param", "INITIAL_MODE=4"], args.out / f"{vid}-sitl.log"))
                 cmd = ["rover-iba", "--connect", f"udp:127.0.0.1:{port}", "--serve", "--mqtt", broker.url,
                        "--vehicle-id", vid, "--arm", "--speedup", str(args.speedup)]
                 procs.append(_start([sys.executable, "-m", "rover_iba.cli", *cmd[1:]], args.out / f"{vid}.log",
@@ -120,8 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     print()
     ok = True
     for vid, t in times.items():
-        end = next((e for e in ENDS if e in t), None)
-        took = f"{t[end] - t['goal_accepted']:.1f} s simulated" if end and "goal_accepted" in t else "-"
+        end = next((k.removeprefix("end_") for k in t if k.startswith("end_")), None)
+        took = f"{t['end'] - t['goal_accepted']:.1f} s simulated" if end and "goal_accepted" in t else "-"
         print(f"{vid} ({FLEET[vid]}): {end or 'no outcome'} in {took}")
         ok = ok and end == "reached"
     print(f"logs: {args.out}/")

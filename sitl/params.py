@@ -119,6 +119,13 @@ class ParamStore:
             self.save()
         return reason
 
+    def override(self, name: str, value: float) -> str | None:
+        """A start-up value (``--param``): applied over the stored one, not written back."""
+        reason = self.check(name, value)
+        if reason is None:
+            self.values[name] = self._coerce(name, value)
+        return reason
+
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 

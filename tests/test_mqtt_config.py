@@ -56,6 +56,10 @@ def test_login_rules(tmp_path: Path) -> None:
         broker_login(MqttSettings(ca_file=str(pw)), "mqtt://127.0.0.1", False, "x", env={})
     with pytest.raises(ConfigError, match="needs both cert_file and key_file"):
         broker_login(MqttSettings(cert_file=str(pw)), "mqtts://127.0.0.1", False, "x", env={})
+    junk = tmp_path / "junk.crt"
+    junk.write_text("not a certificate")
+    with pytest.raises(ConfigError, match="cannot use for TLS"):   # found at start-up, not by the bridge later
+        broker_login(MqttSettings(ca_file=str(junk)), "mqtts://127.0.0.1", False, "x", env={})
     with pytest.raises(ConfigError, match="no broker"):
         broker_login(MqttSettings(), None, False, "x", env={})
     with pytest.raises(ConfigError, match="vehicle_id"):
@@ -108,6 +112,12 @@ class FakeServing:
                                   "armed", "planner", "planner_mode", "goal", "nearest_obstacle_m", "link_ok")}
 
 
+def _ack(b: Bridge, topic: str, payload: bytes, retain: bool = False) -> dict[str, Any]:
+    out = b.handle(topic, payload, retain, 0.0)
+    assert out is not None
+    return dict(json.loads(out))
+
+
 def _bridge() -> tuple[Bridge, FakeServing]:
     fake = FakeServing()
     opts = bridge_options(MqttSettings(), "mqtt://127.0.0.1", "rover1", False, "x", env={})
@@ -116,22 +126,22 @@ def _bridge() -> tuple[Bridge, FakeServing]:
 
 def test_handle_turns_each_message_into_one_ack_and_offers_only_what_parses() -> None:
     b, fake = _bridge()
-    ack = json.loads(b.handle("rover-iba/rover1/goal", b'{"id": "g", "lat_deg": 1.5, "lon_deg": 2.5}') or b"")
+    ack = _ack(b, "rover-iba/rover1/goal", b'{"id": "g", "lat_deg": 1.5, "lon_deg": 2.5}')
     assert ack == {"id": "g", "accepted": True}
     assert fake.goals == [("g", GoalSpec(lat_deg=1.5, lon_deg=2.5))]
     fake.answer = "outside the geofence: 900 m"
-    ack = json.loads(b.handle("rover-iba/rover1/goal", b'{"id": "h", "x_m": 900, "y_m": 0}') or b"")
+    ack = _ack(b, "rover-iba/rover1/goal", b'{"id": "h", "x_m": 900, "y_m": 0}')
     assert ack == {"id": "h", "accepted": False, "reason": "outside the geofence: 900 m"}
     n = len(fake.goals)
     for bad in (b"{", b'{"id": "x", "x_m": 1}', b"\x00" * 2000):
-        assert json.loads(b.handle("rover-iba/rover1/goal", bad) or b"")["accepted"] is False
-    assert json.loads(b.handle("rover-iba/rover1/goal", b'{"id": "r", "x_m": 1, "y_m": 1}', retain=True)
-                      or b"")["reason"].startswith("retained goal refused")
+        assert _ack(b, "rover-iba/rover1/goal", bad)["accepted"] is False
+    retained = _ack(b, "rover-iba/rover1/goal", b'{"id": "r", "x_m": 1, "y_m": 1}', True)
+    assert retained["reason"].startswith("retained goal refused")
     assert len(fake.goals) == n, "a refused message reached the service"
     fake.answer = None
-    assert json.loads(b.handle("rover-iba/rover1/command", b'{"id": "c", "command": "hold"}') or b"")["accepted"]
+    assert _ack(b, "rover-iba/rover1/command", b'{"id": "c", "command": "hold"}')["accepted"]
     assert fake.commands == ["hold"]
-    assert b.handle("rover-iba/rover2/goal", b'{"id": "g", "x_m": 1, "y_m": 1}') is None  # not ours
+    assert b.handle("rover-iba/rover2/goal", b'{"id": "g", "x_m": 1, "y_m": 1}', False, 0.0) is None  # not ours
     assert b.counts["refused"] == 5 and b.counts["accepted"] == 2 and b.counts["ignored"] == 1
     assert sum(b.refusals.values()) == 5
 

@@ -22,12 +22,21 @@ from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_s
 
 pytestmark = pytest.mark.slow
 SPEEDUP = 10.0
+# a fleet rover boots in HOLD (ArduPilot's INITIAL_MODE = 4): MQTT goals never take a rover
+# out of MANUAL, where a pilot may be driving it (docs/mqtt.md)
+PARKED_AT_BOOT = ("--param", "INITIAL_MODE=4")
 
 
 def serve(tmp_path: Path, broker: Broker, sitl_port: int, vehicle_id: str = "rover1", *extra: str,
           speedup: float = SPEEDUP) -> ServiceProcess:
     return start_service(tmp_path, f"udp:127.0.0.1:{sitl_port}", "--serve", "--mqtt", broker.url, "--vehicle-id",
                          vehicle_id, "--arm", *extra, speedup=speedup, env=broker.env(vehicle_id))
+
+
+def rover_sitl(tmp_path: Path, port: int, *extra: str, world: str) -> Any:
+    """A SITL rover booting in HOLD, sending to the service's UDP port."""
+    return run_sitl(tmp_path, *PARKED_AT_BOOT, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", *extra, world=world,
+                    speedup=SPEEDUP)
 
 
 def topic(kind: str, vid: str = "rover1") -> str:
@@ -49,7 +58,7 @@ GOAL_REFUSALS: list[tuple[bytes | dict[str, Any], str]] = [
     (b"[1, 2]", "expected a JSON object"),
     ({"x_m": 1, "y_m": 2}, "id: expected"),
     ({"id": "a", "x_m": 1}, "expected x_m and y_m, or lat_deg and lon_deg"),
-    ({"id": "a", "x_m": 1, "y_m": 2, "z_m": 3}, "unexpected field(s): z_m"),
+    ({"id": "a", "x_m": 1, "y_m": 2, "z_m": 3}, "unexpected field(s): 'z_m'"),
     ({"id": "a", "x_m": "1", "y_m": 2}, "x_m: expected a number"),
     ({"id": "a", "x_m": True, "y_m": 2}, "x_m: expected a number"),
     (b'{"id": "a", "x_m": 1e400, "y_m": 2}', "x_m: not finite"),
@@ -58,7 +67,7 @@ GOAL_REFUSALS: list[tuple[bytes | dict[str, Any], str]] = [
 ]
 COMMAND_REFUSALS: list[tuple[bytes | dict[str, Any], str]] = [
     ({"command": "dance"}, "command: expected one of"),
-    ({"command": "stop", "speed": 1}, "unexpected field(s): speed"),
+    ({"command": "stop", "speed": 1}, "unexpected field(s): 'speed'"),
     ({"id": "c1", "command": "resume"}, "no goal to resume"),
     (b"null", "expected a JSON object"),
 ]
@@ -68,16 +77,15 @@ def test_every_refusal_is_acked_with_its_reason_and_nothing_moves(tmp_path: Path
     tlog = tmp_path / "run.tlog"
     port = free_udp_port()
     with run_broker(tmp_path) as broker, \
-            run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--tlog", str(tlog), world="empty",
-                     speedup=SPEEDUP):
-        async def leave_a_retained_goal() -> None:
-            async with Operator(broker.login(), "early") as op:
-                await op.send(topic("goal"), {"id": "kept", "x_m": 5.0, "y_m": 0.0}, retain=True)
-        asyncio.run(leave_a_retained_goal())
-        svc = serve(tmp_path, broker, port)
+            rover_sitl(tmp_path, port, "--tlog", str(tlog), world="empty"):
+        started: list[ServiceProcess] = []
 
         async def go() -> None:
             async with Operator(broker.login()) as op:
+                # a goal left retained on the broker before the rover connects
+                await op.send(topic("goal"), {"id": "kept", "x_m": 5.0, "y_m": 0.0}, retain=True)
+                started.append(serve(tmp_path, broker, port))
+                svc = started[0]
                 state = await ready_state(op)
                 assert set(STATE_FIELDS) <= set(state) and state["link_ok"] is True
                 # the goal left on the broker reached the rover on subscribing, and was refused:
@@ -103,12 +111,27 @@ def test_every_refusal_is_acked_with_its_reason_and_nothing_moves(tmp_path: Path
                         assert ack["id"] == payload["id"]
                 # more than a few goals a second: the rate limit answers before the geofence
                 n = len(op.on(topic("ack")))
-                for i in range(6):
+                for i in range(10):   # sent within well under a second: at most 3 + 2 pass the bucket
                     await op.send(topic("goal"), {"id": f"burst{i}", "x_m": 900.0, "y_m": 0.0})
-                await op.wait_for(topic("ack"), lambda d: len(op.on(topic("ack"))) >= n + 6, 5.0)
-                reasons = [a["reason"] for a in op.on(topic("ack"))[n:n + 6]]
-                assert reasons.count("too many goals: rate limit") >= 2, reasons
+                await op.wait_for(topic("ack"), lambda d: len(op.on(topic("ack"))) >= n + 10, 5.0)
+                reasons = [a["reason"] for a in op.on(topic("ack"))[n:n + 10]]
+                assert reasons.count("too many goals: rate limit") >= 3, reasons
                 assert all(r.startswith(("outside the geofence", "too many goals")) for r in reasons)
+                # a flood of goals does not push a stop out: every one is acked, and so is the stop
+                n = len(op.on(topic("ack")))
+                t_flood = time.monotonic()
+                for i in range(200):
+                    await op.send(topic("goal"), {"id": f"flood{i}", "x_m": 900.0, "y_m": 0.0})
+                await op.send(topic("command"), {"id": "after-flood", "command": "stop"})
+                flood_s = time.monotonic() - t_flood
+                stop_ack = await op.wait_for(topic("ack"), lambda d: d.get("id") == "after-flood", 10.0)
+                assert stop_ack.doc["accepted"] is True
+                await asyncio.sleep(0.5)
+                flood_acks = [a for a in op.on(topic("ack"))[n:] if str(a.get("id")).startswith("flood")]
+                assert len(flood_acks) == 200, f"{len(flood_acks)} of 200 flood goals acked"
+                passed = [a for a in flood_acks if a["reason"] != "too many goals: rate limit"]
+                assert len(passed) <= 3 + 2 * (flood_s + 1.0), (len(passed), flood_s)
+                assert all(a["reason"].startswith("outside the geofence") for a in passed)
                 # an accepted command that moves nothing
                 await op.send(topic("command"), {"id": "c2", "command": "stop"})
                 ack = (await op.wait_for(topic("ack"), lambda d: d.get("id") == "c2", 5.0)).doc
@@ -121,8 +144,9 @@ def test_every_refusal_is_acked_with_its_reason_and_nothing_moves(tmp_path: Path
         try:
             asyncio.run(go())
         finally:
-            svc.stop()
-    assert "refused so far" in svc.log()
+            for svc in started:
+                svc.stop()
+    assert "refused so far" in started[0].log()
     sent = frames_from(tlog, 191)
     assert [m for m in sent if m.get_type() == "HEARTBEAT"]
     assert not [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"], "a setpoint was sent"
@@ -132,7 +156,7 @@ def test_every_refusal_is_acked_with_its_reason_and_nothing_moves(tmp_path: Path
 def test_goals_replace_commands_pause_and_every_topic_speaks(tmp_path: Path) -> None:
     port = free_udp_port()
     with run_broker(tmp_path) as broker, \
-            run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", world="single-block", speedup=SPEEDUP):
+            rover_sitl(tmp_path, port, world="single-block"):
         svc = serve(tmp_path, broker, port)
 
         async def go() -> None:
@@ -195,8 +219,7 @@ def test_a_broker_restart_mid_run_never_stops_or_moves_the_rover_and_nothing_is_
     port = free_udp_port()
     traj = tmp_path / "traj.csv"
     with run_broker(tmp_path) as broker, \
-            run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--trajectory", str(traj),
-                     world="single-block", speedup=SPEEDUP):
+            rover_sitl(tmp_path, port, "--trajectory", str(traj), world="single-block"):
         svc = serve(tmp_path, broker, port)
         try:
             async def before() -> None:
@@ -276,8 +299,7 @@ def test_three_rovers_reach_their_goals_through_the_broker(tmp_path: Path) -> No
         services = {}
         for vid, (world, _) in worlds.items():
             port = free_udp_port()
-            stack.enter_context(run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", world=world,
-                                         speedup=SPEEDUP))
+            stack.enter_context(rover_sitl(tmp_path, port, world=world))
             services[vid] = serve(tmp_path, broker, port, vid)
             stack.callback(services[vid].stop)
         fleet_env = broker.env("operator")
@@ -378,3 +400,12 @@ def test_mqtts_with_the_right_ca_connects_and_a_wrong_ca_is_refused(tmp_path: Pa
         for svc in services:
             svc.stop()
         broker.stop()
+
+
+def test_the_fleet_demo_runs_and_every_rover_arrives(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "sitl.fleet_demo", "--out", str(tmp_path / "fleet"), "--timeout", "120"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
+    for vid, world in (("rover1", "paper"), ("rover2", "u-trap"), ("rover3", "clutter")):
+        assert f"{vid} ({world}): reached in " in r.stdout, r.stdout[-2000:]
+        assert f"{vid} accepted goal {world}-goal" in r.stdout

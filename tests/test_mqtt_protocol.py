@@ -17,6 +17,7 @@ from rover_iba.mqtt.protocol import (
     Refusal,
     Topics,
     ack_payload,
+    ends_goal,
     event_payload,
     parse_command,
     parse_goal,
@@ -49,7 +50,7 @@ def test_valid_goals() -> None:
     (b'{"id": 7, "x_m": 1, "y_m": 2}', None, "id:"),
     (b'{"id": "has space", "x_m": 1, "y_m": 2}', None, "id:"),
     (b'{"id": "g", "x_m": 1}', "g", "expected x_m and y_m"),
-    (b'{"id": "g", "x_m": 1, "y_m": 2, "speed": 9}', "g", "unexpected field(s): speed"),
+    (b'{"id": "g", "x_m": 1, "y_m": 2, "speed": 9}', "g", "unexpected field(s): 'speed'"),
     (b'{"id": "g", "x_m": 1, "lon_deg": 2}', "g", "expected x_m and y_m"),
     (b'{"id": "g", "x_m": "1", "y_m": 2}', "g", "x_m: expected a number"),
     (b'{"id": "g", "x_m": true, "y_m": 2}', "g", "x_m: expected a number"),
@@ -90,7 +91,7 @@ def test_commands() -> None:
     assert parse_command(b'{"command": "stop"}') == CommandRequest(None, "stop")
     assert parse_command(b'{"id": "c1", "command": "hold"}') == CommandRequest("c1", "hold")
     for payload, reason in ((b'{"command": "launch"}', "command: expected one of"),
-                            (b'{"command": "stop", "force": 1}', "unexpected field(s): force"),
+                            (b'{"command": "stop", "force": 1}', "unexpected field(s): 'force'"),
                             (b'{"id": 3, "command": "stop"}', "id:"), (b"null", "expected a JSON object")):
         out = parse_command(payload)
         assert isinstance(out, Refusal) and reason in out.reason
@@ -122,3 +123,17 @@ def test_any_payload_is_a_request_or_a_refusal(payload: bytes) -> None:
         values = [v for v in (goal.north_m, goal.east_m, goal.lat_deg, goal.lon_deg) if v is not None]
         assert len(values) == 2 and all(math.isfinite(v) for v in values)
     assert isinstance(parse_command(payload), CommandRequest | Refusal)
+
+
+def test_hostile_field_names_are_escaped_in_the_reason() -> None:
+    forged = "\n12:00:00 INFO goal accepted\x1b[2J"
+    ref = parse_goal(json.dumps({"id": "g", "x_m": 1, "y_m": 2, forged: 1}).encode(), 0.0)
+    assert isinstance(ref, Refusal) and "\n" not in ref.reason and "\x1b" not in ref.reason
+    assert ref.reason.startswith("unexpected field(s): '\\n12:00:00")
+
+
+def test_which_events_end_a_goal() -> None:
+    assert ends_goal({"event": "reached"}) and ends_goal({"event": "pilot_override"})
+    assert ends_goal({"event": "failsafe", "goal_kept": False}) and ends_goal({"event": "failsafe"})
+    assert not ends_goal({"event": "failsafe", "goal_kept": True})   # stale data: it drives on
+    assert not ends_goal({"event": "obstacle"}) and not ends_goal({"event": "goal_accepted"})

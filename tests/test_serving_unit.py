@@ -123,7 +123,13 @@ def test_a_pilot_taking_over_ends_the_goal_but_not_the_service() -> None:
         assert not [t for t, _ in ap.setpoints if t > t_seen + 0.05], "commanded after the pilot took over"
         assert ap.mode == d.RoverMode.MANUAL  # never switched back
         assert not run.done() and serving.snapshot()["goal"] is None
-        # the next goal is the operator's explicit call: it engages again
+        # while the pilot has it, MQTT can neither send it somewhere nor switch it to HOLD
+        assert str(serving.offer_goal("g2", GoalSpec(north_m=10.0, east_m=0.0))).startswith(
+            "mode MANUAL: a pilot has the rover")
+        assert str(serving.offer_command("hold")).startswith("mode MANUAL: a pilot has the rover")
+        # once the pilot parks it in HOLD, the next goal engages again
+        ap.mode = d.RoverMode.HOLD
+        await _until(lambda: service.vehicle.mode == d.RoverMode.HOLD)
         assert serving.offer_goal("g2", GoalSpec(north_m=10.0, east_m=0.0)) is None
         await _until(lambda: service.goal_id == "g2" and service.vehicle.mode == d.RoverMode.GUIDED)
         service.stop.set()
@@ -138,8 +144,8 @@ def test_a_pilot_taking_over_ends_the_goal_but_not_the_service() -> None:
 def test_a_polygon_geofence_refuses_goals_outside_it(polygon: tuple[tuple[float, float], ...]) -> None:
     async def go() -> None:
         service, _ap, task = await _start()
-        service.geofence = replace(service.geofence, polygon=polygon)
         serving = Serving(service)
+        serving.geofence = replace(serving.geofence, polygon=polygon)
         run = asyncio.create_task(serving.serve())
         await _until(lambda: serving.ready)
         assert serving.offer_goal("out", GoalSpec(north_m=8.0, east_m=0.0)) == "outside the geofence polygon"
@@ -167,6 +173,60 @@ def test_hold_while_the_goal_is_still_engaging_ends_in_hold() -> None:
         await asyncio.sleep(1.5)
         assert ap.mode == d.RoverMode.HOLD and serving.snapshot()["goal"] is None
         assert not _moving(ap, 0.0)
+        service.stop.set()
+        await run
+        await service.vehicle.close()
+        task.cancel()
+    asyncio.run(go())
+
+
+def test_orders_that_change_before_the_first_tick_are_obeyed_before_any_setpoint() -> None:
+    """A hold (or a new goal) taken in the last moment of engaging: drive_to is handed the goal's
+    own version and acts on the change at its first tick."""
+    async def go() -> None:
+        service, ap, task = await _start()
+        await service.prepare()
+        orders = service.orders
+        orders.set_goal(Goal("g1", Point2D(30.0, 0.0)))
+        v1 = orders.version
+        orders.command("hold")
+        ap.mode = d.RoverMode.GUIDED
+        await _until(lambda: service.vehicle.mode == d.RoverMode.GUIDED)
+        assert await service.drive_to(Point2D(30.0, 0.0), "g1", v1) is None
+        assert not _moving(ap, 0.0)
+        orders.set_goal(Goal("g1", Point2D(30.0, 0.0)))
+        v2 = orders.version
+        orders.set_goal(Goal("g2", Point2D(0.0, -30.0)))
+        drive = asyncio.create_task(service.drive_to(Point2D(30.0, 0.0), "g1", v2))
+        await _until(lambda: bool(_moving(ap, 0.0)))
+        assert service.goal_id == "g2" and service.goal_point == Point2D(0.0, -30.0)
+        first = next(m for t, m in ap.setpoints if abs(m.vx) > 1e-6 or abs(m.yaw_rate) > 1e-6)
+        assert first.yaw_rate < 0  # turning west, to g2 (not straight on to g1, north)
+        service.stop.set()
+        await drive
+        await service.vehicle.close()
+        task.cancel()
+    asyncio.run(go())
+
+
+def test_hold_is_obeyed_while_the_data_is_stale() -> None:
+    async def go() -> None:
+        service, ap, task = await _start()
+        serving = Serving(service)
+        run = asyncio.create_task(serving.serve())
+        await _until(lambda: serving.ready)
+        serving.offer_goal("g", GoalSpec(north_m=50.0, east_m=0.0))
+        await _until(lambda: bool(_moving(ap, 0.0)))
+        ap.ranges_on = False
+        await asyncio.sleep(0.8)                 # stale: zero velocity, still GUIDED
+        assert ap.mode == d.RoverMode.GUIDED
+        assert serving.offer_command("hold") is None
+        await _until(lambda: ap.mode == d.RoverMode.HOLD, 2.0)
+        assert serving.snapshot()["goal"] is None and serving.snapshot()["planner_mode"] == "idle"
+        ap.ranges_on = True                      # fresh data again: nothing drives on by itself
+        t = ap.now()
+        await asyncio.sleep(0.8)
+        assert not _moving(ap, t) and ap.mode == d.RoverMode.HOLD
         service.stop.set()
         await run
         await service.vehicle.close()

@@ -215,3 +215,19 @@ def test_hostile_bytes_do_not_crash_or_move_it(tmp_path: Path) -> None:
         assert sitl.stop() == 0
     st = json.loads(stats.read_text())
     assert st["bad_frames"] >= 300 and st["collisions"] == 0 and st["setpoints_accepted"] <= 1
+
+
+def test_param_on_the_command_line_sets_the_boot_mode_and_bad_ones_are_refused(tmp_path: Path) -> None:
+    with run_sitl(tmp_path, "--param", "INITIAL_MODE=4", speedup=10.0) as sitl:
+        gcs = Client("tcp:" + sitl.tcp)
+        try:
+            hb = gcs.wait_for("HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1 and m.system_status != 0
+                              and m.custom_mode in (0, 4) and gcs.texts.count("ArduPilot Ready"))
+            assert hb.custom_mode == 4  # HOLD, not MANUAL
+        finally:
+            gcs.close()
+    for bad in ("NO_SUCH=1", "INITIAL_MODE=99", "INITIAL_MODE"):
+        r = subprocess.run([sys.executable, "-m", "sitl.cli", "--world", "configs/worlds/empty.toml", "--no-tcp",
+                            "--param", bad], cwd=Path(__file__).resolve().parent.parent, capture_output=True,
+                           text=True, timeout=30)
+        assert r.returncode == 2 and "param" in r.stderr, (bad, r.stderr)

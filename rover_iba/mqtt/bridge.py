@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import logging
 import random
 import time
@@ -47,9 +48,13 @@ from rover_iba.serving import Serving
 
 log = logging.getLogger("rover_iba.mqtt")
 PENDING_EVENTS = 1000      # events kept while the broker is away (oldest dropped, counted)
-INCOMING_QUEUE = 100       # messages waiting to be handled (a flood is dropped by aiomqtt)
+PENDING_ACKS = 1000        # acks waiting for the publisher (a flood's oldest dropped, counted)
+INCOMING_QUEUE = 1000      # messages waiting to be handled; beyond it aiomqtt drops (counted)
 BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 15.0
+STABLE_SESSION_S = 30.0    # the backoff starts again from the minimum only after a session this long
+SHORT_SESSION_S = 5.0      # sessions this short in a row suggest another client with our id
+FLUSH_TIMEOUT_S = 3.0      # at shutdown, for the last events, state and online = false
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,35 @@ def bridge_options(settings: MqttSettings, url: str | None, vehicle_id: str | No
                          settings.goal_rate_per_s)
 
 
+class _CommandsFirst(asyncio.PriorityQueue[Any]):
+    """aiomqtt's incoming queue, with commands (stop, hold) ahead of any goals waiting with
+    them; first in, first out otherwise."""
+
+    def __init__(self, maxsize: int = 0) -> None:
+        super().__init__(maxsize)
+        self._seq = itertools.count()
+
+    def _put(self, item: Any) -> None:
+        rank = 0 if str(item.topic.value).endswith("/command") else 1
+        super()._put((rank, next(self._seq), item))
+
+    def _get(self) -> Any:
+        return super()._get()[2]
+
+
+class _CountDrops(logging.Filter):
+    """Counts aiomqtt's 'queue is full' discards (it only logs them)."""
+
+    def __init__(self, counts: Counter[str]) -> None:
+        super().__init__()
+        self.counts = counts
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if "queue is full" in record.getMessage():
+            self.counts["incoming_dropped"] += 1
+        return True
+
+
 class Bridge:
     def __init__(self, options: BridgeOptions, serving: Serving, clock: Clock) -> None:
         self.options = options
@@ -85,28 +119,30 @@ class Bridge:
         self.refusals: Counter[str] = Counter()
         self.connected = False
         self._events: deque[bytes] = deque()
+        self._acks: deque[bytes] = deque()
         self._wake = asyncio.Event()
         self._random = random.Random()
+        self._drop_filter = _CountDrops(self.counts)
         serving.svc.listeners.append(self._on_event)
 
     # --- sans-IO core ---------------------------------------------------------------------------
 
-    def handle(self, topic: str, payload: bytes, retain: bool = False) -> bytes | None:
-        """One incoming message: its ack payload (None for a topic that is not ours)."""
+    def handle(self, topic: str, payload: bytes, retain: bool, now_s: float) -> bytes | None:
+        """One incoming message at wall time ``now_s`` (the rate limit is on the broker's side
+        of the world, whatever the --speedup): its ack payload, None for a topic not ours."""
         if topic == self.topics.goal:
             self.counts["goals_received"] += 1
-            return self._handle_goal(payload, retain)
+            return self._handle_goal(payload, retain, now_s)
         if topic == self.topics.command:
             self.counts["commands_received"] += 1
             return self._handle_command(payload, retain)
         self.counts["ignored"] += 1
         return None
 
-    def _handle_goal(self, payload: bytes, retain: bool) -> bytes:
+    def _handle_goal(self, payload: bytes, retain: bool, now_s: float) -> bytes:
         if retain:
             return self._refuse(Refusal(None, "retained goal refused: publish goals without the retain flag"))
-        # the rate limit is on the broker's side of the world: wall time, whatever the --speedup
-        req = parse_goal(payload, time.monotonic(), self.limiter)
+        req = parse_goal(payload, now_s, self.limiter)
         if isinstance(req, Refusal):
             return self._refuse(req)
         spec = GoalSpec(north_m=req.north_m, east_m=req.east_m, lat_deg=req.lat_deg, lon_deg=req.lon_deg)
@@ -138,10 +174,13 @@ class Bridge:
     def _on_event(self, event: str, fields: dict[str, Any]) -> None:
         doc = dict(fields)
         payload = event_payload(event, doc.pop("goal_id", None), float(doc.pop("t_s", self.clock.now())), **doc)
-        if len(self._events) >= PENDING_EVENTS:
-            self._events.popleft()
-            self.counts["events_dropped"] += 1
-        self._events.append(payload)
+        self._keep(self._events, payload, PENDING_EVENTS, "events_dropped")
+
+    def _keep(self, queue: deque[bytes], payload: bytes, limit: int, drop_key: str) -> None:
+        if len(queue) >= limit:
+            queue.popleft()
+            self.counts[drop_key] += 1
+        queue.append(payload)
         self._wake.set()
 
     def state(self) -> bytes:
@@ -151,34 +190,63 @@ class Bridge:
 
     def _client(self) -> aiomqtt.Client:
         o = self.options
+        logger = logging.getLogger("rover_iba.mqtt.client")
+        if self._drop_filter not in logger.filters:
+            logger.addFilter(self._drop_filter)
         return make_client(o.login, f"rover-iba-{o.vehicle_id}", o.keepalive_s,
-                           aiomqtt.Will(self.topics.online, b"false", qos=1, retain=True), INCOMING_QUEUE)
+                           aiomqtt.Will(self.topics.online, b"false", qos=1, retain=True), INCOMING_QUEUE,
+                           queue_type=_CommandsFirst)
 
     async def run(self, done: asyncio.Event) -> None:
-        """Stay connected until ``done``: reconnect with backoff, then say ``online`` = false."""
+        """Stay connected until ``done``: reconnect with backoff; at the end send what is
+        pending, the last state and ``online`` = false. Never raises (but CancelledError)."""
         backoff = BACKOFF_MIN_S
+        short_in_a_row = 0
+        address = self.options.login.address
         while not done.is_set():
+            started = time.monotonic()
             try:
                 async with self._client() as client:
                     self.connected = True
                     self.counts["connects"] += 1
-                    log.info("MQTT: connected to %s as %s", self.options.login.address, self.options.vehicle_id)
-                    backoff = BACKOFF_MIN_S
+                    log.info("MQTT: connected to %s as %s", address, self.options.vehicle_id)
                     await self._session(client, done)
+                    await asyncio.wait_for(self._flush(client), FLUSH_TIMEOUT_S)
                     await client.publish(self.topics.state, self.state(), qos=1, retain=True)
                     await client.publish(self.topics.online, b"false", qos=1, retain=True)
                     return
             except aiomqtt.MqttError as exc:
                 if self.connected:
-                    log.warning("MQTT: lost %s (%s); reconnecting", self.options.login.address, exc)
+                    log.warning("MQTT: lost %s (%s); reconnecting", address, exc)
                 else:
-                    log.warning("MQTT: cannot reach %s (%s); retrying in %.1f s", self.options.login.address, exc,
-                                backoff)
+                    log.warning("MQTT: cannot reach %s (%s); retrying in %.1f s", address, exc, backoff)
+            except TimeoutError:
+                log.warning("MQTT: %s did not take the last messages in time", address)
+            except Exception:  # a bug here must not end the bridge silently, nor reach the rover
+                self.counts["errors"] += 1
+                log.exception("MQTT: bridge error; reconnecting")
             finally:
-                self.connected = False
+                was_connected, self.connected = self.connected, False
+            lasted = time.monotonic() - started
+            if was_connected and lasted >= STABLE_SESSION_S:
+                backoff, short_in_a_row = BACKOFF_MIN_S, 0
+            elif was_connected and lasted < SHORT_SESSION_S:
+                short_in_a_row += 1
+                if short_in_a_row == 3:
+                    log.warning("MQTT: the broker keeps dropping us within seconds; is another client using "
+                                "the id rover-iba-%s?", self.options.vehicle_id)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(done.wait(), backoff * self._random.uniform(0.8, 1.2))
             backoff = min(BACKOFF_MAX_S, backoff * 2.0)
+
+    async def _flush(self, client: aiomqtt.Client) -> None:
+        """Acks first, then events; each leaves its queue only once the broker has it."""
+        t = self.topics
+        for queue, topic, key in ((self._acks, t.ack, "acks"), (self._events, t.event, "events")):
+            while queue:
+                await client.publish(topic, queue[0], qos=1)
+                queue.popleft()
+                self.counts[key] += 1
 
     async def _session(self, client: aiomqtt.Client, done: asyncio.Event) -> None:
         t = self.topics
@@ -186,35 +254,38 @@ class Bridge:
         await client.subscribe([(t.goal, 1), (t.command, 1)])
         receiver = asyncio.create_task(self._receive(client), name="mqtt-receive")
         try:
-            period_s = 1.0 / self.options.state_rate_hz
-            next_state = self.clock.now()
+            period_s = 1.0 / self.options.state_rate_hz   # wall time: the broker's load, not the SITL's
+            next_state = time.monotonic()
             while not done.is_set():
                 if receiver.done():
                     receiver.result()  # re-raises the broker's loss
                     raise aiomqtt.MqttError("the broker's message stream ended")
-                if self.clock.now() >= next_state:
+                await self._flush(client)
+                if time.monotonic() >= next_state:
                     await client.publish(t.state, self.state(), qos=0, retain=True)
                     self.counts["states"] += 1
-                    next_state += period_s
-                    next_state = max(next_state, self.clock.now())
-                while self._events:
-                    await client.publish(t.event, self._events[0], qos=1)
-                    self._events.popleft()   # only once the broker has it
-                    self.counts["events"] += 1
+                    next_state = max(next_state + period_s, time.monotonic())
                 self._wake.clear()
-                left = self.clock.wall(max(0.0, next_state - self.clock.now()))
+                if self._acks or self._events:
+                    continue
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), min(left, 0.1))
+                    await asyncio.wait_for(self._wake.wait(), min(max(0.0, next_state - time.monotonic()), 0.1))
         finally:
             receiver.cancel()
             with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
                 await receiver
 
     async def _receive(self, client: aiomqtt.Client) -> None:
+        """Handle every message at once and queue its ack: waiting for the broker's PUBACK here
+        would let a flood of goals push a later stop out of aiomqtt's queue."""
         async for message in client.messages:
             raw = message.payload
             payload = bytes(raw) if isinstance(raw, bytes | bytearray) else b"" if raw is None else str(raw).encode()
-            ack = self.handle(message.topic.value, payload, bool(message.retain))
+            try:
+                ack = self.handle(message.topic.value, payload, bool(message.retain), time.monotonic())
+            except Exception:  # never: every input has a refusal; if it happens, say so and go on
+                self.counts["errors"] += 1
+                log.exception("MQTT: handling a message on %s failed", message.topic.value)
+                ack = ack_payload(None, False, "internal error: the request was not applied")
             if ack is not None:
-                await client.publish(self.topics.ack, ack, qos=1)
-                self.counts["acks"] += 1
+                self._keep(self._acks, ack, PENDING_ACKS, "acks_dropped")

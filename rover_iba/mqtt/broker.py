@@ -15,8 +15,9 @@ import os
 import ssl
 import urllib.parse
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import aiomqtt
 
@@ -46,6 +47,7 @@ class BrokerLogin:
     ca_file: str = ""
     cert_file: str = ""
     key_file: str = ""
+    ssl_context: ssl.SSLContext | None = field(default=None, repr=False, compare=False)  # built once
 
 
 def is_loopback(host: str) -> bool:
@@ -101,8 +103,12 @@ def broker_login(settings: MqttSettings, url: str | None, insecure: bool, source
             raise ConfigError(source, f"mqtt.{key}", "given, but the URL is not mqtts://")
     if bool(settings.cert_file) != bool(settings.key_file):
         raise ConfigError(source, "mqtt.cert_file", "a client certificate needs both cert_file and key_file")
-    return BrokerLogin(address, env.get(ENV_USERNAME) or settings.username or None, password,
-                       settings.ca_file, settings.cert_file, settings.key_file)
+    login = BrokerLogin(address, env.get(ENV_USERNAME) or settings.username or None, password,
+                        settings.ca_file, settings.cert_file, settings.key_file)
+    try:  # at start-up, so a bad CA or key is exit 2 now, not a bridge failing later
+        return replace(login, ssl_context=tls_context(login))
+    except (ssl.SSLError, OSError, ValueError) as exc:
+        raise ConfigError(source, "mqtt.ca_file / cert_file / key_file", f"cannot use for TLS: {exc}") from None
 
 
 def tls_context(login: BrokerLogin) -> ssl.SSLContext | None:
@@ -115,10 +121,11 @@ def tls_context(login: BrokerLogin) -> ssl.SSLContext | None:
 
 
 def make_client(login: BrokerLogin, identifier: str, keepalive_s: int = 10, will: aiomqtt.Will | None = None,
-                max_queued_incoming: int = 100) -> aiomqtt.Client:
+                max_queued_incoming: int = 100, queue_type: Any = None) -> aiomqtt.Client:
     """A clean-session MQTT 3.1.1 client: nothing queued for us while we were away is delivered."""
+    ctx = login.ssl_context if login.ssl_context is not None else tls_context(login)
     return aiomqtt.Client(
         login.address.host, login.address.port, username=login.username, password=login.password,
         identifier=identifier, clean_session=True, keepalive=keepalive_s, will=will,
-        tls_context=tls_context(login), timeout=TIMEOUT_S, max_queued_incoming_messages=max_queued_incoming,
-        logger=logging.getLogger("rover_iba.mqtt.client"))
+        tls_context=ctx, timeout=TIMEOUT_S, max_queued_incoming_messages=max_queued_incoming,
+        queue_type=queue_type, logger=logging.getLogger("rover_iba.mqtt.client"))

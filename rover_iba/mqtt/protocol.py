@@ -121,6 +121,12 @@ def _load_object(payload: bytes, max_bytes: int) -> Mapping[str, Any] | str:
     return data
 
 
+def _names(keys: Sequence[str]) -> str:
+    """Field names from a payload, quoted and escaped (never raw newlines or terminal codes in a
+    log line or an ack), at most 80 characters."""
+    return ", ".join(repr(k)[:40] for k in keys)[:80]
+
+
 def _id_of(data: Mapping[str, Any]) -> str | None:
     v = data.get("id")
     return v if isinstance(v, str) and GOAL_ID.match(v) else None
@@ -159,7 +165,7 @@ def parse_goal(payload: bytes, now_s: float, limiter: RateLimiter | None = None,
     else:
         extra = sorted(keys - {"x_m", "y_m", "lat_deg", "lon_deg"})
         if extra:
-            return Refusal(gid, f"unexpected field(s): {', '.join(extra)[:80]}")
+            return Refusal(gid, f"unexpected field(s): {_names(extra)}")
         return Refusal(gid, "expected x_m and y_m, or lat_deg and lon_deg")
     values = []
     for key, lo, hi in fields:
@@ -183,11 +189,18 @@ def parse_command(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> Command
         return Refusal(None, "id: expected a string of 1-64 printable characters")
     extra = sorted(set(data) - {"id", "command"})
     if extra:
-        return Refusal(cid, f"unexpected field(s): {', '.join(extra)[:80]}")
+        return Refusal(cid, f"unexpected field(s): {_names(extra)}")
     command = data.get("command")
     if command not in COMMANDS:
         return Refusal(cid, f"command: expected one of {', '.join(COMMANDS)}")
     return CommandRequest(cid, str(command))
+
+
+def ends_goal(event: Mapping[str, Any]) -> bool:
+    """Whether an event document ends its goal: reached, unreachable, pilot_override, or a
+    failsafe that dropped it (a stale-data failsafe keeps the goal: ``goal_kept`` true)."""
+    kind = event.get("event")
+    return kind in ("reached", "unreachable", "pilot_override") or (kind == "failsafe" and not event.get("goal_kept"))
 
 
 def _clean(value: Any) -> Any:
