@@ -29,6 +29,7 @@ from rover_iba.errors import ConfigError, LinkError
 from rover_iba.link.endpoint import Endpoint, parse_endpoint
 from rover_iba.link.transport import make_transport
 from rover_iba.link.vehicle import Vehicle
+from rover_iba.mavlink.signing import Signing, load_key
 from rover_iba.planners import PLANNER_NAMES
 from rover_iba.service import GoalSpec, Outcome, Service, write_stats
 from rover_iba.serving import Serving
@@ -71,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-id", help="with --serve: this rover's id on the broker (default: [mqtt] vehicle_id)")
     p.add_argument("--mqtt-insecure", action="store_true",
                    help="allow a broker that is not on loopback without TLS")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file, 64 hex characters (default: [link] signing_key_file)")
     p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
     p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
     p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
@@ -88,6 +91,8 @@ def load_config(args: argparse.Namespace) -> RoverConfig:
     config = load_rover_config(path) if path else RoverConfig()
     if args.connect:
         config = replace(config, service=replace(config.service, connect=args.connect))
+    if args.signing_key:
+        config = replace(config, service=replace(config.service, signing_key_file=str(args.signing_key)))
     if args.rate is not None:
         if not 1.0 <= args.rate <= 50.0:
             raise ConfigError("--rate", "rate", f"expected 1..50 Hz, got {args.rate:g}")
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args)
         endpoint = parse_endpoint(config.service.connect)
+        key_file = config.service.signing_key_file
+        signing = Signing(load_key(key_file, "signing key")) if key_file else None
     except ConfigError as exc:
         print(f"rover-iba: {exc}", file=sys.stderr)
         return int(Outcome.USAGE)
@@ -140,14 +147,14 @@ def main(argv: list[str] | None = None) -> int:
         spec = GoalSpec(lat_deg=lat, lon_deg=lon)
     else:
         spec = GoalSpec(mission=args.mission)
-    return asyncio.run(_run(config, endpoint, spec, args, bridge_opts))
+    return asyncio.run(_run(config, endpoint, spec, args, bridge_opts, signing))
 
 
 async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: argparse.Namespace,
-               bridge_opts: BridgeOptions | None) -> int:
+               bridge_opts: BridgeOptions | None, signing: Signing | None = None) -> int:
     clock = Clock(args.speedup)
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
-                      range_max_age_s=config.service.stale_s)
+                      range_max_age_s=config.service.stale_s, signing=signing)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

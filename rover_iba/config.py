@@ -78,6 +78,7 @@ class ServiceSettings:
     stale_s: float = 0.5               # pose or ranges older than this: zero velocity
     link_timeout_s: float = 1.0        # nothing from the autopilot this long: link lost
     link_lost_exit_s: float = 3.0      # lost this long: stop and exit 4
+    signing_key_file: str = ""         # MAVLink 2 signing key (64 hex chars); "" = unsigned link
 
 
 @dataclass(frozen=True)
@@ -251,7 +252,8 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     )
     if planner.min_margin_m >= planner.follow_margin_m:
         raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
-    ln = top.sub("link", {"connect", "component_id", "stream_rate_hz", "autopilot_timeout_s", "ready_timeout_s"})
+    ln = top.sub("link", {"connect", "component_id", "stream_rate_hz", "autopilot_timeout_s", "ready_timeout_s",
+                          "signing_key_file"})
     sf = top.sub("safety", {"stale_s", "link_timeout_s", "link_lost_exit_s"})
     service = ServiceSettings(
         connect=ln.str_("connect", "udp:14550"),
@@ -262,6 +264,7 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         stale_s=sf.num("stale_s", 0.5, 0.05, 10.0),
         link_timeout_s=sf.num("link_timeout_s", 1.0, 0.1, 30.0),
         link_lost_exit_s=sf.num("link_lost_exit_s", 3.0, 0.1, 300.0),
+        signing_key_file=ln.path("signing_key_file", p.parent),
     )
     return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import enum
 import json
 import logging
@@ -83,11 +84,18 @@ class RunStats:
     drive_s: float = 0.0   # time spent in the control loop (the rest is start-up and shutdown)
     ticks: int = 0
     stale_ticks: int = 0
+    stalls: int = 0        # ticks that came more than link_timeout_s late (process stopped or starved)
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
+    frames: dict[str, int] = field(default_factory=dict)   # the codec's counters (received, bad, unsigned, ...)
     goals_accepted: int = 0
     goals_refused: int = 0
+
+    def collect_drops(self, vehicle: Vehicle) -> None:
+        self.range_drops = dict(vehicle.ranges.dropped)
+        self.link_drops = dict(vehicle.dropped)
+        self.frames = dataclasses.asdict(vehicle.codec.counters)
 
     def to_json(self) -> str:
         doc: dict[str, object] = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
@@ -295,14 +303,24 @@ class Service:
         paused = False
         replan = False
         lost_since: float | None = None
+        fresh_after_ms: int | None = None   # after a stall: the first autopilot time that counts as fresh
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
                 now = self.clock.now()
-                last_t = now
+                stalled_s, last_t = now - last_t, now
                 self.stats.ticks += 1
                 if self.stop.is_set():
                     return Outcome.INTERRUPTED
+                if stalled_s > svc.link_timeout_s:
+                    # this process was stopped or starved: whatever waits in the socket is old
+                    # but would look fresh by its arrival time. Drive on only on a pose the
+                    # autopilot stamped after the stall began.
+                    fresh_after_ms = v.latest_boot_ms + int((stalled_s - svc.stale_s) * 1000)
+                    self.stats.stalls += 1
+                    self.notify("failsafe", reason=f"service stalled {stalled_s:.1f} s", goal_kept=True)
+                    self.event(f"service stalled for {stalled_s:.1f} s: stopped until fresh data",
+                               M.MAV_SEVERITY_WARNING)
                 if orders.version != version:        # orders first: they need no fresh data
                     if orders.goal is None:          # hold
                         if not v.closed:
@@ -329,11 +347,19 @@ class Service:
                 ranges = v.range_snapshot(now)
                 stale = (pose is None or pose_age > svc.stale_s or ranges is None
                          or now - ranges.oldest_t_s > svc.stale_s)
+                if fresh_after_ms is not None:
+                    if v.pose_boot_ms is None or v.pose_boot_ms < fresh_after_ms:
+                        v.send_setpoint(STOP)
+                        continue
+                    fresh_after_ms = None
+                    self.event("fresh data after the stall: driving on")
                 if lost_since is not None and stale:
                     v.send_setpoint(STOP)
                     continue
                 lost_since = None
-                self._announced.discard("lost")
+                if "lost" in self._announced:
+                    self._announced.discard("lost")
+                    self.event("link to the autopilot back, fresh pose and ranges: driving on")
                 if stale:
                     self.stats.stale_ticks += 1
                     v.send_setpoint(STOP)
@@ -425,8 +451,7 @@ class Service:
             await self.finish(outcome)
         self.stats.outcome = outcome.name.lower()
         self.stats.time_s = self.clock.now() - start
-        self.stats.range_drops = dict(self.vehicle.ranges.dropped)
-        self.stats.link_drops = dict(self.vehicle.dropped)
+        self.stats.collect_drops(self.vehicle)
         return outcome
 
     def link_ok(self) -> bool:

@@ -164,8 +164,7 @@ class Serving:
             await self.svc.finish(outcome)
         self.svc.stats.outcome = outcome.name.lower()
         self.svc.stats.time_s = self.svc.clock.now() - start
-        self.svc.stats.range_drops = dict(self.svc.vehicle.ranges.dropped)
-        self.svc.stats.link_drops = dict(self.svc.vehicle.dropped)
+        self.svc.stats.collect_drops(self.svc.vehicle)
         return outcome
 
     async def _learn_origin_and_home(self) -> None:

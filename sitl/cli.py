@@ -20,6 +20,7 @@ from pathlib import Path
 
 from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError, RoverIbaError
+from rover_iba.mavlink.signing import load_key
 from rover_iba.world import load_world
 from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout
 from sitl.params import ParamStore
@@ -69,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eeprom", type=Path, help="parameter and mission storage file (kept across restarts)")
     p.add_argument("--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
                    help="a parameter's value for this run, over the stored one (e.g. INITIAL_MODE=4); repeatable")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing with this key (64 hex characters): sign every frame, drop unsigned ones")
     p.add_argument("--trajectory", type=Path, help="ground-truth CSV")
     p.add_argument("--tlog", type=Path, help="telemetry log")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
@@ -94,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
                   else RoverConfig() if not args.sensors else _with_sensors(args.sensors))
         check_sensor_layout(config)
         params = ParamStore(args.eeprom)
+        key = load_key(args.signing_key, "--signing-key") if args.signing_key else None
         for name, value in args.param:
             if (why := params.override(name, value)) is not None:
                 raise ConfigError("--param", name, why)
@@ -105,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     for warning in params.load_errors:
         print(f"rover-iba-sitl: {warning}", file=sys.stderr)
     try:
-        return asyncio.run(_serve(ap, args))
+        return asyncio.run(_serve(ap, args, key))
     except OSError as exc:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 1
@@ -118,8 +122,8 @@ def _with_sensors(path: str) -> RoverConfig:
     return replace(RoverConfig(), sensors=load_sensor_layout(path))
 
 
-async def _serve(ap: Autopilot, args: argparse.Namespace) -> int:
-    server = Server(ap, args.speedup, args.physics_hz, args.trajectory, args.tlog)
+async def _serve(ap: Autopilot, args: argparse.Namespace, key: bytes | None = None) -> int:
+    server = Server(ap, args.speedup, args.physics_hz, args.trajectory, args.tlog, key)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, server.stop_event.set)

@@ -32,6 +32,8 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
 class Link:
     """One MAVLink channel of the vehicle."""
 
+    datagram = False  # reads are whole UDP datagrams
+
     def __init__(self, link_id: int, name: str, system_id: int) -> None:
         self.id = link_id
         self.name = name
@@ -83,6 +85,8 @@ class TcpLink(Link, asyncio.Protocol):
 
 class UdpLink(Link, asyncio.DatagramProtocol):
     """Sends to the --out address and to every address that has sent us something."""
+
+    datagram = True
 
     def __init__(self, link_id: int, system_id: int, address: tuple[str, int], receive: Receiver) -> None:
         Link.__init__(self, link_id, f"udp:{address[0]}:{address[1]}", system_id)

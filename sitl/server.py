@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import TextIO
 
 from rover_iba.mavlink.dialect import MAVMessage, mavlink
+from rover_iba.mavlink.framing import FrameCodec
+from rover_iba.mavlink.signing import Signing
 from sitl.autopilot import Autopilot
 from sitl.links import Link, PtyLink, TcpLink, TlogLink, UdpLink
 from sitl.telemetry import SimEpoch, obstacle_distance, unix_usec
@@ -52,8 +54,10 @@ class RunStats:
 
 class Server:
     def __init__(self, ap: Autopilot, speedup: float = 1.0, physics_hz: float = 50.0,
-                 trajectory: Path | None = None, tlog: Path | None = None) -> None:
+                 trajectory: Path | None = None, tlog: Path | None = None,
+                 signing_key: bytes | None = None) -> None:
         self.ap = ap
+        self.signing_key = signing_key   # MAVLink 2 signing on every link, as SIGNING set up in ArduPilot
         self.speedup = speedup
         self.dt = 1.0 / physics_hz
         self.links: dict[int, Link] = {}
@@ -81,6 +85,8 @@ class Server:
         return self._next_id - 1
 
     def _opened(self, link: Link) -> None:
+        if self.signing_key is not None:  # each channel signs with its own link id, as ArduPilot does
+            link.codec = FrameCodec(self.ap.system_id, 1, Signing(self.signing_key, link.id % 256))
         self.links[link.id] = link
         self.ap.link_opened(link.id)
 
@@ -91,7 +97,7 @@ class Server:
 
     def receive(self, link: Link, data: bytes) -> None:
         """Bytes from a client: parse, log, route, hand to the autopilot, send its replies."""
-        for msg in link.codec.feed(data):
+        for msg in link.codec.feed(data, datagram=link.datagram):
             raw = bytes(msg.get_msgbuf())
             tlog = self._tlog
             if tlog is not None:

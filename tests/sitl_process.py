@@ -18,8 +18,8 @@ from pymavlink import mavutil
 
 from sitl.links import free_udp_port
 
-__all__ = ["Client", "ServiceProcess", "SitlProcess", "UdpRelay", "frames_from", "free_udp_port", "run_sitl",
-           "start_service"]
+__all__ = ["Client", "FaultProxyProcess", "ServiceProcess", "SitlProcess", "UdpRelay", "frames_from", "free_udp_port",
+           "run_sitl", "start_fault_proxy", "start_service"]
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -173,6 +173,42 @@ def start_service(tmp_path: Path, connect: str, *args: str, speedup: float = 10.
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, **(env or {})})
     return ServiceProcess(proc, log)
+
+
+@dataclass
+class FaultProxyProcess:
+    proc: subprocess.Popen[str]
+    listen_port: int
+    stats_path: Path
+
+    def stop(self) -> dict[str, dict[str, int]]:
+        """End it (SIGTERM: it writes its counts) and return them."""
+        import json
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
+
+
+def start_fault_proxy(tmp_path: Path, service_port: int, *args: str, speedup: float = 10.0) -> FaultProxyProcess:
+    """``rover-iba-faults`` between a SITL (send it to ``.listen_port``) and a service on ``service_port``."""
+    stats = tmp_path / f"faults-{time.monotonic_ns()}.json"
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.faultproxy", "--service", str(service_port), "--speedup",
+                             str(speedup), "--stats", str(stats), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if not line.startswith("rover-iba-faults: udp:127.0.0.1:"):
+        proc.kill()
+        raise RuntimeError(f"fault proxy did not start: {line!r}")
+    port = int(line.split("udp:127.0.0.1:")[1].split()[0])
+    return FaultProxyProcess(proc, port, stats)
 
 
 class UdpRelay:

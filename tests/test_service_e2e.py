@@ -21,6 +21,7 @@ from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, sta
 M = mavutil.mavlink
 pytestmark = pytest.mark.slow
 SPEEDUP = 5.0
+FAST = 10.0   # for runs that test outcomes and paths, not sub-second timing
 CASES = [("paper", LIDAR72), ("u-trap", LIDAR72), ("h-shape", LIDAR72), ("rooms", LIDAR72),
          ("clutter", LIDAR72), ("goal-enclosed", LIDAR72), ("paper", ARDUPILOT8)]
 EXIT = {"reached": 0, "unreachable": 3}
@@ -45,10 +46,10 @@ def _drive_batch(tmp_path: Path, cases: list[tuple[str, Path]]) -> list[tuple[st
             traj = tmp_path / f"{world}-{sensors.stem}.csv"
             stack.enter_context(run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--sensors",
                                          str(sensors), "--trajectory", str(traj), "--lidar-hz", "20",
-                                         world=world, speedup=SPEEDUP))
+                                         world=world, speedup=FAST))
             stats = tmp_path / f"{world}-{sensors.stem}.json"
             svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_arg(world), "--arm",
-                                "--stats", str(stats), speedup=SPEEDUP)
+                                "--stats", str(stats), speedup=FAST)
             stack.callback(svc.stop)  # every service ends, even if a wait below fails
             runs.append((world, sensors, svc, traj, stats))
         return [(w, sn, svc, traj, st, svc.wait(150)) for w, sn, svc, traj, st in runs]
@@ -73,10 +74,10 @@ def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) 
 def test_every_link_kind_drives_the_rover(tmp_path: Path, link: str) -> None:
     port = free_udp_port()
     extra = ["--out", f"udp:127.0.0.1:{port}"] if link == "udp" else []
-    with run_sitl(tmp_path, *extra, world="single-block", speedup=SPEEDUP, pty=link == "serial") as sitl:
+    with run_sitl(tmp_path, *extra, world="single-block", speedup=FAST, pty=link == "serial") as sitl:
         connect = (f"tcp:{sitl.tcp}" if link == "tcp" else f"udp:127.0.0.1:{port}" if link == "udp"
                    else f"{sitl.pty}:921600")
-        svc = start_service(tmp_path, connect, "--goal", goal_arg("single-block"), "--arm", speedup=SPEEDUP)
+        svc = start_service(tmp_path, connect, "--goal", goal_arg("single-block"), "--arm", speedup=FAST)
         try:
             assert svc.wait(90) == 0, svc.log()[-2000:]
         finally:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections import deque
 from typing import Any, Protocol
 
 from rover_iba.errors import LinkError
@@ -21,6 +22,7 @@ _CLOSED = b""
 class Transport(Protocol):
     name: str
     dropped_sends: int
+    datagram: bool   # recv() returns whole UDP datagrams (frames never span two)
 
     async def open(self) -> None: ...
 
@@ -28,11 +30,20 @@ class Transport(Protocol):
 
     async def recv(self) -> bytes: ...
 
+    def confirm_source(self) -> None:
+        """The last chunk received held a genuine frame from the autopilot: a listening UDP
+        link replies to its sender from now on (nobody else can redirect it)."""
+
     def close(self) -> None: ...
 
 
 class _Queued:
     """Received chunks in a queue; an empty chunk marks the end."""
+
+    datagram = False
+
+    def confirm_source(self) -> None:
+        return None
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -64,7 +75,8 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self.owner.peer = (str(addr[0]), int(addr[1]))
+        if data and not self.owner._closed:
+            self.owner._sources.append((str(addr[0]), int(addr[1])))
         self.owner._deliver(data)
 
     def error_received(self, exc: Exception) -> None:
@@ -72,14 +84,29 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class UdpTransport(_Queued):
-    """``udpin``: listen and reply to the last sender; ``udpout``: send to a fixed address."""
+    """``udpin``: listen, and reply to the sender of the last datagram that held a genuine
+    autopilot frame (a stray datagram from elsewhere cannot redirect the setpoints);
+    ``udpout``: send to a fixed address."""
+
+    datagram = True
 
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__(str(endpoint))
         self.endpoint = endpoint
         self.peer: tuple[str, int] | None = (
             (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None)
+        self.last_source: tuple[str, int] | None = None
+        self._sources: deque[tuple[str, int]] = deque()
         self._transport: asyncio.DatagramTransport | None = None
+
+    async def recv(self) -> bytes:
+        data = await super().recv()
+        self.last_source = self._sources.popleft() if self._sources else None
+        return data
+
+    def confirm_source(self) -> None:
+        if self.endpoint.kind is LinkKind.UDP_LISTEN and self.last_source is not None:
+            self.peer = self.last_source
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()

@@ -27,6 +27,7 @@ from rover_iba.mavlink import dialect as d
 from rover_iba.mavlink.codec import pose_from_local_position_ned, setpoint_message
 from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
 from rover_iba.mavlink.framing import FrameCodec
+from rover_iba.mavlink.signing import Signing
 from rover_iba.range_picture import RangePicture, RangeSnapshot
 from rover_iba.types import Pose2D, VelocityCommand
 
@@ -45,13 +46,16 @@ class Waypoint:
     lon_deg: float
 
 
+MISSION_QUEUE = 64  # mission replies kept; a download asks one at a time
+
+
 class Vehicle:
     def __init__(self, transport: Transport, clock: Clock, system_id: int = 1,
                  component_id: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, range_max_age_s: float = 0.5,
-                 on_statustext: Callable[[int, str], None] | None = None) -> None:
+                 on_statustext: Callable[[int, str], None] | None = None, signing: Signing | None = None) -> None:
         self.transport = transport
         self.clock = clock
-        self.codec = FrameCodec(system_id, component_id)
+        self.codec = FrameCodec(system_id, component_id, signing)
         self.component_id = component_id
         self.ranges = RangePicture(range_max_age_s)
         self.on_statustext = on_statustext
@@ -65,10 +69,13 @@ class Vehicle:
         self.yaw_t_s = -math.inf
         self._local: MAVMessage | None = None
         self._local_t_s = -math.inf
+        self.pose_boot_ms: int | None = None   # the autopilot's time_boot_ms of the latest pose
+        self.latest_boot_ms = 0                # the newest autopilot time seen in pose or attitude
         self.last_heard_t_s = -math.inf
         self.dropped: Counter[str] = Counter()
         self._acks: dict[int, asyncio.Future[int]] = {}
-        self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue()
+        self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue(maxsize=MISSION_QUEUE)
+        self.outcomes: Counter[str] = Counter()  # every message dispatched: applied, dropped or unused
         self._found = asyncio.Event()
         self.heartbeat_seen = asyncio.Event()  # set on every autopilot HEARTBEAT
         self.heartbeat_t_s = -math.inf
@@ -98,8 +105,11 @@ class Vehicle:
             while True:
                 data = await self.transport.recv()
                 now = self.clock.now()
-                for msg in self.codec.feed(data):
-                    self._dispatch(msg, now)
+                from_autopilot = False
+                for msg in self.codec.feed(data, datagram=self.transport.datagram):
+                    from_autopilot |= self._dispatch(msg, now)
+                if from_autopilot:
+                    self.transport.confirm_source()
         except LinkError as exc:
             log.warning("link closed: %s", exc)
             self.closed = True
@@ -115,7 +125,19 @@ class Vehicle:
 
     # --- incoming -------------------------------------------------------------------------------
 
-    def _dispatch(self, msg: MAVMessage, now: float) -> None:
+    def _drop_total(self) -> int:
+        return sum(self.dropped.values()) + sum(self.ranges.dropped.values())
+
+    def _dispatch(self, msg: MAVMessage, now: float) -> bool:
+        """Apply one message; True when it came from the autopilot itself. Every message ends in
+        exactly one of ``outcomes``: applied, dropped (with its reason in ``dropped`` or
+        ``ranges.dropped``) or unused (a kind the service does not read)."""
+        before = self._drop_total()
+        from_autopilot, used = self._apply(msg, now)
+        self.outcomes["dropped" if self._drop_total() > before else "applied" if used else "unused"] += 1
+        return from_autopilot
+
+    def _apply(self, msg: MAVMessage, now: float) -> tuple[bool, bool]:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.target is None:
@@ -125,10 +147,11 @@ class Vehicle:
                 log.info("autopilot found: system %d component %d (type %d)", src[0], src[1], msg.type)
                 self._found.set()
             else:
-                return
+                self.dropped["before the autopilot"] += 1
+                return False, False
         if src[0] != self.target[0]:
             self.dropped["other system"] += 1
-            return
+            return False, False
         if kind in ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"):
             if kind == "DISTANCE_SENSOR":
                 accepted = self.ranges.add_distance_sensor(msg, now)
@@ -138,13 +161,15 @@ class Vehicle:
             if accepted:
                 self.range_arrived_perf = time.perf_counter()
                 self.range_arrived.set()
-            return
+            return src == self.target, True
         if src[1] != self.target[1]:
-            return  # another component of the vehicle (camera, gimbal, ...): not our state
+            self.dropped["other component"] += 1  # a camera, gimbal, GCS relay...: not our state
+            return False, False
         self.last_heard_t_s = now
         handler = _HANDLERS.get(kind)
         if handler is not None:
             handler(self, msg, now)
+        return True, handler is not None
 
     def _on_heartbeat(self, msg: MAVMessage, now: float) -> None:
         self.mode = int(msg.custom_mode) if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
@@ -157,21 +182,30 @@ class Vehicle:
             self.dropped["local_position_ned: non-finite"] += 1
             return
         self._local, self._local_t_s = msg, now
+        self.pose_boot_ms = int(msg.time_boot_ms)
+        self.latest_boot_ms = max(self.latest_boot_ms, self.pose_boot_ms)
 
     def _on_attitude(self, msg: MAVMessage, now: float) -> None:
         if not math.isfinite(msg.yaw):
             self.dropped["attitude: non-finite"] += 1
             return
         self.yaw_rad, self.yaw_t_s = float(msg.yaw), now
+        self.latest_boot_ms = max(self.latest_boot_ms, int(msg.time_boot_ms))
 
     def _on_ekf(self, msg: MAVMessage, now: float) -> None:
         self.ekf_flags = int(msg.flags)
 
     def _on_origin(self, msg: MAVMessage, now: float) -> None:
-        self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+        if (where := _latlon(msg)) is None:
+            self.dropped["gps_global_origin: out of range"] += 1
+            return
+        self.origin = where
 
     def _on_home(self, msg: MAVMessage, now: float) -> None:
-        self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7)
+        if (where := _latlon(msg)) is None:
+            self.dropped["home_position: out of range"] += 1
+            return
+        self.home = where
 
     def _on_ack(self, msg: MAVMessage, now: float) -> None:
         if getattr(msg, "target_system", 0) not in (0, self.codec.system_id) or \
@@ -182,10 +216,14 @@ class Vehicle:
             future.set_result(int(msg.result))
 
     def _on_statustext(self, msg: MAVMessage, now: float) -> None:
-        if self.on_statustext is not None:
-            self.on_statustext(int(msg.severity), str(msg.text))
+        if self.on_statustext is not None:  # printable only: no terminal codes or fake log lines
+            text = "".join(c if c.isprintable() else "?" for c in str(msg.text))
+            self.on_statustext(int(msg.severity), text)
 
     def _on_mission(self, msg: MAVMessage, now: float) -> None:
+        if self._mission.full():
+            self.dropped["mission: nobody asked"] += 1  # only a download reads these
+            return
         self._mission.put_nowait(msg)
 
     # --- state ----------------------------------------------------------------------------------
@@ -224,8 +262,9 @@ class Vehicle:
         assert self.target is not None
         return self.target
 
-    async def command(self, command: int, *params: float, timeout_s: float = 1.0, attempts: int = 3) -> int:
-        """COMMAND_LONG with retries (confirmation counts up); returns the MAV_RESULT."""
+    async def command(self, command: int, *params: float, timeout_s: float = 1.0, attempts: int = 5) -> int:
+        """COMMAND_LONG with retries (confirmation counts up); returns the MAV_RESULT. Five
+        tries: on a link losing 20 % each way one try fails 36 % of the time, five 0.6 %."""
         if self.target is None:
             raise LinkError("no autopilot yet")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -326,6 +365,11 @@ class Vehicle:
                 if msg.get_type() == kind and (seq is None or msg.seq == seq):
                     return msg
         raise LinkError(f"mission download: no {kind} from the vehicle")
+
+
+def _latlon(msg: MAVMessage) -> tuple[float, float] | None:
+    lat, lon = msg.latitude * 1e-7, msg.longitude * 1e-7
+    return (lat, lon) if -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 else None
 
 
 _HANDLERS: dict[str, Callable[[Vehicle, MAVMessage, float], None]] = {

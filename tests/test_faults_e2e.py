@@ -1,0 +1,185 @@
+"""Faults injected between and around real processes (issue 6): a lossy, jittery link through
+``rover-iba-faults``, a blackout, and the service killed or frozen mid-run. Each measured figure
+is also appended to out/reliability/figures.jsonl for docs/reliability.md."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import signal
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rover_iba.world import load_world
+from tests.conftest import ROOT, WORLDS
+from tests.sitl_process import frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
+
+pytestmark = pytest.mark.slow
+FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
+
+
+def record(name: str, **values: Any) -> None:
+    FIGURES.parent.mkdir(parents=True, exist_ok=True)
+    with FIGURES.open("a") as f:
+        f.write(json.dumps({"figure": name, "t": time.strftime("%Y-%m-%d %H:%M:%S"), **values}) + "\n")
+
+
+def goal_of(world: str) -> str:
+    g = load_world(WORLDS / f"{world}.toml").goal
+    return f"{g.x_m},{g.y_m}"
+
+
+def trajectory(path: Path) -> list[dict[str, float]]:
+    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(path.open())]
+
+
+def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collision(tmp_path: Path) -> None:
+    worlds = ["paper", "u-trap", "clutter", "clutter-dense"]
+    speedup = 5.0
+    runs = []
+    with ExitStack() as stack:
+        for world in worlds:
+            service_port = free_udp_port()
+            proxy = start_fault_proxy(tmp_path, service_port, "--both", "loss=20,jitter_ms=50", "--seed",
+                                      str(len(runs) + 1), speedup=speedup)
+            stack.callback(proxy.stop)
+            traj = tmp_path / f"{world}.csv"
+            stack.enter_context(run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{proxy.listen_port}", "--no-tcp",
+                                         "--trajectory", str(traj), "--lidar-hz", "20", world=world,
+                                         speedup=speedup))
+            stats = tmp_path / f"{world}.json"
+            svc = start_service(tmp_path, f"udp:127.0.0.1:{service_port}", "--goal", goal_of(world), "--arm",
+                                "--stats", str(stats), speedup=speedup)
+            stack.callback(svc.stop)
+            runs.append((world, proxy, svc, traj, stats))
+        codes = {world: svc.wait(240) for world, _, svc, _, _ in runs}
+        link_stats = {world: proxy.stop() for world, proxy, _, _, _ in runs}
+    for world, _, svc, traj, stats in runs:
+        log = svc.log()
+        assert codes[world] == 0, (world, log[-2000:])
+        assert "link to the autopilot lost" not in log, (world, "false link loss")
+        rows = trajectory(traj)
+        assert all(r["collided"] == 0 for r in rows), world
+        for direction, c in link_stats[world].items():
+            assert 0.15 < c["lost"] / c["in"] < 0.25, (world, direction, c)
+        st = json.loads(stats.read_text())
+        down = link_stats[world]["to_service"]
+        record("lossy link", world=world, loss_pct=20, jitter_ms=50, outcome="reached", time_s=round(st["time_s"], 1),
+               path_m=round(st["path_length_m"], 1), stale_ticks=st["stale_ticks"], collisions=0,
+               lost_to_service=down["lost"], in_to_service=down["in"])
+
+
+def _setpoints(tlog: Path) -> list[tuple[float, float]]:
+    """(simulated time, forward speed) of every setpoint the SITL received from the service."""
+    frames = frames_from(tlog, 1)
+    clock = next(m for m in frames if m.get_type() == "SYSTEM_TIME")
+    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
+    return [(m._timestamp - t0, float(m.vx)) for m in frames_from(tlog, 191)
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp_path: Path) -> None:
+    """Nothing reaches the service for 3 s (its own commands still reach the autopilot): it must
+    go to zero velocity, declare the link lost, and drive on only once pose and ranges are fresh."""
+    speedup = 5.0
+    service_port = free_udp_port()
+    tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
+    proxy = start_fault_proxy(tmp_path, service_port, "--to-service", "blackout=20-23", speedup=speedup)
+    try:
+        with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{proxy.listen_port}", "--no-tcp", "--tlog", str(tlog),
+                      "--trajectory", str(traj), world="long-wall", speedup=speedup):
+            svc = start_service(tmp_path, f"udp:127.0.0.1:{service_port}", "--goal", goal_of("long-wall"), "--arm",
+                                speedup=speedup)
+            try:
+                deadline = time.monotonic() + 60
+                while "link to the autopilot back" not in svc.log() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                time.sleep(1.0)   # 5 simulated seconds of driving on
+                svc.proc.send_signal(signal.SIGTERM)
+                assert svc.wait(10) == 130, svc.log()[-2000:]
+            finally:
+                svc.stop()
+    finally:
+        counts = proxy.stop()
+    assert counts["to_service"]["blackout"] > 50
+    log = svc.log()
+    assert log.index("link to the autopilot lost") < log.index("link to the autopilot back")
+    points = _setpoints(tlog)
+    # the longest run of zero-speed setpoints: the blackout, less what it takes to notice
+    best: tuple[float, float] = (0.0, 0.0)
+    start: float | None = None
+    for t, vx in points:
+        if abs(vx) < 1e-6:
+            start = t if start is None else start
+            if t - start > best[1] - best[0]:
+                best = (start, t)
+        else:
+            start = None
+    zero_s = best[1] - best[0]
+    assert 2.2 <= zero_s <= 3.6, best   # 3 s blackout, noticed within stale_s (0.5 s) + a tick
+    moving_after = [t for t, vx in points if t > best[1] and abs(vx) > 1e-6]
+    assert moving_after, "never drove on after the blackout"
+    assert all(r["collided"] == 0 for r in trajectory(traj))
+    record("blackout to the service", blackout_s=3.0, zero_setpoints_s=round(zero_s, 2),
+           resumed_after_s=round(moving_after[0] - best[1], 2))
+
+
+def _guid_timeout_eeprom(tmp_path: Path) -> Path:
+    eeprom = tmp_path / "eeprom.json"
+    eeprom.write_text('{"params": {"GUID_TIMEOUT": 1.0}}')
+    return eeprom
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
+def test_a_killed_or_frozen_service_is_stopped_by_guid_timeout(tmp_path: Path, how: str) -> None:
+    speedup = 5.0
+    port = free_udp_port()
+    tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
+    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--tlog", str(tlog), "--trajectory",
+                  str(traj), "--eeprom", str(_guid_timeout_eeprom(tmp_path)), world="long-wall",
+                  speedup=speedup) as sitl:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_of("long-wall"), "--arm",
+                            speedup=speedup)
+        try:
+            deadline = time.monotonic() + 30
+            while "driving to" not in svc.log() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)   # 5 simulated seconds of driving
+            os.kill(svc.proc.pid, signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
+            time.sleep(1.0)   # 5 simulated seconds frozen or dead
+            if how == "SIGSTOP":
+                os.kill(svc.proc.pid, signal.SIGCONT)   # it carries on: lost, then fresh data, then driving
+                deadline = time.monotonic() + 30
+                while "fresh data after the stall" not in svc.log() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                assert "service stalled for" in svc.log() and "fresh data after the stall" in svc.log(), \
+                    svc.log()[-2000:]
+                time.sleep(1.0)
+                svc.proc.send_signal(signal.SIGTERM)
+                assert svc.wait(10) == 130, svc.log()[-2000:]
+        finally:
+            if svc.proc.poll() is None and how == "SIGSTOP":
+                os.kill(svc.proc.pid, signal.SIGCONT)
+            svc.stop()
+        sitl.stop()
+    points = _setpoints(tlog)
+    gaps = [(a[0], b[0]) for a, b in itertools.pairwise(points) if b[0] - a[0] > 2.0]
+    last_before = gaps[0][0] if gaps else points[-1][0]
+    texts = [m for m in frames_from(tlog, 1) if m.get_type() == "STATUSTEXT"
+             and m.text == "target not received last 1secs, stopping"]
+    assert texts, "GUID_TIMEOUT never fired"
+    rows = trajectory(traj)
+    moving_before = [r["t_s"] for r in rows if r["t_s"] <= last_before and abs(r["speed_mps"]) > 0.05]
+    assert moving_before, "the rover was not driving when the service went away"
+    stopped_at = next(r["t_s"] for r in rows if r["t_s"] > last_before + 1.0 and abs(r["speed_mps"]) <= 0.01)
+    assert stopped_at - last_before <= 1.0 + 0.44 / 1.0 + 0.3   # GUID_TIMEOUT, then braking at 1 m/s^2
+    assert all(r["collided"] == 0 for r in rows)
+    if how == "SIGSTOP":
+        assert [t for t, vx in points if t > last_before + 2.0 and abs(vx) > 1e-6], "never drove on after SIGCONT"
+    record(f"service {how}", guid_timeout_s=1.0, stopped_after_last_setpoint_s=round(stopped_at - last_before, 2))
