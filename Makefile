@@ -57,8 +57,13 @@ demo: venv
 fleet-demo: venv
 	$(PY) -m sitl.fleet_demo --speedup 10 --out out/fleet-demo
 
+# The unit, property and planner layers run on both cores; the end-to-end layer (real processes
+# on loopback, whose timing is part of what is tested) runs alone after them.
+E2E_TESTS := $(sort $(wildcard tests/test_*e2e.py)) tests/test_sitl_mavsdk.py tests/test_sitl_mavproxy.py
+
 test: venv
-	$(PY) -m pytest -q tests/
+	$(PY) -m pytest -q -n 2 $(addprefix --ignore=,$(E2E_TESTS)) tests/
+	$(PY) -m pytest -q $(E2E_TESTS)
 	@$(MAKE) --no-print-directory lint
 
 lint: venv

@@ -117,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         config = load_config(args)
         endpoint = parse_endpoint(config.service.connect)
         key_file = config.service.signing_key_file
-        signing = Signing(load_key(key_file, "signing key")) if key_file else None
+        # no unsigned allowlist on the service: it reads no RADIO_STATUS, and an unsigned frame
+        # that claims the autopilot's ids must never count as hearing from it
+        signing = Signing(load_key(key_file, "signing key"), allow_unsigned=frozenset()) if key_file else None
     except ConfigError as exc:
         print(f"rover-iba: {exc}", file=sys.stderr)
         return int(Outcome.USAGE)
@@ -154,7 +156,8 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
                bridge_opts: BridgeOptions | None, signing: Signing | None = None) -> int:
     clock = Clock(args.speedup)
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
-                      range_max_age_s=config.service.stale_s, signing=signing)
+                      range_max_age_s=config.service.stale_s, signing=signing,
+                      range_components=frozenset(config.service.range_components))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -79,6 +79,10 @@ class ServiceSettings:
     link_timeout_s: float = 1.0        # nothing from the autopilot this long: link lost
     link_lost_exit_s: float = 3.0      # lost this long: stop and exit 4
     signing_key_file: str = ""         # MAVLink 2 signing key (64 hex chars); "" = unsigned link
+    range_components: tuple[int, ...] = ()  # components whose ranges are read; () = any of the autopilot's system
+    range_memory_s: float = 0.0        # range guard: obstacles seen this recently stay (0 = off, the default)
+    pose_jump_margin_m: float = 0.5    # a pose this much farther than drivable is a jump
+    pose_freeze_s: float = 1.5         # position unchanged this long while driving: frozen
 
 
 @dataclass(frozen=True)
@@ -253,8 +257,13 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     if planner.min_margin_m >= planner.follow_margin_m:
         raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
     ln = top.sub("link", {"connect", "component_id", "stream_rate_hz", "autopilot_timeout_s", "ready_timeout_s",
-                          "signing_key_file"})
-    sf = top.sub("safety", {"stale_s", "link_timeout_s", "link_lost_exit_s"})
+                          "signing_key_file", "range_components"})
+    comps = ln.data.get("range_components", [])
+    if not isinstance(comps, list) or not all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c <= 255
+                                              for c in comps):
+        raise ConfigError(src, "link.range_components", f"expected a list of component ids 1..255, got {comps!r}")
+    sf = top.sub("safety", {"stale_s", "link_timeout_s", "link_lost_exit_s", "range_memory_s", "pose_jump_margin_m",
+                            "pose_freeze_s"})
     service = ServiceSettings(
         connect=ln.str_("connect", "udp:14550"),
         component_id=ln.int_("component_id", 191, 1, 255),
@@ -265,6 +274,10 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         link_timeout_s=sf.num("link_timeout_s", 1.0, 0.1, 30.0),
         link_lost_exit_s=sf.num("link_lost_exit_s", 3.0, 0.1, 300.0),
         signing_key_file=ln.path("signing_key_file", p.parent),
+        range_components=tuple(comps),
+        range_memory_s=sf.num("range_memory_s", 0.0, 0.0, 10.0),
+        pose_jump_margin_m=sf.num("pose_jump_margin_m", 0.5, 0.05, 100.0),
+        pose_freeze_s=sf.num("pose_freeze_s", 1.5, 0.2, 60.0),
     )
     return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
 

@@ -41,6 +41,7 @@ from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
 from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
+from rover_iba.sanity import PoseCheck, RangeGuard
 from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
 
 log = logging.getLogger("rover_iba.service")
@@ -85,6 +86,9 @@ class RunStats:
     ticks: int = 0
     stale_ticks: int = 0
     stalls: int = 0        # ticks that came more than link_timeout_s late (process stopped or starved)
+    pose_jumps: int = 0
+    frozen_ticks: int = 0
+    guarded_beams: int = 0  # beam readings the range guard made more cautious
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
@@ -242,11 +246,20 @@ class Service:
             raise RunEnded(Outcome.NOT_READY, "the vehicle did not send GPS_GLOBAL_ORIGIN (needed for lat/lon goals)")
         return self.vehicle.origin
 
-    async def engage(self) -> None:
+    async def engage(self, confirm: bool = False) -> None:
+        """GUIDED (and armed with --arm). ``confirm``: ask for GUIDED even if the last HEARTBEAT
+        says so and wait for a HEARTBEAT received after the request: when serving, the HOLD that
+        ended the previous goal may not be in the HEARTBEAT yet, and a stale "GUIDED" would let
+        the next goal start and then read that HOLD as the pilot taking over."""
         v = self.vehicle
         try:
-            if v.mode != RoverMode.GUIDED:
+            if confirm or v.mode != RoverMode.GUIDED:
                 await v.set_mode(RoverMode.GUIDED)
+                if confirm:
+                    deadline_s = self.clock.now() + 5.0
+                    while not (await v.fresh_heartbeat() and v.mode == RoverMode.GUIDED):
+                        if self.clock.now() > deadline_s:
+                            raise RunEnded(Outcome.NOT_READY, "GUIDED not shown in the HEARTBEAT within 5 s")
         except CommandRejectedError as exc:
             raise RunEnded(Outcome.NOT_READY, str(exc)) from None
         except LinkError as exc:
@@ -304,6 +317,12 @@ class Service:
         replan = False
         lost_since: float | None = None
         fresh_after_ms: int | None = None   # after a stall: the first autopilot time that counts as fresh
+        ranges_after_t: float | None = None
+        pose_check = PoseCheck(self.config.vehicle.max_speed_mps, svc.pose_jump_margin_m, svc.pose_freeze_s)
+        guard = RangeGuard(self.config.vehicle.radius_m, svc.range_memory_s) if svc.range_memory_s > 0 else None
+        commanded_mps = 0.0
+        invalid_ticks = 0
+        invalid_ticks = 0
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
@@ -351,7 +370,12 @@ class Service:
                     if v.pose_boot_ms is None or v.pose_boot_ms < fresh_after_ms:
                         v.send_setpoint(STOP)
                         continue
-                    fresh_after_ms = None
+                    # the ranges too: every source heard again after that fresh pose (FIFO link)
+                    ranges_after_t = v.pose_t_s if ranges_after_t is None else ranges_after_t
+                    if ranges is None or ranges.oldest_t_s <= ranges_after_t:
+                        v.send_setpoint(STOP)
+                        continue
+                    fresh_after_ms, ranges_after_t = None, None
                     self.event("fresh data after the stall: driving on")
                 if lost_since is not None and stale:
                     v.send_setpoint(STOP)
@@ -383,7 +407,39 @@ class Service:
                     paused = False
                     planner.reset(pose, goal)
                     self.event("resumed")
-                cmd = planner.step(Observation(now, pose, ranges.scan))
+                verdict = pose_check.check(now, pose, commanded_mps)
+                if verdict is not None:
+                    v.send_setpoint(STOP)
+                    commanded_mps = 0.0
+                    if verdict == "jump":            # believe the new pose, forget what was seen from the old
+                        self.stats.pose_jumps += 1
+                        planner.reset(pose, goal)
+                        if guard is not None:
+                            guard.clear()
+                        self.notify("failsafe", reason="pose jumped", goal_kept=True)
+                        self.event("pose jumped: stopped, re-planning from the new one", M.MAV_SEVERITY_WARNING)
+                    else:
+                        self.stats.frozen_ticks += 1
+                        if "frozen" not in self._announced:
+                            self.notify("failsafe", reason="pose frozen while driving", goal_kept=True)
+                        self.event("position not changing while driving: stopped", M.MAV_SEVERITY_WARNING,
+                                   once="frozen")
+                    continue
+                self._announced.discard("frozen")
+                scan = ranges.scan
+                invalid = float(np.isnan(scan.range_m).mean()) if len(scan) else 0.0
+                invalid_ticks = invalid_ticks + 1 if invalid > 0.1 else 0
+                if invalid_ticks >= 20:   # two seconds at 10 Hz: say it once; planners treat NaN as unknown
+                    self.event(f"{invalid:.0%} of the range readings invalid: treated as unknown",
+                               M.MAV_SEVERITY_WARNING, once="invalid")
+                if guard is not None:
+                    scan, overridden = guard.filter(now, pose, scan)
+                    if overridden:
+                        self.stats.guarded_beams += overridden
+                        self.event("range guard: a sensor reads farther than what was just seen there; "
+                                   "planning with the nearer", M.MAV_SEVERITY_WARNING, once="guard")
+                cmd = planner.step(Observation(now, pose, scan))
+                commanded_mps = cmd.speed_mps if cmd.status is PlanStatus.RUNNING else 0.0
                 if cmd.status is PlanStatus.RUNNING:
                     v.send_setpoint(cmd)
                     if released_by_range and v.range_arrived_perf is not None:

@@ -192,7 +192,7 @@ class Serving:
             if self.svc.vehicle.mode not in PARKED:  # the pilot took it between accept and engage
                 raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode {mode_name(self.svc.vehicle.mode)}) "
                                "before the goal started")
-            if not await self._unless_superseded(self.svc.engage(), version):
+            if not await self._unless_superseded(self.svc.engage(confirm=True), version):
                 return                               # a new goal or hold came in while engaging
             # with the goal's own version: a change during the last moments of engaging is seen
             # at the first tick, before any setpoint

@@ -40,6 +40,7 @@ from rover_iba.types import Pose2D, RangeScan, wrap_angle
 from rover_iba.world import World
 from sitl.mission import MissionItem, MissionStore
 from sitl.params import ParamStore, param_type
+from sitl.sensor_faults import SensorFaults
 from sitl.streams import StreamSchedule
 
 M = mavlink
@@ -86,7 +87,8 @@ Outgoing = tuple[int | None, MAVMessage, int]
 
 class Autopilot:
     def __init__(self, world: World, config: RoverConfig, params: ParamStore | None = None,
-                 boot: BootTimes | None = None, seed: int = 1, lidar_rate_hz: float = 10.0) -> None:
+                 boot: BootTimes | None = None, seed: int = 1, lidar_rate_hz: float = 10.0,
+                 faults: SensorFaults | None = None) -> None:
         self.world = world
         self.config = config
         self.solids = world.solids
@@ -94,6 +96,7 @@ class Autopilot:
         self.boot = boot or BootTimes()
         self.seed = seed
         self.lidar_rate_hz = lidar_rate_hz
+        self.faults = faults or SensorFaults()   # what the sensors report wrong (sitl/sensor_faults.py)
         self.sensors = RangeSimulator(config.sensors)
         self.sensor_kind = sensor_kind(config)
         saved = self.params.saved_extra().get("mission")
@@ -185,10 +188,15 @@ class Autopilot:
             return "PreArm: EKF3 not using GPS"
         return None
 
+    def reported_pose(self) -> tuple[Pose2D, float]:
+        """Pose and speed as the EKF reports them (the truth, unless a pose fault is active)."""
+        return self.faults.pose(self.pose, self.state.speed_mps, self.t_s)
+
     def scan(self) -> RangeScan:
-        """The range picture at the current simulated instant (cast at most once per step)."""
+        """The range picture the sensors report at the current simulated instant (cast at most
+        once per step; sensor faults applied)."""
         if self._scan is None or self._scan_t != self.t_s:
-            self._scan = self.sensors.scan(self.solids, self.pose, self.rng)
+            self._scan = self.faults.scan(self.sensors.scan(self.solids, self.pose, self.rng), self.t_s, self.rng)
             self._scan_t = self.t_s
         return self._scan
 

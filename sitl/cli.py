@@ -24,6 +24,7 @@ from rover_iba.mavlink.signing import load_key
 from rover_iba.world import load_world
 from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout
 from sitl.params import ParamStore
+from sitl.sensor_faults import SensorFault, SensorFaults
 from sitl.server import Server
 
 
@@ -72,11 +73,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a parameter's value for this run, over the stored one (e.g. INITIAL_MODE=4); repeatable")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="MAVLink 2 signing with this key (64 hex characters): sign every frame, drop unsigned ones")
+    p.add_argument("--sensor-fault", action="append", type=_sensor_fault, default=[], metavar="KIND[:k=v,...]",
+                   help="make the sensors or the pose lie (sitl/sensor_faults.py: noise, dropout, stuck, false_free, "
+                        "spurious, stop, gps_jump, pose_freeze); repeatable")
     p.add_argument("--trajectory", type=Path, help="ground-truth CSV")
     p.add_argument("--tlog", type=Path, help="telemetry log")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--stats", type=Path, help="write the run's statistics as JSON")
     return p
+
+
+def _sensor_fault(text: str) -> SensorFault:
+    try:
+        return SensorFault.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -105,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 2
     boot = BootTimes.like_ardupilot() if args.boot == "ardupilot" else BootTimes()
-    ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz)
+    ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz, SensorFaults(tuple(args.sensor_fault)))
     for warning in params.load_errors:
         print(f"rover-iba-sitl: {warning}", file=sys.stderr)
     try:

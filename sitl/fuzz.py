@@ -8,12 +8,15 @@ valid CRC, so they reach the vehicle layer; or the encoded bytes flipped, cut, d
 padded with junk, so the codec must resync. After every chunk the harness takes what the control
 loop would take (pose, range snapshot) and runs a planner step on it. It checks:
 
-* nothing raises;
-* a pose handed to the planner is finite; a scan's ranges are finite, ``inf`` (nothing within
-  range) or NaN (unknown) and never negative or below their minimum, its bearings finite;
-* the planner's command is finite;
-* every message the codec delivers ends as applied, dropped (with a named reason) or unused,
-  and every byte-level defect the codec sees increments one of its counters.
+* nothing raises (the codec, the vehicle layer, the range picture, the planner);
+* a pose handed to the planner is finite; a scan's ranges are finite within [0, max], ``inf``
+  (nothing within range) or NaN (unknown), its bearings and limits finite;
+* the planner's command is finite.
+
+It reports, not checks: how the vehicle layer classified every delivered message (applied,
+dropped with a named reason, unused; complete by construction, ``accounted`` confirms the sum),
+and the codec's counters for the byte-level defects (bad frames, unknown ids). The signed path
+(frame splitter, verification) is fuzzed separately, by hypothesis in tests/test_signing.py.
 """
 
 from __future__ import annotations

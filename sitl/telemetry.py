@@ -90,7 +90,7 @@ def gps_raw_int(ap: Autopilot) -> list[MAVMessage]:
 def global_position_int(ap: Autopilot) -> list[MAVMessage]:
     if not ap.origin_set:
         return []
-    p, v = ap.pose, ap.state.speed_mps
+    p, v = ap.reported_pose()
     lat, lon = ap.latlon(p.x_m, p.y_m)
     hdg = round(math.degrees(p.yaw_rad) % 360 * 100) % 36000
     return [M.MAVLink_global_position_int_message(
@@ -101,7 +101,8 @@ def global_position_int(ap: Autopilot) -> list[MAVMessage]:
 def local_position_ned(ap: Autopilot) -> list[MAVMessage]:
     if not ap.origin_set:
         return []
-    return [local_position_ned_message(ap.time_boot_ms, ap.pose, ap.state.speed_mps)]
+    pose, speed = ap.reported_pose()
+    return [local_position_ned_message(ap.time_boot_ms, pose, speed)]
 
 
 def attitude(ap: Autopilot) -> list[MAVMessage]:
@@ -151,6 +152,8 @@ def ekf_status_report(ap: Autopilot) -> list[MAVMessage]:
 
 def distance_sensors(ap: Autopilot) -> list[MAVMessage]:
     """What ArduPilot streams for the configured layout (see sitl.autopilot.sensor_kind)."""
+    if ap.faults.ranges_stopped(ap.t_s):
+        return []
     scan = ap.scan()
     layout = ap.config.sensors
     lo, hi = float(np.min(scan.min_range_m)), float(np.max(scan.max_range_m))
@@ -173,6 +176,8 @@ def distance_sensors(ap: Autopilot) -> list[MAVMessage]:
 
 def obstacle_distance(ap: Autopilot) -> MAVMessage | None:
     """The lidar bridge's message (sent as MAV_COMP_ID_PERIPHERAL at its own rate)."""
+    if ap.faults.ranges_stopped(ap.t_s):
+        return None
     return obstacle_distance_message(unix_usec(ap), ap.scan())
 
 

@@ -40,9 +40,13 @@ def trajectory(path: Path) -> list[dict[str, float]]:
 
 
 def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collision(tmp_path: Path) -> None:
-    worlds = ["paper", "u-trap", "clutter", "clutter-dense"]
+    for batch in (["paper", "clutter"], ["u-trap", "clutter-dense"]):   # two at a time: 2 cores
+        _lossy_batch(tmp_path, batch)
+
+
+def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
     speedup = 5.0
-    runs = []
+    runs: list[Any] = []
     with ExitStack() as stack:
         for world in worlds:
             service_port = free_udp_port()

@@ -70,3 +70,17 @@ def test_frames_from_other_systems_or_components_never_change_what_the_planner_s
     assert _state(v) == before
     assert v.dropped["other system"] == 2 * len(hostile + ranges)
     assert v.dropped["other component"] == 3 * len(hostile)
+
+
+def test_with_range_components_set_ranges_from_any_other_component_are_dropped() -> None:
+    a, _ = MemoryTransport.pair()
+    v = Vehicle(a, Clock(), range_components=frozenset({1, 158}))
+    ap, lidar, intruder = FrameCodec(1, 1), FrameCodec(1, 158), FrameCodec(1, 190)
+    for codec, msg in ((ap, M.MAVLink_heartbeat_message(10, 3, 129, 15, 4, 3)),
+                       (lidar, distance_sensor_message(0, 10, 0, 5.0, 0.2, 8.0, math.radians(45))),
+                       (intruder, distance_sensor_message(0, 11, 1, 0.3, 0.2, 8.0, math.radians(45)))):
+        for m in v.codec.feed(codec.encode(msg)):
+            v._dispatch(m, 1.0)
+    snap = v.range_snapshot(1.0)
+    assert snap is not None and len(snap.scan) == 1 and float(snap.scan.range_m[0]) == 5.0
+    assert v.dropped["ranges from another component"] == 1

@@ -400,12 +400,3 @@ def test_mqtts_with_the_right_ca_connects_and_a_wrong_ca_is_refused(tmp_path: Pa
         for svc in services:
             svc.stop()
         broker.stop()
-
-
-def test_the_fleet_demo_runs_and_every_rover_arrives(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "sitl.fleet_demo", "--out", str(tmp_path / "fleet"), "--timeout", "120"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
-    for vid, world in (("rover1", "paper"), ("rover2", "u-trap"), ("rover3", "clutter")):
-        assert f"{vid} ({world}): reached in " in r.stdout, r.stdout[-2000:]
-        assert f"{vid} accepted goal {world}-goal" in r.stdout

@@ -22,7 +22,8 @@ from rover_iba.types import Pose2D
 
 
 class ScriptedAutopilot:
-    """Answers commands, streams pose at 20 Hz and 8 proximity sectors while ``ranges_on``."""
+    """Answers commands, streams pose at 20 Hz (moving north at the last setpoint's speed while
+    in GUIDED) and 8 proximity sectors while ``ranges_on``."""
 
     def __init__(self, end: MemoryTransport, accept_intervals: bool = True, ack: bool = True) -> None:
         self.ack = ack
@@ -32,6 +33,7 @@ class ScriptedAutopilot:
         self.accept_intervals = accept_intervals
         self.mode, self.armed = d.RoverMode.HOLD, True
         self.ranges_on = True
+        self.x_m = 0.0
         self.setpoints: list[tuple[float, Any]] = []
         self.received: list[Any] = []
         self.t0 = asyncio.get_running_loop().time()
@@ -51,7 +53,9 @@ class ScriptedAutopilot:
                     base = 1 | (128 if self.armed else 0)
                     self.send(M.MAVLink_heartbeat_message(10, 3, base, int(self.mode), 4, 3))
                     self.send(M.MAVLink_ekf_status_report_message(0x33F, 0, 0, 0, 0, 0))
-                self.send(local_position_ned_message(k * 50, Pose2D(0.0, 0.0, 0.0), 0.0))
+                if self.setpoints and self.mode == d.RoverMode.GUIDED:  # it drives (north) as told
+                    self.x_m += float(self.setpoints[-1][1].vx) * 0.05
+                self.send(local_position_ned_message(k * 50, Pose2D(self.x_m, 0.0, 0.0), 0.0))
                 self.send(M.MAVLink_attitude_message(k * 50, 0, 0, 0.0, 0, 0, 0))
                 if self.ranges_on:
                     for s in range(8):

@@ -15,7 +15,7 @@ from rover_iba.errors import ConfigError
 from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.dialect import mavlink_module
 from rover_iba.mavlink.framing import FrameCodec
-from rover_iba.mavlink.signing import NEW_STREAM_WINDOW, Signing, load_key
+from rover_iba.mavlink.signing import EPOCH_2015_S, NEW_STREAM_WINDOW, Signing, load_key, signing_timestamp
 
 KEY = hashlib.sha256(b"rover-iba test passphrase").digest()
 
@@ -26,8 +26,9 @@ def heartbeat(mode: int = 4) -> object:
 
 def signed_sender(key: bytes = KEY, link_id: int = 0, timestamp: int | None = None) -> FrameCodec:
     s = Signing(key, link_id)
-    if timestamp is not None:
+    if timestamp is not None:   # a sender whose clock reads that time
         s.timestamp = timestamp
+        s.wall = lambda: EPOCH_2015_S + timestamp / 100_000
     return FrameCodec(1, 1, s)
 
 
@@ -86,9 +87,9 @@ def test_a_forged_frame_with_a_huge_timestamp_does_not_block_genuine_ones() -> N
 def test_a_new_stream_more_than_a_minute_behind_is_refused() -> None:
     rx = receiver()
     old = signed_sender(timestamp=rx.signing.timestamp - NEW_STREAM_WINDOW - 100_000)  # type: ignore[union-attr]
-    assert rx.feed(old.encode(heartbeat())) == [] and rx.counters.stale_streams == 1
+    assert rx.feed(old.encode(heartbeat()), datagram=True) == [] and rx.counters.stale_streams == 1
     fresh = signed_sender(link_id=3)
-    assert len(rx.feed(fresh.encode(heartbeat()))) == 1
+    assert len(rx.feed(fresh.encode(heartbeat()), datagram=True)) == 1
 
 
 def test_frames_split_anywhere_and_junk_between_them() -> None:
@@ -126,3 +127,29 @@ def test_key_files(tmp_path: Path) -> None:
         load_key(tmp_path / "missing")
     s = Signing(KEY)
     assert KEY.hex() not in repr(s) and str(KEY) not in repr(s)
+
+
+def test_signing_timestamps_follow_the_wall_clock() -> None:
+    """A receiver started later than a minute after the sender still takes its frames."""
+    clock = [1_800_000_000.0]
+    tx = FrameCodec(1, 1, Signing(KEY, wall=lambda: clock[0]))
+    tx.signing.timestamp = signing_timestamp(clock[0])  # type: ignore[union-attr]
+    tx.encode(heartbeat())
+    clock[0] += 3600.0                                   # an hour on
+    rx = FrameCodec(255, 191, Signing(KEY, wall=lambda: clock[0]))
+    rx.signing.timestamp = signing_timestamp(clock[0])  # type: ignore[union-attr]
+    assert len(rx.feed(tx.encode(heartbeat()))) == 1
+
+
+def test_a_datagram_of_junk_headers_costs_a_bounded_number_of_hashes() -> None:
+    rx = receiver()
+    calls = 0
+    real = rx.signing.signature  # type: ignore[union-attr]
+
+    def counting(part: bytes) -> bytes:
+        nonlocal calls
+        calls += 1
+        return real(part)
+    rx.signing.signature = counting  # type: ignore[union-attr,method-assign]
+    assert rx.feed(b"\xfd" * 65_000, datagram=True) == []
+    assert calls <= 32

@@ -52,7 +52,8 @@ MISSION_QUEUE = 64  # mission replies kept; a download asks one at a time
 class Vehicle:
     def __init__(self, transport: Transport, clock: Clock, system_id: int = 1,
                  component_id: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, range_max_age_s: float = 0.5,
-                 on_statustext: Callable[[int, str], None] | None = None, signing: Signing | None = None) -> None:
+                 on_statustext: Callable[[int, str], None] | None = None, signing: Signing | None = None,
+                 range_components: frozenset[int] = frozenset()) -> None:
         self.transport = transport
         self.clock = clock
         self.codec = FrameCodec(system_id, component_id, signing)
@@ -76,6 +77,7 @@ class Vehicle:
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue(maxsize=MISSION_QUEUE)
         self.outcomes: Counter[str] = Counter()  # every message dispatched: applied, dropped or unused
+        self.range_components = range_components  # components whose ranges count; empty: any of the system
         self._found = asyncio.Event()
         self.heartbeat_seen = asyncio.Event()  # set on every autopilot HEARTBEAT
         self.heartbeat_t_s = -math.inf
@@ -153,6 +155,9 @@ class Vehicle:
             self.dropped["other system"] += 1
             return False, False
         if kind in ("DISTANCE_SENSOR", "OBSTACLE_DISTANCE"):
+            if self.range_components and src[1] not in self.range_components:
+                self.dropped["ranges from another component"] += 1
+                return False, False
             if kind == "DISTANCE_SENSOR":
                 accepted = self.ranges.add_distance_sensor(msg, now)
             else:
@@ -183,14 +188,18 @@ class Vehicle:
             return
         self._local, self._local_t_s = msg, now
         self.pose_boot_ms = int(msg.time_boot_ms)
-        self.latest_boot_ms = max(self.latest_boot_ms, self.pose_boot_ms)
+        self._note_boot_ms(self.pose_boot_ms)
 
     def _on_attitude(self, msg: MAVMessage, now: float) -> None:
         if not math.isfinite(msg.yaw):
             self.dropped["attitude: non-finite"] += 1
             return
         self.yaw_rad, self.yaw_t_s = float(msg.yaw), now
-        self.latest_boot_ms = max(self.latest_boot_ms, int(msg.time_boot_ms))
+        self._note_boot_ms(int(msg.time_boot_ms))
+
+    def _note_boot_ms(self, t_ms: int) -> None:
+        # an autopilot reboot starts its clock again: follow it down, not only up
+        self.latest_boot_ms = t_ms if t_ms < self.latest_boot_ms - 10_000 else max(self.latest_boot_ms, t_ms)
 
     def _on_ekf(self, msg: MAVMessage, now: float) -> None:
         self.ekf_flags = int(msg.flags)
@@ -239,6 +248,11 @@ class Vehicle:
             return None, math.inf
         pose = pose_from_local_position_ned(self._local, self.yaw_rad)
         return pose, now - min(self._local_t_s, self.yaw_t_s)
+
+    @property
+    def pose_t_s(self) -> float:
+        """Arrival time of the latest LOCAL_POSITION_NED (-inf before the first)."""
+        return self._local_t_s
 
     def ground_speed_mps(self) -> float | None:
         """Horizontal speed from the latest LOCAL_POSITION_NED (None before the first)."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rover_iba.mavlink.dialect import MAVMessage, mavlink_module
-from rover_iba.mavlink.signing import FrameSplitter, Signing, is_signed, message_id
+from rover_iba.mavlink.signing import FrameSplitter, Signing, is_signed, message_id, signing_timestamp
 
 
 @dataclass
@@ -31,6 +31,7 @@ class FrameCounters:
     junk_bytes: int = 0      # with signing: bytes outside any frame
 
 
+MAX_REJECTS_PER_CHUNK = 32   # rejected candidate frames in one chunk before the rest is junk
 _COUNTER = {"bad_signature": "bad_signatures", "replayed": "replayed", "stale_stream": "stale_streams"}
 
 
@@ -69,15 +70,22 @@ class FrameCodec:
         out: list[MAVMessage] = []
         sp = self._splitter
         sp.push(data)
+        rejected = 0
         while (frame := sp.next_frame()) is not None:
+            if rejected >= MAX_REJECTS_PER_CHUNK:   # a datagram of junk must not cost a hash per byte
+                sp.junk_bytes += len(sp.buf)
+                sp.buf.clear()
+                break
             if is_signed(frame):
                 why = self.signing.verify(frame)
                 if why is not None:
                     setattr(self.counters, _COUNTER[why], getattr(self.counters, _COUNTER[why]) + 1)
+                    rejected += 1
                     sp.consume(1)  # a frame may start inside one that failed
                     continue
             elif message_id(frame) not in self.signing.allow_unsigned:
                 self.counters.unsigned += 1
+                rejected += 1
                 sp.consume(1)  # junk that looks like a header may hide a real frame behind it
                 continue
             got = self._parse(frame)
@@ -115,6 +123,9 @@ class FrameCodec:
         return out
 
     def encode(self, msg: MAVMessage) -> bytes:
+        if self.signing is not None:  # signing timestamps follow the wall clock (and only grow)
+            sig = self._mav.signing
+            sig.timestamp = max(sig.timestamp, signing_timestamp(self.signing.wall()))
         buf: bytes = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.counters.sent += 1

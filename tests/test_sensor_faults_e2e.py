@@ -1,0 +1,96 @@
+"""Sensor and pose faults in the SITL (issue 6): whatever the sensors report, the rover never
+collides; it slows, stops or treats the reading as unknown, and says so."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import pytest
+
+from rover_iba.world import load_world
+from tests.conftest import ROOT, WORLDS
+from tests.sitl_process import free_udp_port, run_sitl, start_service
+
+pytestmark = pytest.mark.slow
+SPEEDUP = 10.0
+FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
+
+# (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
+# 3 reported unreachable and stopped; None: it must stop and stay stopped)
+CASES: list[tuple[str, str, list[str], str | None, set[int] | None]] = [
+    ("lidar stops", "single-block", ["stop:start=12"], "stale ranges, stopped", None),
+    ("front false free", "single-block", ["false_free:beams=355-5"], None, {0}),
+    ("front false free after seeing the block", "single-block", ["false_free:start=14,beams=340-20"], None, {0}),
+    ("front stuck", "long-wall", ["stuck:start=10,beams=350-10"], None, {0}),
+    # phantom obstacles at the rover's edge: the planner meets them again and again; it may give up
+    # (unreachable, stopped, HOLD) but never collides
+    ("3 % spurious short returns", "clutter", ["spurious:value=0.03"], None, {0, 3}),
+    ("20 % dropouts", "clutter", ["dropout:value=0.2"], "of the range readings invalid: treated as unknown", {0}),
+    ("5 % noise", "u-trap", ["noise:value=0.05"], None, {0}),
+    ("GPS jump 4 m for 2 s", "long-wall", ["gps_jump:start=14,end=16,value=4"], "pose jumped", {0}),
+    ("position frozen 4 s", "long-wall", ["pose_freeze:start=14,end=18"], "position not changing while driving", {0}),
+]
+
+
+def _run_batch(tmp_path: Path,
+               cases: list[tuple[str, str, list[str], str | None, set[int] | None]]) -> list[dict[str, object]]:
+    out = []
+    with ExitStack() as stack:
+        runs = []
+        for name, world, faults, _, reach in cases:
+            port = free_udp_port()
+            traj = tmp_path / f"{len(runs)}.csv"
+            args = ["--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--trajectory", str(traj), "--lidar-hz", "20"]
+            for f in faults:
+                args += ["--sensor-fault", f]
+            stack.enter_context(run_sitl(tmp_path, *args, world=world, speedup=SPEEDUP))
+            g = load_world(WORLDS / f"{world}.toml").goal
+            stats = tmp_path / f"{len(runs)}.json"
+            svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", f"{g.x_m},{g.y_m}", "--arm", "--stats",
+                                str(stats), speedup=SPEEDUP)
+            stack.callback(svc.stop)
+            runs.append((name, svc, traj, stats, reach))
+        for name, svc, traj, stats, reach in runs:
+            if reach is not None:
+                code = svc.wait(150)
+            else:   # it should stop and stay stopped: give it 20 simulated seconds, then end it
+                deadline = time.monotonic() + 40
+                while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                time.sleep(2.0)
+                svc.proc.send_signal(signal.SIGTERM)
+                code = svc.wait(10)
+            rows = list(csv.DictReader(traj.open()))
+            st = json.loads(stats.read_text()) if stats.exists() else {}
+            out.append({"case": name, "code": code, "log": svc.log(), "rows": rows, "stats": st})
+    return out
+
+
+@pytest.mark.parametrize("batch", [0, 1, 2])
+def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, batch: int) -> None:
+    cases = CASES[batch * 3:batch * 3 + 3]
+    for (name, _, faults, says, reach), r in zip(cases, _run_batch(tmp_path, cases), strict=True):
+        log = str(r["log"])
+        rows: list[dict[str, str]] = r["rows"]  # type: ignore[assignment]
+        collisions = sum(row["collided"] != "0" for row in rows)
+        assert collisions == 0, (name, log[-1500:])
+        if says is not None:
+            assert says in log, (name, log[-1500:])
+        if reach is not None:
+            assert r["code"] in reach, (name, r["code"], log[-1500:])
+        else:
+            assert r["code"] == 130
+            t_stop = float(rows[-1]["t_s"]) - 10.0
+            assert all(abs(float(row["speed_mps"])) < 0.01 for row in rows if float(row["t_s"]) > t_stop), name
+        st: dict[str, object] = r["stats"]  # type: ignore[assignment]
+        FIGURES.parent.mkdir(parents=True, exist_ok=True)
+        with FIGURES.open("a") as f:
+            f.write(json.dumps({"figure": "sensor fault", "case": name, "faults": faults, "collisions": collisions,
+                                "outcome": st.get("outcome"), "time_s": st.get("time_s"),
+                                "guarded_beams": st.get("guarded_beams"), "pose_jumps": st.get("pose_jumps"),
+                                "frozen_ticks": st.get("frozen_ticks"), "stale_ticks": st.get("stale_ticks")}) + "\n")
