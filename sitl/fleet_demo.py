@@ -16,7 +16,6 @@ import asyncio
 import contextlib
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from rover_iba.mqtt.protocol import ends_goal
 from rover_iba.world import load_world
 from sitl.broker import ROOT, Broker, run_broker
 from sitl.links import free_udp_port
+from sitl.processes import end_all
 
 FLEET = {"rover1": "paper", "rover2": "u-trap", "rover3": "clutter"}
 
@@ -111,15 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             goals = {vid: f"{world}-goal" for vid, world in FLEET.items()}
             _, times = asyncio.run(_watch(broker, goals, args.timeout))
         finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    os.kill(proc.pid, signal.SIGTERM)
-            for proc in procs:
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.kill(proc.pid, signal.SIGKILL)
-                    proc.wait(5)
+            end_all(procs)
     print()
     ok = True
     for vid, t in times.items():

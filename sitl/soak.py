@@ -17,7 +17,6 @@ import asyncio
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from rover_iba.mqtt.broker import make_client
 from rover_iba.mqtt.protocol import ends_goal
 from sitl.broker import ROOT, Broker, run_broker
 from sitl.links import free_udp_port
+from sitl.processes import end_all
 
 WORLD = "clutter"
 ANSWERS = {   # fault -> what the service's log must show for it
@@ -160,14 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             result["service_alive_at_end"] = svc.poll() is None
             result["sitl_alive_at_end"] = procs[1].poll() is None
         finally:
-            for proc in reversed(procs):
-                if proc.poll() is None:
-                    os.kill(proc.pid, signal.SIGTERM)
-            for proc in procs:
-                try:
-                    proc.wait(15)
-                except subprocess.TimeoutExpired:
-                    os.kill(proc.pid, signal.SIGKILL)
+            end_all(list(reversed(procs)), grace_s=15.0)   # the service first: it says goodbye
     log_text = (args.out / "service.log").read_text(errors="replace")
     result["answered"] = {k: log_text.count(v) for k, v in ANSWERS.items()}
     if samples:
