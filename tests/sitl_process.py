@@ -157,6 +157,15 @@ class ServiceProcess:
     def wait(self, timeout_s: float) -> int:
         return int(self.proc.wait(timeout_s))
 
+    def wait_log(self, text: str, timeout_s: float) -> bool:
+        """Poll the log until ``text`` appears (True) or ``timeout_s`` passes (False)."""
+        deadline = time.monotonic() + timeout_s
+        while text not in self.log():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             os.kill(self.proc.pid, signal.SIGKILL)

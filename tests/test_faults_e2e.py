@@ -101,9 +101,7 @@ def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp
             svc = start_service(tmp_path, f"udp:127.0.0.1:{service_port}", "--goal", goal_of("long-wall"), "--arm",
                                 speedup=speedup)
             try:
-                deadline = time.monotonic() + 60
-                while "link to the autopilot back" not in svc.log() and time.monotonic() < deadline:
-                    time.sleep(0.05)
+                svc.wait_log("link to the autopilot back", 60)
                 time.sleep(1.0)   # 5 simulated seconds of driving on
                 svc.proc.send_signal(signal.SIGTERM)
                 assert svc.wait(10) == 130, svc.log()[-2000:]
@@ -151,17 +149,13 @@ def test_a_killed_or_frozen_service_is_stopped_by_guid_timeout(tmp_path: Path, h
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_of("long-wall"), "--arm",
                             speedup=speedup)
         try:
-            deadline = time.monotonic() + 30
-            while "driving to" not in svc.log() and time.monotonic() < deadline:
-                time.sleep(0.05)
+            svc.wait_log("driving to", 30)
             time.sleep(1.0)   # 5 simulated seconds of driving
             os.kill(svc.proc.pid, signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
             time.sleep(1.0)   # 5 simulated seconds frozen or dead
             if how == "SIGSTOP":
                 os.kill(svc.proc.pid, signal.SIGCONT)   # it carries on: lost, then fresh data, then driving
-                deadline = time.monotonic() + 30
-                while "fresh data after the stall" not in svc.log() and time.monotonic() < deadline:
-                    time.sleep(0.05)
+                svc.wait_log("fresh data after the stall", 30)
                 assert "service stalled for" in svc.log() and "fresh data after the stall" in svc.log(), \
                     svc.log()[-2000:]
                 time.sleep(1.0)
