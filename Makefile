@@ -43,7 +43,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: venv
-	$(PY) -m sitl.demo --world configs/worlds/paper.toml --speedup 10 --out out/demo
+	$(PY) -m sitl.rigs.demo --world configs/worlds/paper.toml --speedup 10 --out out/demo
 	@echo
 	@echo "The same scene offline, all six planners:"
 	$(BENCH) run --worlds configs/worlds/paper.toml --algorithms $(ALGORITHMS) \
@@ -55,7 +55,7 @@ demo: venv
 	@echo "Figures: out/demo/live_run.png (the MAVLink run), out/demo/plots/paper__lidar72__paths.png"
 
 fleet-demo: venv
-	$(PY) -m sitl.fleet_demo --speedup 10 --out out/fleet-demo
+	$(PY) -m sitl.rigs.fleet_demo --speedup 10 --out out/fleet-demo
 
 # The unit, property and planner layers run on both cores; the end-to-end layer (real processes
 # on loopback, whose timing is part of what is tested) runs alone after them.
@@ -95,7 +95,7 @@ bench-timing: venv
 
 # The SITL and the service as their own processes, 30 s of wall time per scenario.
 bench-sitl: venv
-	$(PY) -m sitl.benchmark --out out/bench-sitl --seconds 30
+	$(PY) -m sitl.rigs.benchmark --out out/bench-sitl --seconds 30
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench

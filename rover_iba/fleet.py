@@ -7,7 +7,7 @@
 
 The broker and the operator's login: ``--mqtt URL`` (or ``[mqtt] url`` of ``--config``), the
 username and password from ``[mqtt]`` or ``$ROVER_IBA_MQTT_USERNAME`` /
-``$ROVER_IBA_MQTT_PASSWORD`` (rover_iba/mqtt/broker.py). ``goal`` and ``command`` wait for the
+``$ROVER_IBA_MQTT_PASSWORD`` (rover_iba/mqtt/connection.py). ``goal`` and ``command`` wait for the
 rover's ack (``--ack-timeout``, 10 s): exit 0 accepted, 1 refused (the reason is printed), 3 no
 ack (rover offline?);
 with ``--wait S`` a goal also waits for ``reached`` (0) or ``unreachable``, ``pilot_override``
@@ -31,7 +31,7 @@ import aiomqtt
 
 from rover_iba.config import MqttSettings, RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError
-from rover_iba.mqtt.broker import BrokerLogin, broker_login, make_client
+from rover_iba.mqtt.connection import BrokerLogin, broker_login, make_client
 from rover_iba.mqtt.protocol import ROOT, VEHICLE_ID, Topics, ends_goal
 
 ACK_TIMEOUT_S = 10.0

@@ -42,6 +42,7 @@ from sitl.mission import MissionItem, MissionStore
 from sitl.params import ParamStore, param_type
 from sitl.sensor_faults import SensorFaults
 from sitl.streams import StreamSchedule
+from sitl.telemetry import BUILDERS as _BUILDERS
 
 M = mavlink
 SIMULATED_MODES = {RoverMode.MANUAL, RoverMode.ACRO, RoverMode.HOLD, RoverMode.LOITER, RoverMode.GUIDED}
@@ -675,7 +676,5 @@ def check_sensor_layout(config: RoverConfig) -> None:
                           "expected 8 proximity sectors, up to 10 rangefinders at multiples of 45 deg, "
                           "or an evenly spaced ring of at most 72 beams")
 
-
-from sitl.telemetry import BUILDERS as _BUILDERS  # noqa: E402  (telemetry needs the class above)
 
 _BUILDABLE = set(_BUILDERS)

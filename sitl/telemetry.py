@@ -12,12 +12,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
+from rover_iba.config import RoverConfig
+from rover_iba.kinematics import VehicleState
 from rover_iba.mavlink import dialect as d
 from rover_iba.mavlink.codec import (
+    GuidedTarget,
     TargetKind,
     attitude_message,
     bearing_orientation,
@@ -28,11 +31,55 @@ from rover_iba.mavlink.codec import (
     sector_minimum,
 )
 from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
-
-if TYPE_CHECKING:
-    from sitl.autopilot import Autopilot
+from rover_iba.types import Pose2D, RangeScan
+from rover_iba.world import World
+from sitl.mission import MissionStore
+from sitl.sensor_faults import SensorFaults
 
 M = mavlink
+
+
+class Autopilot(Protocol):
+    """What the telemetry reads of the simulated autopilot (``sitl.autopilot.Autopilot``), so
+    that this module depends on no autopilot module and the autopilot can import it."""
+
+    t_s: float
+    config: RoverConfig
+    world: World
+    mission: MissionStore
+    faults: SensorFaults
+    state: VehicleState
+    target: GuidedTarget | None
+    mode: RoverMode
+    armed: bool
+    ready: bool
+    origin_set: bool
+    gps_used: bool
+    failsafe_gcs: bool
+    ekf_failsafe: bool
+    sensor_kind: str
+
+    @property
+    def time_boot_ms(self) -> int: ...
+
+    @property
+    def pose(self) -> Pose2D: ...
+
+    def latlon(self, north_m: float, east_m: float) -> tuple[float, float]: ...
+
+    def reported_pose(self) -> tuple[Pose2D, float]: ...
+
+    def scan(self) -> RangeScan: ...
+
+    def prearm_failure(self) -> str | None: ...
+
+    def home_position(self) -> MAVMessage: ...
+
+    def gps_global_origin(self) -> MAVMessage: ...
+
+    def autopilot_version(self) -> MAVMessage: ...
+
+
 UNIX_AT_IMPORT_S = time.time()  # the simulated wall-clock epoch; replaced by the server at start
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
             | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS

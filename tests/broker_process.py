@@ -1,4 +1,4 @@
-"""The test side of MQTT: a broker (sitl.broker) and an operator client that records all it hears.
+"""The test side of MQTT: a broker (sitl.rigs.mqtt_broker) and an operator client that records all it hears.
 Tests that check authentication or ACLs are marked ``need_mosquitto``."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from rover_iba.mqtt.broker import BrokerLogin, make_client
-from sitl.broker import MOSQUITTO, ROOT, Broker, run_broker
+from rover_iba.mqtt.connection import BrokerLogin, make_client
+from sitl.rigs.mqtt_broker import MOSQUITTO, ROOT, Broker, run_broker
 
 __all__ = ["ROOT", "Broker", "Operator", "need_mosquitto", "run_broker"]
 need_mosquitto = pytest.mark.skipif(MOSQUITTO is None, reason="authentication and ACLs need mosquitto")

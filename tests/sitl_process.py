@@ -208,7 +208,7 @@ class FaultProxyProcess:
 def start_fault_proxy(tmp_path: Path, service_port: int, *args: str, speedup: float = 10.0) -> FaultProxyProcess:
     """``rover-iba-faults`` between a SITL (send it to ``.listen_port``) and a service on ``service_port``."""
     stats = tmp_path / f"faults-{time.monotonic_ns()}.json"
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.faultproxy", "--service", str(service_port), "--speedup",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.rigs.faultproxy", "--service", str(service_port), "--speedup",
                              str(speedup), "--stats", str(stats), *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout is not None

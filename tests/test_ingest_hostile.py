@@ -14,7 +14,7 @@ from rover_iba.mavlink.codec import distance_sensor_message, local_position_ned_
 from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.types import Pose2D
-from sitl.fuzz import run
+from sitl.rigs.fuzz import run
 
 
 def test_100k_mutated_frames_no_crash_no_non_finite_every_message_accounted() -> None:

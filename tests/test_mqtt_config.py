@@ -15,7 +15,7 @@ from rover_iba.config import MqttSettings, load_rover_config
 from rover_iba.errors import ConfigError
 from rover_iba.mqtt import bridge as bridge_mod
 from rover_iba.mqtt.bridge import Bridge, bridge_options
-from rover_iba.mqtt.broker import broker_login, parse_broker_url
+from rover_iba.mqtt.connection import broker_login, parse_broker_url
 from rover_iba.service import GoalSpec
 from rover_iba.serving import Serving
 

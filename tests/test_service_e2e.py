@@ -191,7 +191,7 @@ def test_the_demo_runs_the_sitl_and_the_service_and_draws_the_run(tmp_path: Path
     import sys
 
     from tests.sitl_process import ROOT
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.demo", "--world", str(WORLDS / "single-block.toml"),
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.rigs.demo", "--world", str(WORLDS / "single-block.toml"),
                              "--speedup", "10", "--out", str(tmp_path / "demo")], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:

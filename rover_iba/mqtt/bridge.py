@@ -30,7 +30,7 @@ import aiomqtt
 from rover_iba.clock import Clock
 from rover_iba.config import MqttSettings
 from rover_iba.errors import ConfigError
-from rover_iba.mqtt.broker import BrokerLogin, broker_login, make_client
+from rover_iba.mqtt.connection import BrokerLogin, broker_login, make_client
 from rover_iba.mqtt.protocol import (
     VEHICLE_ID,
     CommandRequest,

@@ -1,6 +1,6 @@
 """Mutated MAVLink into the service's ingest path: codec, vehicle state, range picture, planner.
 
-    python -m sitl.fuzz [--frames 1000000] [--seed 1] [--json out/fuzz.json]
+    python -m sitl.rigs.fuzz [--frames 1000000] [--seed 1] [--json out/fuzz.json]
 
 Frames of every kind the service reads are built from a valid base, then mutated: fields set to
 hostile values (NaN, infinities, extremes, wrong system or component ids) and re-encoded with a
@@ -212,7 +212,7 @@ def run(frames: int, seed: int = 1, check_every: int = 20) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.fuzz", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.fuzz", description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", type=Path)

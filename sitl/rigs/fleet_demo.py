@@ -1,6 +1,6 @@
 """``make fleet-demo``: a broker, three SITL rovers in three worlds, three services, one operator.
 
-    python -m sitl.fleet_demo [--speedup 10] [--out out/fleet-demo]
+    python -m sitl.rigs.fleet_demo [--speedup 10] [--out out/fleet-demo]
 
 Every piece runs as it would on a real fleet, on loopback: the broker (mosquitto with the
 shipped configs/mosquitto files and generated passwords, or amqtt where mosquitto is not
@@ -22,12 +22,12 @@ import time
 from pathlib import Path
 
 from rover_iba.fleet import FleetView
-from rover_iba.mqtt.broker import make_client
+from rover_iba.mqtt.connection import make_client
 from rover_iba.mqtt.protocol import ends_goal
 from rover_iba.world import load_world
-from sitl.broker import ROOT, Broker, run_broker
 from sitl.links import free_udp_port
-from sitl.processes import end_all
+from sitl.rigs.mqtt_broker import ROOT, Broker, run_broker
+from sitl.rigs.processes import end_all
 
 FLEET = {"rover1": "paper", "rover2": "u-trap", "rover3": "clutter"}
 
@@ -86,7 +86,7 @@ async def _watch(broker: Broker, goals: dict[str, str],
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.fleet_demo", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.fleet_demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--out", type=Path, default=Path("out/fleet-demo"))
     p.add_argument("--timeout", type=float, default=180.0, help="wall seconds to wait for the goals")

@@ -1,6 +1,6 @@
 """SITL and service performance: CPU, clock drift, and the service's latency, CPU and memory.
 
-    python -m sitl.benchmark --out out/bench-sitl [--seconds 30]
+    python -m sitl.rigs.benchmark --out out/bench-sitl [--seconds 30]
 
 Each scenario starts ``rover-iba-sitl`` as its own process on a free port with a pymavlink
 client that asks for LOCAL_POSITION_NED, ATTITUDE and DISTANCE_SENSOR at 20 Hz (the lidar
@@ -29,7 +29,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 M: Any = mavutil.mavlink
 
 
@@ -206,7 +206,7 @@ def service_markdown(results: list[ServiceResult]) -> str:
 
 def markdown(results: list[Result], seconds: float) -> str:
     lines = ["## Bundled SITL", "",
-             f"`python -m sitl.benchmark` (`make bench-sitl`) on this machine ({platform.machine()},"
+             f"`python -m sitl.rigs.benchmark` (`make bench-sitl`) on this machine ({platform.machine()},"
              f" {os.cpu_count()} cores, Python {platform.python_version()}); each scenario {seconds:g} s of wall"
              " time with one pymavlink client asking for LOCAL_POSITION_NED, ATTITUDE and DISTANCE_SENSOR at"
              " 20 Hz (lidar layouts also stream OBSTACLE_DISTANCE at 20 Hz) while the rover circles in GUIDED."
@@ -225,7 +225,7 @@ def markdown(results: list[Result], seconds: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.benchmark", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/bench-sitl"))
     p.add_argument("--seconds", type=float, default=30.0, help="wall seconds per scenario")
     p.add_argument("--no-service", action="store_true", help="only the SITL scenarios")

@@ -1,6 +1,6 @@
 """``make demo``: the bundled SITL on a world and the companion service against it over UDP.
 
-    python -m sitl.demo [--world configs/worlds/paper.toml] [--speedup 10] [--out out/demo]
+    python -m sitl.rigs.demo [--world configs/worlds/paper.toml] [--speedup 10] [--out out/demo]
 
 Both run as their own processes on loopback, exactly as on a bench with ArduPilot's SITL: the
 SITL sends to a free UDP port where ``rover-iba --connect udp:...`` listens. At the end it prints
@@ -25,13 +25,13 @@ import numpy as np
 from rover_iba.world import load_world
 from sitl.links import free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 EXIT_MEANING = {0: "goal reached", 1: "vehicle not ready", 2: "bad usage", 3: "goal unreachable",
                 4: "link lost", 5: "pilot took control", 130: "interrupted"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--world", type=Path, default=ROOT / "configs/worlds/paper.toml")
     p.add_argument("--vehicle", type=Path, default=ROOT / "configs/rover.toml")
     p.add_argument("--speedup", type=float, default=10.0)

@@ -1,4 +1,4 @@
-"""A long run with random faults and goals: ``python -m sitl.soak --minutes 30 --speedup 10``.
+"""A long run with random faults and goals: ``python -m sitl.rigs.soak --minutes 30 --speedup 10``.
 
 The whole product on loopback: a broker, the SITL on an open world with a random schedule of
 sensor and pose faults, ``rover-iba-faults`` on the MAVLink link (light loss and jitter all the
@@ -23,11 +23,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rover_iba.mqtt.broker import make_client
+from rover_iba.mqtt.connection import make_client
 from rover_iba.mqtt.protocol import ends_goal
-from sitl.broker import ROOT, Broker, run_broker
 from sitl.links import free_udp_port
-from sitl.processes import end_all
+from sitl.rigs.mqtt_broker import ROOT, Broker, run_broker
+from sitl.rigs.processes import end_all
 
 WORLD = "clutter"
 ANSWERS = {   # fault -> what the service's log must show for it
@@ -113,7 +113,7 @@ async def _drive(broker: Broker, minutes: float, rng: random.Random, svc: subpro
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.soak", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.soak", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=30.0)
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=1)
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             service_port = free_udp_port()
             spec = "loss=2,jitter_ms=20" + (f",blackout={';'.join(blackouts)}" if blackouts else "")
-            proxy = subprocess.Popen([sys.executable, "-m", "sitl.faultproxy", "--service", str(service_port),
+            proxy = subprocess.Popen([sys.executable, "-m", "sitl.rigs.faultproxy", "--service", str(service_port),
                                       "--both", "loss=2,jitter_ms=20", "--to-service", spec, "--speedup",
                                       str(args.speedup), "--stats", str(args.out / "faults.json")],
                                      cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=False)

@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rover_iba.mqtt.broker import BrokerAddress, BrokerLogin
+from rover_iba.mqtt.connection import BrokerAddress, BrokerLogin
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 MOSQUITTO = shutil.which("mosquitto") or (Path("/usr/sbin/mosquitto") if Path("/usr/sbin/mosquitto").exists() else None)
 if os.environ.get("ROVER_IBA_TEST_BROKER") == "amqtt":  # to run the fallback where mosquitto is installed
     MOSQUITTO = None
