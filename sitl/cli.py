@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import signal
 import sys
 from pathlib import Path
@@ -21,8 +22,9 @@ from pathlib import Path
 from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError, RoverIbaError
 from rover_iba.mavlink.signing import load_key
-from rover_iba.world import load_world
-from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout
+from rover_iba.world import World, load_world
+from sitl.attach import Attachment, AttachStats, run_attached, sitl_home, stats_json
+from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout, sensor_kind
 from sitl.params import ParamStore
 from sitl.sensor_faults import SensorFault, SensorFaults
 from sitl.server import Server
@@ -80,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", type=Path, help="telemetry log")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--stats", type=Path, help="write the run's statistics as JSON")
+    p.add_argument("--attach", metavar="ENDPOINT",
+                   help="be the range sensors of another SITL (ArduPilot's own): tcp:HOST:PORT of one of its "
+                        "serial ports, or udp:PORT where its udpclient sends (sitl/attach.py, docs/sitl.md)")
+    p.add_argument("--print-home", action="store_true",
+                   help="print the --home LAT,LON,ALT,HEADING that puts another SITL at the world's start, and exit")
     return p
 
 
@@ -115,8 +122,14 @@ def main(argv: list[str] | None = None) -> int:
     except RoverIbaError as exc:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 2
+    if args.print_home:
+        print("{:.7f},{:.7f},{:g},{:g}".format(*sitl_home(world)))
+        return 0
+    faults = SensorFaults(tuple(args.sensor_fault))
+    if args.attach:
+        return _attach(world, config, faults, args)
     boot = BootTimes.like_ardupilot() if args.boot == "ardupilot" else BootTimes()
-    ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz, SensorFaults(tuple(args.sensor_fault)))
+    ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz, faults)
     for warning in params.load_errors:
         print(f"rover-iba-sitl: {warning}", file=sys.stderr)
     try:
@@ -124,6 +137,32 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"rover-iba-sitl: {exc}", file=sys.stderr)
         return 1
+
+
+def _attach(world: World, config: RoverConfig, faults: SensorFaults, args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="rover-iba-sitl: %(message)s", stream=sys.stderr)
+    att = Attachment(world, config, sensor_kind(config), faults, args.seed, args.lidar_hz)
+
+    async def attached() -> AttachStats:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        print(f"rover-iba-sitl: attached to {args.attach}: world {world.name}, sensors {config.sensors.name} "
+              f"({att.kind})", flush=True)
+        return await run_attached(att, args.attach, args.trajectory, stop, args.duration)
+
+    try:
+        stats = asyncio.run(attached())
+    except (OSError, RoverIbaError) as exc:
+        print(f"rover-iba-sitl: {exc}", file=sys.stderr)
+        return 1
+    if args.stats:
+        args.stats.write_text(stats_json(stats) + "\n", encoding="utf-8")
+    print(f"rover-iba-sitl: detached: {stats.sim_s:.1f} s of the SITL in {stats.wall_s:.1f} s "
+          f"(x{stats.speedup_achieved:.2f}), pose from {stats.pose_source or 'nothing'}, "
+          f"{stats.collisions} collisions", file=sys.stderr, flush=True)
+    return 0
 
 
 def _with_sensors(path: str) -> RoverConfig:
