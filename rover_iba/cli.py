@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rover_iba.clock import Clock
-from rover_iba.config import RoverConfig, load_rover_config
+from rover_iba.config import RoverConfig, load_rover_config, parse_system_id
 from rover_iba.errors import ConfigError, LinkError
 from rover_iba.link.endpoint import Endpoint, parse_endpoint
 from rover_iba.link.transport import make_transport
@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="allow a broker that is not on loopback without TLS")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="MAVLink 2 signing key file, 64 hex characters (default: [link] signing_key_file)")
+    p.add_argument("--target-system", metavar="N|auto",
+                   help="the autopilot's MAVLink system id (default: [link] autopilot_system, 1); frames from any "
+                        "other system are dropped; auto: the one autopilot heard, refused if there are several")
     p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
     p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
     p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
@@ -91,6 +94,9 @@ def load_config(args: argparse.Namespace) -> RoverConfig:
     config = load_rover_config(path) if path else RoverConfig()
     if args.connect:
         config = replace(config, service=replace(config.service, connect=args.connect))
+    if args.target_system is not None:
+        config = replace(config, service=replace(config.service, autopilot_system=parse_system_id(
+            args.target_system, "--target-system", "target-system")))
     if args.signing_key:
         config = replace(config, service=replace(config.service, signing_key_file=str(args.signing_key)))
     if args.rate is not None:
@@ -157,7 +163,8 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
     clock = Clock(args.speedup)
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
                       range_max_age_s=config.service.stale_s, signing=signing,
-                      range_components=frozenset(config.service.range_components))
+                      range_components=frozenset(config.service.range_components),
+                      autopilot_system=config.service.autopilot_system)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

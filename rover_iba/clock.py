@@ -10,6 +10,8 @@ from __future__ import annotations
 import asyncio
 import time
 
+REPLY_FLOOR_S = 0.5
+
 
 class Clock:
     def __init__(self, scale: float = 1.0) -> None:
@@ -27,3 +29,10 @@ class Clock:
     def wall(self, seconds: float) -> float:
         """Wall-clock seconds for a span of clock seconds (for asyncio timeouts)."""
         return seconds / self.scale
+
+    def reply_timeout(self, seconds: float) -> float:
+        """Wall-clock seconds to wait for a reply (a COMMAND_ACK, a mission item): the clock's span,
+        but never less than REPLY_FLOOR_S. A sped-up clock would otherwise give a loaded machine
+        a tenth of a second to schedule two processes and move a frame between them; the floor
+        changes nothing at scale 1, where every such wait is longer."""
+        return max(seconds / self.scale, REPLY_FLOOR_S)

@@ -71,6 +71,7 @@ class ServiceSettings:
     """The companion service's link, rates and safety limits (``[link]`` and ``[safety]``)."""
 
     connect: str = "udp:14550"
+    autopilot_system: int | None = 1   # the autopilot's system id (ArduPilot's MAV_SYSID default); None = auto
     component_id: int = 191            # MAV_COMP_ID_ONBOARD_COMPUTER
     stream_rate_hz: float = 20.0       # pose, attitude and ranges asked of the autopilot
     autopilot_timeout_s: float = 30.0  # no autopilot HEARTBEAT by then: give up (exit 4)
@@ -83,6 +84,8 @@ class ServiceSettings:
     range_memory_s: float = 0.0        # range guard: obstacles seen this recently stay (0 = off, the default)
     pose_jump_margin_m: float = 0.5    # a pose this much farther than drivable is a jump
     pose_freeze_s: float = 1.5         # position unchanged this long while driving: frozen
+    setpoint_lifetime_s: float = 3.0   # the autopilot runs a setpoint this long without a new one (Rover: fixed 3 s)
+    hold_vanished: bool = True         # a reading that jumps from an obstacle to "nothing" is held (vanish.py)
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,12 @@ class _Table:
         v = self.data.get(k, default)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
             raise ConfigError(self.source, self.key(k), f"expected an integer {lo}..{hi}, got {v!r}")
+        return v
+
+    def bool_(self, k: str, default: bool) -> bool:
+        v = self.data.get(k, default)
+        if not isinstance(v, bool):
+            raise ConfigError(self.source, self.key(k), f"expected true or false, got {v!r}")
         return v
 
     def str_(self, k: str, default: str | None = None) -> str:
@@ -256,16 +265,17 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     )
     if planner.min_margin_m >= planner.follow_margin_m:
         raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
-    ln = top.sub("link", {"connect", "component_id", "stream_rate_hz", "autopilot_timeout_s", "ready_timeout_s",
-                          "signing_key_file", "range_components"})
+    ln = top.sub("link", {"connect", "autopilot_system", "component_id", "stream_rate_hz", "autopilot_timeout_s",
+                          "ready_timeout_s", "signing_key_file", "range_components"})
     comps = ln.data.get("range_components", [])
     if not isinstance(comps, list) or not all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c <= 255
                                               for c in comps):
         raise ConfigError(src, "link.range_components", f"expected a list of component ids 1..255, got {comps!r}")
     sf = top.sub("safety", {"stale_s", "link_timeout_s", "link_lost_exit_s", "range_memory_s", "pose_jump_margin_m",
-                            "pose_freeze_s"})
+                            "pose_freeze_s", "setpoint_lifetime_s", "hold_vanished"})
     service = ServiceSettings(
         connect=ln.str_("connect", "udp:14550"),
+        autopilot_system=parse_system_id(ln.data.get("autopilot_system", 1), src, "link.autopilot_system"),
         component_id=ln.int_("component_id", 191, 1, 255),
         stream_rate_hz=ln.num("stream_rate_hz", 20.0, 1.0, 100.0),
         autopilot_timeout_s=ln.num("autopilot_timeout_s", 30.0, 1.0, 3600.0),
@@ -278,8 +288,21 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         range_memory_s=sf.num("range_memory_s", 0.0, 0.0, 10.0),
         pose_jump_margin_m=sf.num("pose_jump_margin_m", 0.5, 0.05, 100.0),
         pose_freeze_s=sf.num("pose_freeze_s", 1.5, 0.2, 60.0),
+        setpoint_lifetime_s=sf.num("setpoint_lifetime_s", 3.0, 0.0, 60.0),
+        hold_vanished=sf.bool_("hold_vanished", True),
     )
     return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
+
+
+def parse_system_id(value: object, source: str, key: str) -> int | None:
+    """A MAVLink system id 1..255, or "auto" (None: the first autopilot heard, if it is alone)."""
+    if value == "auto":
+        return None
+    if isinstance(value, str) and value.isdigit():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
+        raise ConfigError(source, key, f'expected a system id 1..255 or "auto", got {value!r}')
+    return value
 
 
 def _mqtt_settings(top: _Table, base: Path) -> MqttSettings:

@@ -4,14 +4,21 @@ Sources (shared/reference/ardupilot-rover-mavlink.md):
 
 * DISTANCE_SENSOR: a rangefinder (id = instance, its orientation) or one of ArduPilot's 8
   proximity sectors (ids 10-17, orientation = sector). Each (component, id) is one beam.
-* OBSTACLE_DISTANCE: up to 72 slots from a lidar (bridge), body or north frame.
+* OBSTACLE_DISTANCE: up to 72 slots from a lidar (bridge), body or north frame, one per component.
 
-While an OBSTACLE_DISTANCE is fresh the picture is the lidar's slots plus every rangefinder;
-ArduPilot's proximity sectors are left out then, since they are derived from the same lidar.
-Without a fresh lidar it is every DISTANCE_SENSOR beam. Each source keeps its place once seen,
-so the scan has a stable layout; a reading older than ``max_age_s`` is NaN (unknown), and the
-snapshot says how old its oldest source is, so the service can stop on any stale one. What
-cannot be used is dropped and counted by reason, never passed on.
+Once a lidar has been heard the picture is the lidar's slots plus every rangefinder; ArduPilot's
+proximity sectors are left out from then on, fresh lidar or not, since they are derived from the
+same lidar (and a picture that switched between 72 slots and 8 sectors whenever the lidar paused
+would make the planner start afresh each time). Without a lidar it is every DISTANCE_SENSOR beam.
+
+Which sources count (issue: a one-off frame must not stop the rover forever): every source heard
+before :meth:`RangePicture.seal` (the end of start-up) is required; if one goes silent, its
+readings age into NaN and the snapshot's ``oldest_t_s`` says so, so the service stops. A source
+first heard later is a candidate: it joins the picture only once it has been heard without a gap
+longer than ``max_age_s`` for ``join_s``; a candidate that falls silent first is forgotten with a
+note (:meth:`take_notes`), never waited for. Each source keeps its place in the scan once it
+counts, so the scan has a stable layout; a reading older than ``max_age_s`` is NaN (unknown).
+What cannot be used is dropped and counted by reason, never passed on.
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ from rover_iba.mavlink.codec import (
 from rover_iba.mavlink.dialect import PROXIMITY_ID_FIRST, PROXIMITY_SECTORS, MAVMessage
 from rover_iba.types import RangeScan
 
+JOIN_S = 1.0
+Source = tuple[str, int, int]   # ("beam", component, id) or ("lidar", component, 0)
+
 
 @dataclass(frozen=True)
 class RangeSnapshot:
@@ -38,13 +48,23 @@ class RangeSnapshot:
     source: str         # "obstacle_distance" or "distance_sensor"
 
 
+def _is_sector(source: Source) -> bool:
+    return source[0] == "beam" and PROXIMITY_ID_FIRST <= source[2] < PROXIMITY_ID_FIRST + PROXIMITY_SECTORS
+
+
 class RangePicture:
-    def __init__(self, max_age_s: float = 0.5) -> None:
+    def __init__(self, max_age_s: float = 0.5, join_s: float = JOIN_S) -> None:
         self.max_age_s = max_age_s
-        self._beams: dict[tuple[int, int], tuple[BeamReading, float]] = {}
-        self._lidar: tuple[list[BeamReading], float] | None = None
+        self.join_s = join_s
+        self._beams: dict[Source, tuple[BeamReading, float]] = {}
+        self._lidars: dict[Source, tuple[list[BeamReading], float]] = {}
+        self._members: set[Source] | None = None     # None until sealed: everything counts
+        self._candidates: dict[Source, tuple[float, float]] = {}   # first heard, last heard
+        self._notes: list[str] = []
         self.accepted = 0
         self.dropped: Counter[str] = Counter()
+
+    # --- incoming -------------------------------------------------------------------------------
 
     def add_distance_sensor(self, msg: MAVMessage, t_s: float) -> bool:
         beam, why = beam_from_distance_sensor(msg)
@@ -52,7 +72,9 @@ class RangePicture:
             if why != "not horizontal":
                 self.dropped[f"distance_sensor: {why}"] += 1
             return False
-        self._beams[(msg.get_srcComponent(), int(msg.id))] = (beam, t_s)
+        key: Source = ("beam", int(msg.get_srcComponent()), int(msg.id))
+        self._beams[key] = (beam, t_s)
+        self._heard(key, t_s)
         self.accepted += 1
         return True
 
@@ -63,19 +85,59 @@ class RangePicture:
         if not beams:
             self.dropped[f"obstacle_distance: {why or 'no valid slot'}"] += 1
             return False
-        self._lidar = (beams, t_s)
+        key: Source = ("lidar", int(msg.get_srcComponent()), 0)
+        if key in self._lidars and len(self._lidars[key][0]) != len(beams):
+            self.dropped["obstacle_distance: slot count changed"] += 1
+            return False
+        self._lidars[key] = (beams, t_s)
+        self._heard(key, t_s)
         self.accepted += 1
         return True
 
+    def _heard(self, key: Source, t_s: float) -> None:
+        members = self._members
+        if members is None or key in members:
+            return
+        first, last = self._candidates.get(key, (t_s, t_s))
+        if t_s - last > self.max_age_s:
+            first = t_s                        # a gap: its window starts again
+        if t_s - first >= self.join_s:
+            members.add(key)
+            self._candidates.pop(key, None)
+            self._notes.append(f"range source {_name(key)} joined after {self.join_s:g} s of steady readings")
+            return
+        self._candidates[key] = (first, t_s)
+
+    def seal(self) -> None:
+        """Start-up is over: the sources heard so far are required, later ones must earn a place."""
+        if self._members is None:
+            self._members = set(self._beams) | set(self._lidars)
+
+    def take_notes(self) -> list[str]:
+        notes, self._notes = self._notes, []
+        return notes
+
+    # --- the picture ----------------------------------------------------------------------------
+
+    def _counted(self, key: Source, now_s: float) -> bool:
+        if self._members is None or key in self._members:
+            return True
+        _, last = self._candidates.get(key, (now_s, -math.inf))
+        if now_s - last > self.max_age_s and key in self._candidates:
+            del self._candidates[key]          # heard briefly, then silent: forgotten, not waited for
+            self.dropped["range source heard briefly, then silent"] += 1
+            self._notes.append(f"range source {_name(key)} was heard briefly and fell silent: ignored")
+        return False
+
     def snapshot(self, now_s: float) -> RangeSnapshot | None:
         """The current picture, or None when no reading at all is young enough."""
-        lidar_fresh = self._lidar is not None and now_s - self._lidar[1] <= self.max_age_s
+        lidars = sorted(k for k in self._lidars if self._counted(k, now_s))
         sources: list[tuple[BeamReading, float]] = []
-        if lidar_fresh and self._lidar is not None:
-            beams, t = self._lidar
+        for key in lidars:
+            beams, t = self._lidars[key]
             sources += [(b, t) for b in beams]
-        for (_, sensor_id), (beam, t) in sorted(self._beams.items()):
-            if lidar_fresh and PROXIMITY_ID_FIRST <= sensor_id < PROXIMITY_ID_FIRST + PROXIMITY_SECTORS:
+        for key, (beam, t) in sorted(self._beams.items()):
+            if (lidars and _is_sector(key)) or not self._counted(key, now_s):
                 continue
             sources.append((beam, t))
         times = [t for _, t in sources]
@@ -83,10 +145,14 @@ class RangePicture:
             return None
         beams = [b if now_s - t <= self.max_age_s else replace(b, range_m=math.nan) for b, t in sources]
         return RangeSnapshot(scan_from_beams(beams), max(times), min(times),
-                             "obstacle_distance" if lidar_fresh else "distance_sensor")
+                             "obstacle_distance" if lidars else "distance_sensor")
 
     def newest_age_s(self, now_s: float) -> float:
-        times = [t for _, t in self._beams.values()]
-        if self._lidar is not None:
-            times.append(self._lidar[1])
+        times = [t for _, t in self._beams.values()] + [t for _, t in self._lidars.values()]
         return now_s - max(times) if times else math.inf
+
+
+def _name(key: Source) -> str:
+    kind, comp, ident = key
+    return f"OBSTACLE_DISTANCE from component {comp}" if kind == "lidar" else \
+        f"DISTANCE_SENSOR id {ident} from component {comp}"

@@ -36,6 +36,22 @@ import numpy as np
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
+from rover_iba.gates import (
+    End,
+    Gate,
+    LifetimeGate,
+    LinkGate,
+    OrdersGate,
+    PauseGate,
+    PilotGate,
+    Pipeline,
+    PoseGate,
+    RangeGate,
+    StaleGate,
+    StallGate,
+    Stop,
+    Tick,
+)
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
@@ -43,10 +59,12 @@ from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
 from rover_iba.sanity import PoseCheck, RangeGuard
 from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
+from rover_iba.vanish import VanishGuard
 
 log = logging.getLogger("rover_iba.service")
 M = mavlink
 STOP = VelocityCommand(0.0, 0.0)
+DISCOVERY_S = 3.0   # with autopilot_system auto: how long to listen for other autopilots
 LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
 T = TypeVar("T")
 Listener = Callable[[str, dict[str, Any]], None]
@@ -89,12 +107,33 @@ class RunStats:
     pose_jumps: int = 0
     frozen_ticks: int = 0
     guarded_beams: int = 0  # beam readings the range guard made more cautious
+    held_beams: int = 0     # readings that jumped to "nothing" and were held at the obstacle
+    lifetime_limited: int = 0  # setpoints slowed so they are safe to run to the autopilot's timeout
+    lifetime_pivoted: int = 0  # of those, turned into a turn on the spot
+    stops: dict[str, int] = field(default_factory=dict)   # ticks the gates stopped the rover, by reason
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
     frames: dict[str, int] = field(default_factory=dict)   # the codec's counters (received, bad, unsigned, ...)
     goals_accepted: int = 0
     goals_refused: int = 0
+
+    def absorb(self, pipeline: Pipeline, lifetime: LifetimeGate) -> None:
+        """Fold one goal's gate counters into the run's."""
+        for reason, n in pipeline.stops.items():
+            self.stops[reason] = self.stops.get(reason, 0) + n
+        self.stale_ticks += pipeline.stops["stale pose"] + pipeline.stops["stale ranges"]
+        self.frozen_ticks += pipeline.stops["position frozen"]
+        for gate in pipeline.gates:
+            if isinstance(gate, StallGate):
+                self.stalls += gate.stalls
+            elif isinstance(gate, PoseGate):
+                self.pose_jumps += gate.jumps
+            elif isinstance(gate, RangeGate):
+                self.guarded_beams += gate.guarded_beams
+                self.held_beams += gate.held_beams
+        self.lifetime_limited += lifetime.limited
+        self.lifetime_pivoted += lifetime.pivoted
 
     def collect_drops(self, vehicle: Vehicle) -> None:
         self.range_drops = dict(vehicle.ranges.dropped)
@@ -135,6 +174,7 @@ class Service:
         self.goal_point: Point2D | None = None
         self.goal_version = 0            # the orders' version of the goal being driven to
         self.planner_mode = "idle"
+        self.stop_reason = ""            # why the gates hold the rover still right now ("" = they don't)
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -198,6 +238,13 @@ class Service:
         svc = self.config.service
         await self._wait(f"an autopilot HEARTBEAT on {self.vehicle.transport.name}",
                          lambda: self.vehicle.target is not None, svc.autopilot_timeout_s, Outcome.LINK_LOST)
+        if self.vehicle.autopilot_system is None:   # auto: listen a little longer, refuse to guess
+            await self.clock.sleep(DISCOVERY_S)
+            if len(self.vehicle.autopilots) > 1:
+                heard = ", ".join(f"system {s} (component {c}, type {t})"
+                                  for s, (c, t) in sorted(self.vehicle.autopilots.items()))
+                raise RunEnded(Outcome.NOT_READY, f"more than one autopilot heard: {heard}; "
+                               "name the rover's with --target-system or [link] autopilot_system")
         assert self.vehicle.target is not None
         sysid, compid = self.vehicle.target
         log.info("autopilot %d/%d on %s", sysid, compid, self.vehicle.transport.name)
@@ -220,6 +267,10 @@ class Service:
                          lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
         await self._wait("range messages (DISTANCE_SENSOR or OBSTACLE_DISTANCE)",
                          lambda: self.vehicle.range_snapshot(self.clock.now()) is not None, svc.ready_timeout_s)
+        # every source that streams is heard within one stale period: those are the required ones,
+        # any other must earn its place (rover_iba/range_picture.py)
+        await self.clock.sleep(svc.stale_s)
+        self.vehicle.ranges.seal()
 
     async def resolve_goals(self, spec: GoalSpec) -> list[Point2D]:
         if spec.north_m is not None and spec.east_m is not None:
@@ -294,158 +345,97 @@ class Service:
                 await asyncio.wait_for(self.vehicle.range_arrived.wait(), self.clock.wall(left))
         return self.vehicle.range_arrived.is_set()
 
+    def _gates(self, version: int) -> tuple[Pipeline, LifetimeGate]:
+        """The tick's gates for one goal, in the order docs/reliability.md lists them."""
+        svc, vehicle, planner = self.config.service, self.config.vehicle, self.config.planner
+        guard = RangeGuard(vehicle.radius_m, svc.range_memory_s) if svc.range_memory_s > 0 else None
+        gates: list[Gate] = [
+            OrdersGate(self.orders, version, self),
+            LinkGate(svc.link_timeout_s, svc.link_lost_exit_s, svc.stale_s, self),
+            PilotGate(),
+            StallGate(svc.link_timeout_s, svc.stale_s, self),
+            StaleGate(svc.stale_s, self),
+            PauseGate(self.orders, self),
+            PoseGate(PoseCheck(vehicle.max_speed_mps, svc.pose_jump_margin_m, svc.pose_freeze_s), self),
+            RangeGate(self, guard, VanishGuard() if svc.hold_vanished else None),
+        ]
+        lifetime = LifetimeGate(svc.setpoint_lifetime_s, vehicle.radius_m, planner.min_margin_m,
+                                vehicle.max_decel_mps2)
+        return Pipeline(gates), lifetime
+
     async def drive_to(self, goal: Point2D, goal_id: str | None = None,
                        version: int | None = None) -> Outcome | None:
         """Drive to ``goal``: the outcome, or None when the orders withdrew the goal (``hold``).
         While serving, ``version`` is the orders' version this goal came with: any change since
         (a new goal, or none) is acted on at the first tick, before a single setpoint, and at
-        every tick after, whatever the state of the data; ``stop``/``resume`` pause it."""
-        v, svc, orders = self.vehicle, self.config.service, self.orders
-        planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner)
+        every tick after, whatever the state of the data; ``stop``/``resume`` pause it.
+
+        Each tick: one :class:`Tick` of the vehicle's state, the gates (rover_iba/gates/), the
+        planner, the command-lifetime bound, one setpoint. The planner's clock runs only while it
+        drives: time the gates held the rover still is not the planner's to count as a stall."""
+        v = self.vehicle
+        planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner,
+                               setpoint_lifetime_s=self.config.service.setpoint_lifetime_s)
         now = self.clock.now()
         pose, _ = v.pose(now)
         assert pose is not None
         planner.reset(pose, goal)
-        version = orders.version if version is None else version
+        version = self.orders.version if version is None else version
         self.goal_id, self.goal_point, self.goal_version = goal_id, goal, version
         self.event(f"driving to N{goal.x_m:.1f} E{goal.y_m:.1f} ({self.planner_name})")
+        pipeline, lifetime = self._gates(version)
         dt = 1.0 / self.config.planner.control_rate_hz
         last_t = now - dt
         last_pose = pose
         mode = ""
-        paused = False
-        replan = False
-        lost_since: float | None = None
-        fresh_after_ms: int | None = None   # after a stall: the first autopilot time that counts as fresh
-        ranges_after_t: float | None = None
-        pose_check = PoseCheck(self.config.vehicle.max_speed_mps, svc.pose_jump_margin_m, svc.pose_freeze_s)
-        guard = RangeGuard(self.config.vehicle.radius_m, svc.range_memory_s) if svc.range_memory_s > 0 else None
         commanded_mps = 0.0
-        invalid_ticks = 0
-        invalid_ticks = 0
+        held_s = 0.0   # time the gates stopped the rover: the planner's clock stands still
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
                 now = self.clock.now()
-                stalled_s, last_t = now - last_t, now
+                late_s, last_t = now - last_t, now
                 self.stats.ticks += 1
                 if self.stop.is_set():
                     return Outcome.INTERRUPTED
-                if stalled_s > svc.link_timeout_s:
-                    # this process was stopped or starved: whatever waits in the socket is old
-                    # but would look fresh by its arrival time. Drive on only on a pose the
-                    # autopilot stamped after the stall began.
-                    fresh_after_ms = v.latest_boot_ms + int((stalled_s - svc.stale_s) * 1000)
-                    self.stats.stalls += 1
-                    self.notify("failsafe", reason=f"service stalled {stalled_s:.1f} s", goal_kept=True)
-                    self.event(f"service stalled for {stalled_s:.1f} s: stopped until fresh data",
-                               M.MAV_SEVERITY_WARNING)
-                if orders.version != version:        # orders first: they need no fresh data
-                    if orders.goal is None:          # hold
+                tick = self._tick(now, late_s, commanded_mps)
+                verdict = pipeline.run(tick)
+                new_goal = pipeline.take_goal()
+                if new_goal is not None:
+                    goal, self.goal_id, self.goal_version = new_goal.point, new_goal.goal_id, new_goal.version
+                    self.goal_point = goal
+                if isinstance(verdict, End):
+                    if verdict.outcome is None:           # the orders withdrew the goal
                         if not v.closed:
                             v.send_setpoint(STOP)
                         return None
-                    goal, self.goal_id, version = orders.goal.point, orders.goal.id, orders.version
-                    self.goal_point, self.goal_version, replan = goal, version, True
-                    self.event(f"new goal: driving to N{goal.x_m:.1f} E{goal.y_m:.1f}")
-                if v.closed or v.link_age_s(now) > svc.link_timeout_s:
-                    lost_since = now if lost_since is None else lost_since
+                    raise RunEnded(Outcome(verdict.outcome), verdict.message)
+                if isinstance(verdict, Stop):
                     if not v.closed:
                         v.send_setpoint(STOP)
-                    if "lost" not in self._announced:
-                        self.notify("failsafe", reason="link to the autopilot lost", goal_kept=True)
-                    self.event("link to the autopilot lost", M.MAV_SEVERITY_CRITICAL, once="lost")
-                    if v.closed or now - lost_since > svc.link_lost_exit_s:
-                        raise RunEnded(Outcome.LINK_LOST,
-                                       f"no message from the autopilot for {v.link_age_s(now):.1f} s")
-                    continue
-                if v.mode != RoverMode.GUIDED or not v.armed:
-                    why = "disarmed" if v.mode == RoverMode.GUIDED else f"mode {mode_name(v.mode)}"
-                    raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control ({why}); stopped commanding")
-                pose, pose_age = v.pose(now)
-                ranges = v.range_snapshot(now)
-                stale = (pose is None or pose_age > svc.stale_s or ranges is None
-                         or now - ranges.oldest_t_s > svc.stale_s)
-                if fresh_after_ms is not None:
-                    if v.pose_boot_ms is None or v.pose_boot_ms < fresh_after_ms:
-                        v.send_setpoint(STOP)
-                        continue
-                    # the ranges too: every source heard again after that fresh pose (FIFO link)
-                    ranges_after_t = v.pose_t_s if ranges_after_t is None else ranges_after_t
-                    if ranges is None or ranges.oldest_t_s <= ranges_after_t:
-                        v.send_setpoint(STOP)
-                        continue
-                    fresh_after_ms, ranges_after_t = None, None
-                    self.event("fresh data after the stall: driving on")
-                if lost_since is not None and stale:
-                    v.send_setpoint(STOP)
-                    continue
-                lost_since = None
-                if "lost" in self._announced:
-                    self._announced.discard("lost")
-                    self.event("link to the autopilot back, fresh pose and ranges: driving on")
-                if stale:
-                    self.stats.stale_ticks += 1
-                    v.send_setpoint(STOP)
-                    what = "pose" if pose is None or pose_age > svc.stale_s else "ranges"
-                    if "stale" not in self._announced:
-                        self.notify("failsafe", reason=f"stale {what}", goal_kept=True)
-                    self.event(f"stale {what}, stopped", M.MAV_SEVERITY_WARNING, once="stale")
-                    continue
-                self._announced.discard("stale")
-                assert pose is not None and ranges is not None
-                if replan:                           # a new goal: plan afresh from here
-                    planner.reset(pose, goal)
-                    replan, paused, mode = False, False, ""
-                if orders.paused:
-                    v.send_setpoint(STOP)
-                    if not paused:
-                        self.event("stopped by the operator")
-                        paused, self.planner_mode = True, "paused"
-                    continue
-                if paused:                           # resume: plan afresh from where it stopped
-                    paused = False
-                    planner.reset(pose, goal)
-                    self.event("resumed")
-                verdict = pose_check.check(now, pose, commanded_mps)
-                if verdict is not None:
-                    v.send_setpoint(STOP)
                     commanded_mps = 0.0
-                    if verdict == "jump":            # believe the new pose, forget what was seen from the old
-                        self.stats.pose_jumps += 1
-                        planner.reset(pose, goal)
-                        if guard is not None:
-                            guard.clear()
-                        self.notify("failsafe", reason="pose jumped", goal_kept=True)
-                        self.event("pose jumped: stopped, re-planning from the new one", M.MAV_SEVERITY_WARNING)
-                    else:
-                        self.stats.frozen_ticks += 1
-                        if "frozen" not in self._announced:
-                            self.notify("failsafe", reason="pose frozen while driving", goal_kept=True)
-                        self.event("position not changing while driving: stopped", M.MAV_SEVERITY_WARNING,
-                                   once="frozen")
+                    held_s += late_s
+                    self.stop_reason = verdict.reason
+                    if verdict.reason == "paused":
+                        self.planner_mode = "paused"
                     continue
-                self._announced.discard("frozen")
-                scan = ranges.scan
-                invalid = float(np.isnan(scan.range_m).mean()) if len(scan) else 0.0
-                invalid_ticks = invalid_ticks + 1 if invalid > 0.1 else 0
-                if invalid_ticks >= 20:   # two seconds at 10 Hz: say it once; planners treat NaN as unknown
-                    self.event(f"{invalid:.0%} of the range readings invalid: treated as unknown",
-                               M.MAV_SEVERITY_WARNING, once="invalid")
-                if guard is not None:
-                    scan, overridden = guard.filter(now, pose, scan)
-                    if overridden:
-                        self.stats.guarded_beams += overridden
-                        self.event("range guard: a sensor reads farther than what was just seen there; "
-                                   "planning with the nearer", M.MAV_SEVERITY_WARNING, once="guard")
-                cmd = planner.step(Observation(now, pose, scan))
-                commanded_mps = cmd.speed_mps if cmd.status is PlanStatus.RUNNING else 0.0
+                self.stop_reason = ""
+                assert tick.pose is not None and tick.ranges is not None
+                pose = tick.pose
+                if pipeline.replan:                       # a new goal, a resume, a pose jump
+                    planner.reset(pose, goal)
+                    pipeline.planned()
+                    mode = ""
+                scan = verdict.scan if verdict.scan is not None else tick.ranges.scan
+                cmd = planner.step(Observation(now - held_s, pose, scan))
                 if cmd.status is PlanStatus.RUNNING:
+                    cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.newest_t_s))
                     v.send_setpoint(cmd)
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
                 else:
                     v.send_setpoint(STOP)
+                commanded_mps = cmd.speed_mps if cmd.status is PlanStatus.RUNNING else 0.0
                 self.stats.path_length_m += math.hypot(pose.x_m - last_pose.x_m, pose.y_m - last_pose.y_m)
                 last_pose = pose
                 self.planner_mode = cmd.mode
@@ -463,6 +453,27 @@ class Service:
                     return Outcome.UNREACHABLE
         finally:
             self.planner_mode = "idle"
+            self.stop_reason = ""
+            self.stats.absorb(pipeline, lifetime)
+
+    def _tick(self, now: float, late_s: float, commanded_mps: float) -> Tick:
+        v = self.vehicle
+        pose, pose_age = v.pose(now)
+        return Tick(now_s=now, late_s=late_s, link_age_s=v.link_age_s(now), link_closed=v.closed, mode=v.mode,
+                    armed=v.armed, pose=pose, pose_age_s=pose_age, pose_t_s=v.pose_t_s,
+                    pose_boot_ms=v.pose_boot_ms, latest_boot_ms=v.latest_boot_ms, ranges=v.range_snapshot(now),
+                    commanded_mps=commanded_mps)
+
+    # --- the gates' Announcer -------------------------------------------------------------------
+
+    def say(self, text: str, severity: int, once: str | None = None) -> None:
+        self.event(text, severity, once)
+
+    def forget(self, once: str) -> None:
+        self._announced.discard(once)
+
+    def said(self, once: str) -> bool:
+        return once in self._announced
 
     def _announce_mode(self, old: str, new: str) -> None:
         if new.startswith("follow"):
@@ -476,7 +487,8 @@ class Service:
         start = self.clock.now()
         outcome = Outcome.REACHED
         try:
-            make_planner(self.planner_name, self.config.vehicle, self.config.planner)  # fails before GUIDED
+            make_planner(self.planner_name, self.config.vehicle, self.config.planner,
+                               setpoint_lifetime_s=self.config.service.setpoint_lifetime_s)  # fails before GUIDED
             await self.unless_stopped(self.prepare())
             goals = await self.unless_stopped(self.resolve_goals(spec))
             await self.unless_stopped(self.engage())
@@ -538,13 +550,6 @@ class Service:
             log.info("mode HOLD")
         except (LinkError, CommandRejectedError, TimeoutError) as exc:
             log.warning("could not switch to HOLD: %s", exc)
-
-
-def mode_name(mode: int | None) -> str:
-    try:
-        return RoverMode(mode).name if mode is not None else "unknown"
-    except ValueError:
-        return str(mode)
 
 
 def write_stats(path: Path, stats: RunStats) -> None:

@@ -22,11 +22,12 @@ from collections.abc import Awaitable
 from typing import Any
 
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
+from rover_iba.gates import mode_name
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import latlon_from_ned, ned_from_latlon
 from rover_iba.orders import Geofence, Goal
 from rover_iba.planners import make_planner
-from rover_iba.service import STOP, GoalSpec, Outcome, RunEnded, Service, mode_name
+from rover_iba.service import STOP, GoalSpec, Outcome, RunEnded, Service
 from rover_iba.types import Point2D
 
 log = logging.getLogger("rover_iba.serving")
@@ -123,6 +124,7 @@ class Serving:
             "planner": self.svc.planner_name, "planner_mode": self.svc.planner_mode,
             "goal": None if goal is None else {"id": goal.id, "x_m": goal.point.x_m, "y_m": goal.point.y_m},
             "paused": self.svc.orders.paused,
+            "stopped": self.svc.stop_reason or None,
             "nearest_obstacle_m": self.svc.nearest_obstacle_m(),
             "link_ok": self.svc.link_ok(),
             "ready": self.ready,

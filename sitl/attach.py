@@ -48,6 +48,7 @@ from rover_iba.mavlink.codec import bearing_orientation, distance_sensor_message
 from rover_iba.mavlink.dialect import MAVMessage, mavlink
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.geodesy import latlon_from_ned, ned_from_latlon
+from rover_iba.mavlink.signing import Signing
 from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Pose2D, RangeScan, wrap_angle
 from rover_iba.world import World
@@ -268,11 +269,11 @@ TRAJECTORY_COLUMNS = ["t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "collided", "
 
 
 async def run_attached(att: Attachment, connect: str, trajectory: Path | None, stop: asyncio.Event,
-                       duration_s: float | None = None) -> AttachStats:
+                       duration_s: float | None = None, signing: Signing | None = None) -> AttachStats:
     """Connect (tcp:HOST:PORT to a SITL's serial port, or udp:PORT for its ``udpclient``), feed
     the SITL ranges until ``stop`` or ``duration_s`` SITL seconds, write the ground truth."""
     transport: Transport = make_transport(parse_endpoint(connect, "--attach"))
-    codec = FrameCodec(1, COMPONENT)
+    codec = FrameCodec(1, COMPONENT, signing)   # a signed link: ArduPilot drops unsigned frames but on channel 0
     await transport.open()
     out_file: TextIO | None = None
     writer = None

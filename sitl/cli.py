@@ -21,7 +21,7 @@ from pathlib import Path
 
 from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError, RoverIbaError
-from rover_iba.mavlink.signing import load_key
+from rover_iba.mavlink.signing import Signing, load_key
 from rover_iba.world import World, load_world
 from sitl.attach import Attachment, AttachStats, run_attached, sitl_home, stats_json
 from sitl.autopilot import Autopilot, BootTimes, check_sensor_layout, sensor_kind
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     faults = SensorFaults(tuple(args.sensor_fault))
     if args.attach:
-        return _attach(world, config, faults, args)
+        return _attach(world, config, faults, args, key)
     boot = BootTimes.like_ardupilot() if args.boot == "ardupilot" else BootTimes()
     ap = Autopilot(world, config, params, boot, args.seed, args.lidar_hz, faults)
     for warning in params.load_errors:
@@ -139,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
-def _attach(world: World, config: RoverConfig, faults: SensorFaults, args: argparse.Namespace) -> int:
+def _attach(world: World, config: RoverConfig, faults: SensorFaults, args: argparse.Namespace,
+            key: bytes | None) -> int:
     logging.basicConfig(level=logging.INFO, format="rover-iba-sitl: %(message)s", stream=sys.stderr)
     att = Attachment(world, config, sensor_kind(config), faults, args.seed, args.lidar_hz)
 
@@ -150,7 +151,8 @@ def _attach(world: World, config: RoverConfig, faults: SensorFaults, args: argpa
             loop.add_signal_handler(sig, stop.set)
         print(f"rover-iba-sitl: attached to {args.attach}: world {world.name}, sensors {config.sensors.name} "
               f"({att.kind})", flush=True)
-        return await run_attached(att, args.attach, args.trajectory, stop, args.duration)
+        signing = Signing(key, link_id=0) if key is not None else None
+        return await run_attached(att, args.attach, args.trajectory, stop, args.duration, signing)
 
     try:
         stats = asyncio.run(attached())

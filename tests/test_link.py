@@ -79,15 +79,47 @@ def test_range_picture_merges_sources_keeps_layout_and_ages_out() -> None:
     snap = pic.snapshot(1.4)  # the lidar plus the sonar; the 8 sectors derived from the lidar are left out
     assert snap is not None and snap.source == "obstacle_distance" and len(snap.scan) == 73
     assert snap.scan.range_m[-1] == pytest.approx(1.5) and snap.oldest_t_s == 1.0
-    # one sector keeps reporting, the others fall silent: same layout, the silent ones NaN
+    # the lidar pauses while a sector keeps reporting: still the lidar's layout (never the 8 sectors
+    # again), its slots NaN, the sonar stale too: the service sees a stale source and stops
     assert pic.add_distance_sensor(wire(distance_sensor_message(0, 10, 0, 2.0, 0.2, 8.0, 0.78)), 1.7)
+    assert pic.add_distance_sensor(wire(distance_sensor_message(0, 0, 4, 1.4, 0.2, 6.0, 0.3)), 1.7)
     later = pic.snapshot(1.85)
-    assert later is not None and later.source == "distance_sensor" and len(later.scan) == 9
-    fresh = ~np.isnan(later.scan.range_m)
-    assert fresh.sum() == 1 and later.scan.range_m[fresh][0] == 2.0
-    assert later.oldest_t_s == 1.0  # so the service sees a stale source and stops
+    assert later is not None and later.source == "obstacle_distance" and len(later.scan) == 73
+    assert np.isnan(later.scan.range_m[:72]).all() and later.scan.range_m[72] == pytest.approx(1.4)
+    assert later.oldest_t_s == 1.3
     assert pic.snapshot(2.25) is None  # nothing younger than 0.5 s
     assert pic.newest_age_s(2.25) == pytest.approx(0.55)
+
+
+def test_start_up_sources_are_required_and_late_ones_must_earn_their_place() -> None:
+    pic = RangePicture(max_age_s=0.5, join_s=1.0)
+    for t in (0.0, 0.1, 0.2):
+        for k in range(8):
+            pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
+    pic.seal()
+    # one stray frame from a new (component, id): not in the picture, and it never blocks it
+    pic.add_distance_sensor(wire(distance_sensor_message(0, 3, 0, 0.5, 0.2, 8.0, 0.3), 42), 0.25)
+    for t in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9):
+        for k in range(8):
+            pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
+        snap = pic.snapshot(t + 0.01)
+        assert snap is not None and len(snap.scan) == 8 and snap.oldest_t_s == t
+    assert pic.dropped["range source heard briefly, then silent"] == 1
+    assert any("heard briefly" in n for n in pic.take_notes())
+    # a steady new sonar joins after a second of readings, and from then on it is required
+    for i in range(13):
+        t = 1.0 + 0.1 * i
+        for k in range(8):
+            pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
+        pic.add_distance_sensor(wire(distance_sensor_message(0, 5, 4, 1.0, 0.2, 6.0, 0.3), 42), t)
+        snap = pic.snapshot(t + 0.01)
+        assert snap is not None and len(snap.scan) == (9 if i >= 10 else 8), i
+    assert any("joined" in n for n in pic.take_notes())
+    # a required source going silent stops the rover (its age shows), as before
+    for k in range(8):
+        pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), 2.5)
+    snap = pic.snapshot(2.55)
+    assert snap is not None and snap.oldest_t_s == pytest.approx(2.2)
 
 
 def test_range_picture_counts_what_it_drops() -> None:
@@ -143,11 +175,41 @@ def test_vehicle_finds_the_autopilot_and_ignores_others() -> None:
         ap.send(M.MAVLink_attitude_message(0, 0, 0, 0.5, 0, 0, 0))
         await asyncio.sleep(0.01)
         assert v.pose(0.0)[0] is None
-        assert v.dropped["other system"] == 1 and v.dropped["local_position_ned: non-finite"] == 1
+        # the ground station (system 255) and the other vehicle: dropped from the first frame
+        assert v.dropped["other system"] == 2 and v.dropped["local_position_ned: non-finite"] == 1
         ap.send(M.MAVLink_local_position_ned_message(0, 1.0, 2.0, 0, 0, 0, 0))
         await asyncio.sleep(0.01)
         pose, age = v.pose(v.clock.now())
         assert pose is not None and (pose.x_m, pose.y_m, pose.yaw_rad) == (1.0, 2.0, 0.5) and age < 0.1
+        await v.close()
+    asyncio.run(go())
+
+
+def test_a_forged_autopilot_heard_first_never_becomes_the_target() -> None:
+    async def go() -> None:
+        v, ap = await _vehicle()
+        for _ in range(5):   # system 77 claims to be an ArduPilot rover, and talks first
+            ap.send(M.MAVLink_heartbeat_message(10, 3, 1 | 128, 15, 4, 3), 77, 1)
+            ap.send(M.MAVLink_ekf_status_report_message(0x33F, 0, 0, 0, 0, 0), 77, 1)
+        await asyncio.sleep(0.01)
+        assert v.target is None and v.dropped["other system"] == 10 and not v.autopilots
+        ap.send(M.MAVLink_heartbeat_message(10, 3, 1, 4, 4, 3))
+        assert await v.wait_autopilot(1.0) == (1, 1)
+        assert v.mode == d.RoverMode.HOLD and v.ekf_flags is None
+        await v.close()
+    asyncio.run(go())
+
+
+def test_in_auto_mode_every_autopilot_heard_is_listed() -> None:
+    async def go() -> None:
+        a, b = MemoryTransport.pair()
+        v = Vehicle(a, Clock(), autopilot_system=None)
+        await v.start()
+        ap = FakeAutopilot(b)
+        ap.send(M.MAVLink_heartbeat_message(10, 3, 1, 4, 4, 3), 77, 1)
+        ap.send(M.MAVLink_heartbeat_message(10, 3, 1, 4, 4, 3), 1, 1)
+        await asyncio.sleep(0.01)
+        assert v.target == (77, 1) and set(v.autopilots) == {1, 77}
         await v.close()
     asyncio.run(go())
 

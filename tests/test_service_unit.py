@@ -188,3 +188,29 @@ def test_another_component_id_gets_its_acks() -> None:
         await service.vehicle.close()
         task.cancel()
     asyncio.run(go())
+
+
+def test_auto_discovery_refuses_to_guess_between_two_autopilots() -> None:
+    async def go() -> None:
+        a, b = MemoryTransport.pair()
+        ap = ScriptedAutopilot(b)
+        task = asyncio.create_task(ap.serve())
+        impostor = FrameCodec(77, 1)
+
+        async def pretend() -> None:
+            while True:
+                b.send(impostor.encode(M.MAVLink_heartbeat_message(10, 3, 1, 4, 4, 3)))
+                await asyncio.sleep(0.2)
+
+        fake = asyncio.create_task(pretend())
+        vehicle = Vehicle(a, Clock(), autopilot_system=None)
+        await vehicle.start()
+        service = Service(RoverConfig(), vehicle, Clock())
+        assert await service.run(GoalSpec(north_m=5.0, east_m=0.0)) == Outcome.NOT_READY
+        assert "more than one autopilot heard" in service.stats.message
+        assert "system 1 " in service.stats.message and "system 77 " in service.stats.message
+        assert not ap.setpoints and ap.mode == d.RoverMode.HOLD     # nothing was commanded
+        await vehicle.close()
+        fake.cancel()
+        task.cancel()
+    asyncio.run(go())

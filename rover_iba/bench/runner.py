@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rover_iba.config import RoverConfig
+from rover_iba.gates.lifetime import LifetimeGate
 from rover_iba.kinematics import VehicleState, step_vehicle
 from rover_iba.planners import make_planner
 from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Observation, PlanStatus
+from rover_iba.vanish import VanishGuard
 from rover_iba.world import World
 
 TRAJECTORY_HEADER = ("t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "mode", "dist_to_goal_m")
@@ -66,8 +68,13 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     rng = np.random.default_rng(seed)
     sensors = RangeSimulator(config.sensors)
     solids = world.solids
-    planner = make_planner(algorithm, limits, config.planner)
+    planner = make_planner(algorithm, limits, config.planner,
+                           setpoint_lifetime_s=config.service.setpoint_lifetime_s)
     planner.reset(world.start, world.goal)
+    # the service's gates that shape what the planner sees and what it may command (rover_iba/gates/)
+    vanish = VanishGuard() if config.service.hold_vanished else None
+    lifetime = LifetimeGate(config.service.setpoint_lifetime_s, limits.radius_m, config.planner.min_margin_m,
+                            limits.max_decel_mps2)
     state = VehicleState(world.start, clearance_m=solids.clearance(world.start.x_m, world.start.y_m))
     t = 0.0
     path = 0.0
@@ -80,10 +87,14 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     wall0 = time.perf_counter()
     mode = ""
     while True:
-        obs = Observation(t, state.pose, sensors.scan(solids, state.pose, rng))
+        scan = sensors.scan(solids, state.pose, rng)
+        if vanish is not None:
+            scan, _ = vanish.filter(state.pose, scan)
+        obs = Observation(t, state.pose, scan)
         t0 = time.perf_counter_ns()
         cmd = planner.step(obs)
         step_ns.append(time.perf_counter_ns() - t0)
+        cmd = lifetime.bound(cmd, scan)
         mode = cmd.mode
         if record:
             rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,

@@ -53,7 +53,7 @@ class Vehicle:
     def __init__(self, transport: Transport, clock: Clock, system_id: int = 1,
                  component_id: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, range_max_age_s: float = 0.5,
                  on_statustext: Callable[[int, str], None] | None = None, signing: Signing | None = None,
-                 range_components: frozenset[int] = frozenset()) -> None:
+                 range_components: frozenset[int] = frozenset(), autopilot_system: int | None = 1) -> None:
         self.transport = transport
         self.clock = clock
         self.codec = FrameCodec(system_id, component_id, signing)
@@ -61,6 +61,8 @@ class Vehicle:
         self.ranges = RangePicture(range_max_age_s)
         self.on_statustext = on_statustext
         self.target: tuple[int, int] | None = None   # the autopilot (system, component)
+        self.autopilot_system = autopilot_system     # who the user says it is; None: the first heard
+        self.autopilots: dict[int, tuple[int, int]] = {}   # every autopilot HEARTBEAT heard: system -> (comp, type)
         self.mode: int | None = None
         self.armed = False
         self.ekf_flags: int | None = None
@@ -142,8 +144,15 @@ class Vehicle:
     def _apply(self, msg: MAVMessage, now: float) -> tuple[bool, bool]:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.autopilot_system is not None and src[0] != self.autopilot_system:
+            self.dropped["other system"] += 1    # from the first byte: nobody else can be the autopilot
+            return False, False
+        is_autopilot = (kind == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID
+                        and msg.type not in NOT_AUTOPILOTS)
+        if is_autopilot and src[0] not in self.autopilots:
+            self.autopilots[src[0]] = (src[1], int(msg.type))
         if self.target is None:
-            if kind == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID and msg.type not in NOT_AUTOPILOTS:
+            if is_autopilot:
                 self.target = src
                 self.codec.system_id = src[0]  # a companion shares its autopilot's system id
                 log.info("autopilot found: system %d component %d (type %d)", src[0], src[1], msg.type)
@@ -261,7 +270,10 @@ class Vehicle:
         return math.hypot(float(self._local.vx), float(self._local.vy))
 
     def range_snapshot(self, now: float) -> RangeSnapshot | None:
-        return self.ranges.snapshot(now)
+        snap = self.ranges.snapshot(now)
+        for note in self.ranges.take_notes():
+            log.warning("%s", note)
+        return snap
 
     def link_age_s(self, now: float) -> float:
         return now - self.last_heard_t_s
@@ -287,7 +299,7 @@ class Vehicle:
             self._acks[command] = future
             self.send(M.MAVLink_command_long_message(self.target[0], self.target[1], command, confirmation, *p))
             try:
-                return await asyncio.wait_for(future, self.clock.wall(timeout_s))
+                return await asyncio.wait_for(future, self.clock.reply_timeout(timeout_s))
             except TimeoutError:
                 continue
             finally:
@@ -319,7 +331,7 @@ class Vehicle:
         """Wait for the next autopilot HEARTBEAT (so mode and armed are current)."""
         self.heartbeat_seen.clear()
         try:
-            await asyncio.wait_for(self.heartbeat_seen.wait(), self.clock.wall(timeout_s))
+            await asyncio.wait_for(self.heartbeat_seen.wait(), self.clock.reply_timeout(timeout_s))
         except TimeoutError:
             return False
         return True
@@ -373,7 +385,7 @@ class Vehicle:
             deadline = self.clock.now() + timeout_s
             while (left := deadline - self.clock.now()) > 0:
                 try:
-                    msg = await asyncio.wait_for(self._mission.get(), self.clock.wall(left))
+                    msg = await asyncio.wait_for(self._mission.get(), self.clock.reply_timeout(left))
                 except TimeoutError:
                     break
                 if msg.get_type() == kind and (seq is None or msg.seq == seq):

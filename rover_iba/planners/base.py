@@ -37,10 +37,13 @@ class PlannerParams:
     carve_tolerance_m: float = 0.05    # a point must lie this much inside a free cone to go...
     carve_tolerance_frac: float = 0.06  # ...plus this fraction of that reading (3 sigma of 2 % noise)
     max_travel_factor: float = 0.0     # >0: unreachable after this many x straight-line travel
+    setpoint_lifetime_s: float = 0.0   # >0: every command safe to run this long, then brake (setpoint_safety.py)
 
     @classmethod
-    def from_config(cls, vehicle: VehicleLimits, settings: PlannerSettings) -> PlannerParams:
-        return cls(radius_m=vehicle.radius_m, max_speed_mps=vehicle.max_speed_mps,
+    def from_config(cls, vehicle: VehicleLimits, settings: PlannerSettings,
+                    setpoint_lifetime_s: float = 0.0) -> PlannerParams:
+        return cls(setpoint_lifetime_s=setpoint_lifetime_s, radius_m=vehicle.radius_m,
+                   max_speed_mps=vehicle.max_speed_mps,
                    max_yaw_rate_radps=vehicle.max_yaw_rate_radps,
                    max_decel_mps2=vehicle.max_decel_mps2,
                    goal_tolerance_m=settings.goal_tolerance_m,
@@ -72,12 +75,14 @@ PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
 def make_planner(name: str, vehicle: VehicleLimits | None = None,
                  settings: PlannerSettings | None = None,
-                 params: PlannerParams | None = None) -> Planner:
-    """Build a planner by its public name (see PLANNER_NAMES)."""
+                 params: PlannerParams | None = None, setpoint_lifetime_s: float = 0.0) -> Planner:
+    """Build a planner by its public name (see PLANNER_NAMES). ``setpoint_lifetime_s``: how long
+    the autopilot runs a command on its own (ArduPilot Rover 3 s): every command is safe that long."""
     if name not in _REGISTRY:
         raise ConfigError("planner", "name", f"expected one of {', '.join(PLANNER_NAMES)}, got {name!r}")
     module, cls, kwargs = _REGISTRY[name]
     if params is None:
-        params = PlannerParams.from_config(vehicle or VehicleLimits(), settings or PlannerSettings())
+        params = PlannerParams.from_config(vehicle or VehicleLimits(), settings or PlannerSettings(),
+                                           setpoint_lifetime_s)
     planner: Planner = getattr(importlib.import_module(module), cls)(params, **kwargs)
     return planner

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rover_iba.planners.base import PlannerParams
+from rover_iba.setpoint_safety import bounded_speed
 from rover_iba.types import FloatArray, Observation, Point2D, RangeScan, wrap_angle
 
 COARSE_SAMPLE_RAD = math.radians(6.0)
@@ -339,7 +340,14 @@ def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: f
     speed = min(speed, math.sqrt(2.0 * params.max_decel_mps2 * max(0.0, ahead - 0.05)))
     if dist_to_goal_m is not None:
         speed = min(speed, math.sqrt(2.0 * 0.5 * params.max_decel_mps2 * max(0.0, dist_to_goal_m)) + 0.05)
-    return max(0.0, speed), yaw_rate
+    speed = max(0.0, speed)
+    if params.setpoint_lifetime_s > 0.0 and speed > 0.0 and len(view.px):
+        # safe to run until the autopilot's timeout along its own curve (rover_iba/setpoint_safety.py)
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        body = np.column_stack((view.px * c + view.py * s, -view.px * s + view.py * c))
+        speed, yaw_rate, _ = bounded_speed(speed, yaw_rate, body, params.setpoint_lifetime_s,
+                                           params.radius_m + params.min_margin_m, params.max_decel_mps2)
+    return speed, yaw_rate
 
 
 class LoopWatch:

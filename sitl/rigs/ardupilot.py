@@ -7,16 +7,17 @@ ArduPilot's ``./waf configure --board sitl && ./waf rover``) and ``ARDUPILOT_ROV
 
 Every instance runs in its own scratch directory (ArduPilot writes eeprom.bin and logs/ into the
 current directory) with its own ``-I`` instance and ports, and talks over loopback only: its
-serial ports are ``udpclient:127.0.0.1:PORT`` links to ports we listen on (SERIAL0 for the
-service, SERIAL1 for the attached sensors, SERIAL2 off), so nothing of ours listens on another
-interface. ArduPilot itself still binds its RC-input UDP port on every interface (``--rc-in-port``
-moves it to a free port; no data is sent there). It is ended by its PID.
+serial ports are ``udpclient:127.0.0.1:PORT`` links to ports we listen on, laid out as on a
+rover: SERIAL0 (the USB port, channel 0) for a ground station, SERIAL1 (TELEM1) for the
+companion service, SERIAL2 (TELEM2) for the attached sensors. So nothing of ours listens on
+another interface. ArduPilot itself still binds its RC-input UDP port on every interface
+(``--rc-in-port`` moves it to a free port; no data is sent there). It is ended by its PID.
 
 Parameters a run needs beyond the defaults go into an extra defaults file (``--defaults
 a.parm,b.parm``), the way ``sim_vehicle.py --add-param-file`` does it: ``PRX1_TYPE 2`` so the
-attached sensors feed ArduPilot's proximity library, and for proximity layouts ``MAV2_OPTIONS 2``
-(bit 1: no forwarding on SERIAL1) so the service sees only ArduPilot's own 8 sectors, as on a
-rover whose proximity sensor is wired to the flight controller.
+attached sensors feed ArduPilot's proximity library, and for proximity layouts ``MAV3_OPTIONS 2``
+(bit 1: no forwarding on SERIAL2's channel) so the service sees only ArduPilot's own 8 sectors,
+as on a rover whose proximity sensor is wired to the flight controller.
 """
 
 from __future__ import annotations
@@ -33,8 +34,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.world import World
 from sitl.attach import sitl_home
+from sitl.autopilot import sensor_kind
 from sitl.links import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -81,8 +84,9 @@ def params_text(params: Mapping[str, float]) -> str:
 class ArduPilotProcess:
     proc: subprocess.Popen[bytes]
     workdir: Path
-    service_port: int     # SERIAL0 sends here (udpclient): the service listens on udp:127.0.0.1:PORT
-    sensor_port: int      # SERIAL1 sends here: the attached sensors listen on it
+    gcs_port: int         # SERIAL0 sends here (udpclient): a ground station listens on udp:127.0.0.1:PORT
+    service_port: int     # SERIAL1 sends here: the service listens on it
+    sensor_port: int      # SERIAL2 sends here: the attached sensors listen on it
     speedup: float
     log_path: Path
     instance: int
@@ -113,28 +117,44 @@ def _instance() -> int:
     return random.randint(10, 200)
 
 
+def attach_params(config: RoverConfig) -> dict[str, float]:
+    """What ArduPilot needs to take the attached sensors (see the module docstring)."""
+    params: dict[str, float] = {"PRX1_TYPE": 2}
+    if sensor_kind(config) != "lidar":
+        params["MAV3_OPTIONS"] = 2
+    return params
+
+
 def start_ardupilot(build: ArduPilotBuild, world: World, *, model: str = "rover-skid", speedup: float = 10.0,
                     params: Mapping[str, float] | None = None, workdir: Path | None = None,
                     sensors: Path | None = None, vehicle: Path | None = None, sensor_faults: tuple[str, ...] = (),
                     trajectory: Path | None = None, attach_stats: Path | None = None,
-                    lidar_hz: float = 10.0, world_path: Path | None = None) -> ArduPilotProcess:
+                    lidar_hz: float = 10.0, world_path: Path | None = None,
+                    signing_key: Path | None = None) -> ArduPilotProcess:
     """ArduPilot's SITL at the world's start, and (with ``world_path``) ``rover-iba-sitl
-    --attach`` feeding it the world's ranges. Ends them with :meth:`ArduPilotProcess.stop`."""
+    --attach`` feeding it the world's ranges (``attach_params`` added to ``params``). Ends them
+    with :meth:`ArduPilotProcess.stop`."""
     if model not in MODELS:
         raise ValueError(f"model {model!r}: expected one of {MODELS}")
     work = workdir or Path(tempfile.mkdtemp(prefix="ardurover-"))
     work.mkdir(parents=True, exist_ok=True)
+    every: dict[str, float] = {}
+    if world_path is not None:
+        config = load_rover_config(vehicle or ROOT / "configs" / "rover.toml", sensors)
+        every.update(attach_params(config))
+    every.update(params or {})
     extra = work / "rover-iba.parm"
-    extra.write_text(params_text(params or {}), encoding="utf-8")
+    extra.write_text(params_text(every), encoding="utf-8")
     defaults = [*build.defaults_for(model), extra]
-    service_port, sensor_port, rc_port = free_udp_port(), free_udp_port(), free_udp_port()
+    gcs_port, service_port, sensor_port, rc_port = free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port()
     lat, lon, alt, heading = sitl_home(world)
     inst = _instance()
     log_path = work / "ardurover.log"
     cmd = [str(build.binary), "--model", model, "--speedup", f"{speedup:g}",
            "--home", f"{lat:.7f},{lon:.7f},{alt:g},{heading:g}", "--defaults", ",".join(map(str, defaults)),
-           "-I", str(inst), "--serial0", f"udpclient:127.0.0.1:{service_port}",
-           "--serial1", f"udpclient:127.0.0.1:{sensor_port}", "--serial2", "none", "--rc-in-port", str(rc_port)]
+           "-I", str(inst), "--serial0", f"udpclient:127.0.0.1:{gcs_port}",
+           "--serial1", f"udpclient:127.0.0.1:{service_port}", "--serial2", f"udpclient:127.0.0.1:{sensor_port}",
+           "--rc-in-port", str(rc_port)]
     attach_proc = None
     attach_log = None
     if world_path is not None:
@@ -151,6 +171,8 @@ def start_ardupilot(build: ArduPilotBuild, world: World, *, model: str = "rover-
             acmd += ["--trajectory", str(trajectory)]
         if attach_stats is not None:
             acmd += ["--stats", str(attach_stats)]
+        if signing_key is not None:
+            acmd += ["--signing-key", str(signing_key)]
         attach_log = work / "attach.log"
         with open(attach_log, "wb") as out:
             attach_proc = subprocess.Popen(acmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
@@ -162,7 +184,7 @@ def start_ardupilot(build: ArduPilotBuild, world: World, *, model: str = "rover-
             time.sleep(0.05)
     with open(log_path, "wb") as out:
         proc = subprocess.Popen(cmd, cwd=work, stdout=out, stderr=subprocess.STDOUT)
-    return ArduPilotProcess(proc, work, service_port, sensor_port, speedup, log_path, inst, attach_proc,
+    return ArduPilotProcess(proc, work, gcs_port, service_port, sensor_port, speedup, log_path, inst, attach_proc,
                             attach_log, {"cmd": " ".join(cmd)})
 
 

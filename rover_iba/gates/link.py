@@ -1,0 +1,45 @@
+"""The link gate: nothing from the autopilot for ``link_timeout_s`` is a lost link. Only zero
+velocity goes out until pose and ranges are fresh again; still lost ``link_lost_exit_s`` later
+(or the transport closed), the goal ends (exit 4)."""
+
+from __future__ import annotations
+
+from rover_iba.gates.tick import PASS, Announcer, End, Observer, Stop, Tick, Verdict
+from rover_iba.mavlink.dialect import mavlink
+
+LINK_LOST = 4   # Outcome.LINK_LOST
+ONCE = "lost"
+
+
+def data_stale(tick: Tick, stale_s: float) -> str | None:
+    """"pose" or "ranges" when that input is older than ``stale_s`` (or missing), else None."""
+    if tick.pose is None or tick.pose_age_s > stale_s:
+        return "pose"
+    if tick.ranges is None or tick.now_s - tick.ranges.oldest_t_s > stale_s:
+        return "ranges"
+    return None
+
+
+class LinkGate(Observer):
+    name = "link"
+
+    def __init__(self, timeout_s: float, exit_after_s: float, stale_s: float, say: Announcer) -> None:
+        self.timeout_s, self.exit_after_s, self.stale_s, self.say = timeout_s, exit_after_s, stale_s, say
+        self.lost_since: float | None = None
+
+    def check(self, tick: Tick) -> Verdict:
+        if tick.link_closed or tick.link_age_s > self.timeout_s:
+            self.lost_since = tick.now_s if self.lost_since is None else self.lost_since
+            if not self.say.said(ONCE):
+                self.say.notify("failsafe", reason="link to the autopilot lost", goal_kept=True)
+            self.say.say("link to the autopilot lost", mavlink.MAV_SEVERITY_CRITICAL, once=ONCE)
+            if tick.link_closed or tick.now_s - self.lost_since > self.exit_after_s:
+                return End(LINK_LOST, f"no message from the autopilot for {tick.link_age_s:.1f} s")
+            return Stop("link lost")
+        if self.lost_since is not None:
+            if data_stale(tick, self.stale_s) is not None:
+                return Stop("link lost")     # heard again, but drive only on fresh pose and ranges
+            self.lost_since = None
+            self.say.forget(ONCE)
+            self.say.say("link to the autopilot back, fresh pose and ranges: driving on", mavlink.MAV_SEVERITY_INFO)
+        return PASS

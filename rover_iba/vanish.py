@@ -1,0 +1,74 @@
+"""Telling "nothing there" from "no data": a reading that jumps from an obstacle to nothing.
+
+ArduPilot re-streams its proximity sectors as DISTANCE_SENSOR, and a sector that has had no
+data for a second (a blocked or failed part of the lidar, or no valid slot in the last
+OBSTACLE_DISTANCE) goes out at ``max_distance``: exactly what "nothing within range" looks like
+(AP_Proximity_Boundary_3D.cpp; docs/reliability.md). A static obstacle cannot leave a sector
+without the rover moving: when a reading that was an obstacle becomes "nothing in range" while
+the obstacle's last known place (its whole arc, for a wide sector) still lies inside the beam's
+cone, :class:`VanishGuard` keeps reporting it there, at its distance from where the rover is
+now. Once the rover's own motion has taken every remembered point out of the cone (it turned
+away, drove past), or the beam reads an obstacle again, the memory goes. Gradual change (an
+obstacle seen receding) is never held: only a jump to "nothing". Pure; world frame from the pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rover_iba.types import FloatArray, Pose2D, RangeScan
+
+ARC_POINTS = 7          # points across a beam's field of view to remember an obstacle by
+HOLD_FRACTION = 0.5     # held while at least this much of the remembered arc is still in the cone
+
+
+class VanishGuard:
+    def __init__(self) -> None:
+        self._n = -1
+        self._last: FloatArray = np.zeros(0)           # last range per beam (inf, nan or finite)
+        self._held: dict[int, FloatArray] = {}         # beam -> remembered world points (k x 2)
+        self.held_readings = 0                          # beam readings held, in all
+
+    def clear(self) -> None:
+        """Forget everything (the pose itself jumped: old world points mean nothing)."""
+        self._n = -1
+        self._held.clear()
+
+    def filter(self, pose: Pose2D, scan: RangeScan) -> tuple[RangeScan, int]:
+        """The scan to plan with, and how many beams it held."""
+        r = np.array(scan.range_m, dtype=float)
+        n = len(r)
+        if n != self._n:
+            self._n, self._last, self._held = n, r.copy(), {}
+            return scan, 0
+        bearing = np.asarray(scan.bearing_rad)
+        fov = np.asarray(scan.fov_rad)
+        max_range = np.asarray(scan.max_range_m)
+        last = self._last
+        vanished = np.isposinf(r) & np.isfinite(last)
+        for j in np.nonzero(vanished)[0]:
+            i = int(j)
+            a = pose.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, ARC_POINTS)
+            self._held[i] = np.column_stack((pose.x_m + last[i] * np.cos(a), pose.y_m + last[i] * np.sin(a)))
+        held = 0
+        for i in list(self._held):
+            if not np.isposinf(r[i]):     # a reading again (an obstacle, or unknown): it speaks for itself
+                del self._held[i]
+                continue
+            pts = self._held[i]
+            dx, dy = pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m
+            dist = np.hypot(dx, dy)
+            rel = np.abs(np.remainder(np.arctan2(dy, dx) - pose.yaw_rad - bearing[i] + math.pi, math.tau) - math.pi)
+            inside = (rel <= fov[i] / 2 + 1e-9) & (dist <= max_range[i])
+            if inside.mean() < HOLD_FRACTION:
+                del self._held[i]         # the rover's motion explains the change: believe it
+                continue
+            r[i] = float(dist[inside].min())
+            held += 1
+        self._last = np.array(scan.range_m, dtype=float)   # raw: a held beam reads inf, so it is not re-anchored
+        self.held_readings += held
+        if not held:
+            return scan, 0
+        return RangeScan.from_sequences(scan.bearing_rad, scan.fov_rad, r, scan.min_range_m, scan.max_range_m), held

@@ -1,0 +1,126 @@
+"""The genuine ArduRover SITL for the tests: skip where it is absent, and a run of the service on it.
+
+``ARDUPILOT_ROVER_SITL`` / ``ARDUPILOT_ROVER_DEFAULTS`` name the binary and its rover.parm
+(``.ci/run`` points them at ../shared/ardupilot/); without them every test using
+:data:`need_ardupilot` is skipped with a one-line reason. Everything runs on loopback, each
+ArduPilot in its own scratch directory and ``-I`` instance, ended by its PID
+(``sitl/rigs/ardupilot.py``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rover_iba.world import World, load_world
+from sitl.rigs.ardupilot import ArduPilotBuild, ArduPilotProcess, find_ardupilot, start_ardupilot
+from tests.sitl_process import ServiceProcess, start_service
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLDS = ROOT / "configs" / "worlds"
+BUILD, WHY_NOT = find_ardupilot()
+need_ardupilot = pytest.mark.skipif(BUILD is None, reason=f"genuine ArduPilot SITL: {WHY_NOT}")
+SPEEDUP = 10.0
+# What the service's rover needs of ArduPilot beyond the defaults (docs/ardupilot.md): GUIDED
+# speed capped at the vehicle's (WP_SPEED; CRUISE_* left as calibrated), and ArduPilot's own
+# simple avoidance off: on by default as soon as a proximity sensor exists (AVOID_ENABLE 3, a 2 m
+# AVOID_MARGIN) it stops the rover 2 m from every wall the follower keeps 0.45 m from.
+ROVER_PARAMS: dict[str, float] = {"WP_SPEED": 0.44, "AVOID_ENABLE": 0}
+
+
+def ekf_goal(world: World) -> str:
+    """The world's goal in the SITL's local frame (its EKF origin is where the rover starts)."""
+    return f"{world.goal.x_m - world.start.x_m:.3f},{world.goal.y_m - world.start.y_m:.3f}"
+
+
+@dataclass
+class GenuineRun:
+    world: str
+    sensors: str
+    code: int | None = None
+    service_log: str = ""
+    stats: dict[str, Any] = field(default_factory=dict)
+    attach: dict[str, Any] = field(default_factory=dict)
+    collided_rows: int = 0
+    wall_s: float = 0.0
+    ardupilot_log: str = ""
+
+    def why(self) -> str:
+        return (f"{self.world}/{self.sensors}: exit {self.code}, attach {self.attach}\n"
+                f"service log (end):\n{self.service_log[-2500:]}\nardupilot (end):\n{self.ardupilot_log[-600:]}")
+
+
+def collided_rows(trajectory: Path) -> int:
+    if not trajectory.exists():
+        return 0
+    with trajectory.open() as f:
+        return sum(1 for r in csv.DictReader(f) if r["collided"] != "0")
+
+
+@contextmanager
+def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, float] | None = None,
+            faults: Sequence[str] = (), signing_key: Path | None = None,
+            speedup: float = SPEEDUP) -> Iterator[ArduPilotProcess]:
+    """ArduPilot's SITL at the world's start with the world attached; stopped on exit."""
+    assert BUILD is not None
+    work = tmp_path / f"ap-{world}-{sensors.stem}-{time.monotonic_ns()}"
+    ap = start_ardupilot(BUILD, load_world(WORLDS / f"{world}.toml"), speedup=speedup,
+                         params={**ROVER_PARAMS, **(params or {})}, workdir=work, sensors=sensors,
+                         world_path=WORLDS / f"{world}.toml", trajectory=work / "truth.csv",
+                         attach_stats=work / "attach.json", sensor_faults=tuple(faults), signing_key=signing_key)
+    try:
+        yield ap
+    finally:
+        ap.stop()
+
+
+def attach_stats(ap: ArduPilotProcess) -> dict[str, Any]:
+    path = ap.workdir / "attach.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: float = 240.0,
+          params: dict[str, float] | None = None, faults: Sequence[str] = ()) -> GenuineRun:
+    """The service to the world's goal on a fresh genuine SITL, to the end."""
+    run = GenuineRun(world, sensors.stem)
+    t0 = time.monotonic()
+    w = load_world(WORLDS / f"{world}.toml")
+    with genuine(tmp_path, world, sensors, params=params, faults=faults) as ap:
+        stats = ap.workdir / "service.json"
+        svc: ServiceProcess = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w),
+                                            "--arm", "--stats", str(stats),
+                                            *args, speedup=ap.speedup)
+        try:
+            run.code = svc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            run.code = None
+        finally:
+            svc.stop()
+        run.service_log = svc.log()
+        run.stats = json.loads(stats.read_text()) if stats.exists() else {}
+        ap.stop()
+        run.attach = attach_stats(ap)
+        run.collided_rows = collided_rows(ap.workdir / "truth.csv")
+        run.ardupilot_log = ap.log()
+    run.wall_s = time.monotonic() - t0
+    return run
+
+
+def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = 2) -> list[GenuineRun]:
+    """Several runs, ``at_once`` at a time (each is three processes)."""
+    with ThreadPoolExecutor(at_once) as pool:
+        return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))
+
+
+__all__ = ["BUILD", "ROVER_PARAMS", "SPEEDUP", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
+           "drive_all", "ekf_goal", "genuine", "need_ardupilot"]

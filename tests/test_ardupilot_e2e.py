@@ -1,0 +1,298 @@
+"""The service against ArduPilot's own Rover SITL, the world attached (rover-iba-sitl --attach).
+
+Skipped with a one-line reason where ``ARDUPILOT_ROVER_SITL`` names no binary (``.ci/run`` sets
+it to ../shared/ardupilot/). The skid-steer model (``--model rover-skid``) until car steering has
+its own layer. Ground truth is the attached sensors' trajectory of SIMSTATE: a body overlap there
+fails the test whatever the service reported. ``make ardupilot-e2e`` runs this file alone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import load_rover_config
+from rover_iba.mavlink.geodesy import latlon_from_ned
+from rover_iba.world import load_world
+from sitl.attach import sitl_home
+from tests.ardupilot_process import (
+    attach_stats,
+    drive_all,
+    ekf_goal,
+    genuine,
+    need_ardupilot,
+)
+from tests.broker_process import Operator, run_broker
+from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
+from tests.sitl_process import start_service
+
+pytestmark = [pytest.mark.slow, need_ardupilot]
+M = mavutil.mavlink
+EXIT = {"reached": 0, "unreachable": 3}
+WORLD_NAMES = ("paper", "u-trap", "h-shape", "rooms", "clutter", "goal-enclosed")
+
+
+class Gcs:
+    """A ground station on ArduPilot's SERIAL0 (its udpclient sends to our port)."""
+
+    def __init__(self, port: int) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        self.conn: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                                    source_component=190, dialect="ardupilotmega")
+        self.texts: list[str] = []
+        self.latest: dict[str, Any] = {}
+
+    def pump(self, seconds: float, until: Any = None) -> Any:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            self.latest[m.get_type()] = m
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            if until is not None and until(m):
+                return m
+        return None
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Path) -> None:
+    """Six public worlds, both layouts: ArduPilot's outcome is the offline one and the world's
+    truth, nothing touched, the path within 15 % of offline."""
+    cases = [(w, s) for w in WORLD_NAMES for s in (LIDAR72, ARDUPILOT8)]
+    runs = drive_all(tmp_path, cases)
+    failures = []
+    for run, (world, sensors) in zip(runs, cases, strict=True):
+        w = load_world(WORLDS / f"{world}.toml")
+        offline = run_episode(w, "iba", load_rover_config(ROVER_TOML, sensors), record=False)
+        truth = "reached" if w.reachable else "unreachable"
+        problems = []
+        if run.collided_rows or run.attach.get("collisions", 1):
+            problems.append(f"{run.collided_rows} ground-truth samples in contact")
+        if run.code != EXIT[truth] or offline.outcome != truth:
+            problems.append(f"exit {run.code}, offline {offline.outcome}, truth {truth}")
+        if truth == "reached" and run.stats and \
+                abs(run.stats["path_length_m"] - offline.path_length_m) > 0.15 * offline.path_length_m:
+            problems.append(f"path {run.stats['path_length_m']:.1f} m vs offline {offline.path_length_m:.1f} m")
+        if problems:
+            failures.append(f"{'; '.join(problems)}\n{run.why()}")
+    assert not failures, "\n\n".join(failures)
+
+
+def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Path) -> None:
+    w = load_world(WORLDS / "long-wall.toml")
+    with genuine(tmp_path, "long-wall", LIDAR72) as ap:
+        relay = RecordingRelay(ap.service_port)
+        gcs = Gcs(ap.gcs_port)
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_side}", "--goal", ekf_goal(w), "--arm",
+                            speedup=ap.speedup)
+        try:
+            assert gcs.pump(120, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15
+                            and m.base_mode & 128), "never GUIDED and armed"
+            gcs.pump(0.5)                         # a few simulated seconds of driving
+            gcs.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 0, 0, 0, 0, 0, 0)
+            assert gcs.pump(10, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0)
+            assert svc.wait(30) == 5, svc.log()[-2000:]
+            gcs.pump(0.5)
+            assert gcs.latest["HEARTBEAT"].custom_mode == 0     # never switched back
+        finally:
+            svc.stop()
+            relay.close()
+            gcs.close()
+    assert "pilot took control" in svc.log()
+    manual_ms = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0)
+    assert manual_ms is not None
+    late = [ms for ms, m in relay.from_service if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+            and ms > manual_ms + 300]                     # three ticks of SITL time after the service heard it
+    modes = [m for ms, m in relay.from_service if m.get_type() == "COMMAND_LONG"
+             and m.command == M.MAV_CMD_DO_SET_MODE and ms > manual_ms]
+    assert not late and not modes
+
+
+def test_mission_latlon_goal_and_signing_on_genuine_ardupilot(tmp_path: Path) -> None:
+    """--mission read from the vehicle, then --goal-latlon, then the same on a signed link."""
+    w = load_world(WORLDS / "empty.toml")
+    lat0, lon0, _, _ = sitl_home(w)
+    points = [(6.0, 3.0), (10.0, -2.0)]
+    with genuine(tmp_path, "empty", LIDAR72) as ap:
+        gcs = Gcs(ap.gcs_port)
+        try:
+            assert gcs.pump(60, lambda m: m.get_type() == "EKF_STATUS_REPORT" and m.flags & 16) or \
+                gcs.pump(60, lambda m: m.get_type() == "HEARTBEAT")
+            items = [(lat0, lon0)] + [latlon_from_ned(lat0, lon0, n, e) for n, e in points]
+            gcs.conn.mav.mission_count_send(1, 1, len(items), 0)
+            for _ in items:
+                req = gcs.pump(10, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"))
+                assert req is not None, "no MISSION_REQUEST_INT"
+                lat, lon = items[req.seq]
+                gcs.conn.mav.mission_item_int_send(1, 1, req.seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                   M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                                   round(lat * 1e7), round(lon * 1e7), 0, 0)
+            ack = gcs.pump(10, lambda m: m.get_type() == "MISSION_ACK")
+            assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+        finally:
+            gcs.close()
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--mission", "--arm", speedup=ap.speedup)
+        try:
+            assert svc.wait(150) == 0, svc.log()[-2000:]
+        finally:
+            svc.stop()
+        assert svc.log().count("INFO goal reached (") == 2
+        back = latlon_from_ned(lat0, lon0, 0.0, 0.0)
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal-latlon", f"{back[0]},{back[1]}",
+                            "--arm", speedup=ap.speedup)
+        try:
+            assert svc.wait(150) == 0, svc.log()[-2000:]
+        finally:
+            svc.stop()
+        ap.stop()
+        assert attach_stats(ap)["collisions"] == 0
+
+
+def test_a_signed_link_drives_and_an_unsigned_service_is_not_heard(tmp_path: Path) -> None:
+    key_hex = os.urandom(32).hex()
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_text(key_hex + "\n")
+    key_file.chmod(0o600)
+    w = load_world(WORLDS / "single-block.toml")
+    with genuine(tmp_path, "single-block", LIDAR72, signing_key=key_file) as ap:
+        gcs = Gcs(ap.gcs_port)
+        try:   # SETUP_SIGNING from the USB channel (0), before arming, as a ground station does it
+            assert gcs.pump(30, lambda m: m.get_type() == "HEARTBEAT")
+            gcs.conn.mav.setup_signing_send(1, 1, bytes.fromhex(key_hex), int((time.time() - 1420070400) * 1e5))
+            gcs.pump(1.0)
+        finally:
+            gcs.close()
+        unsigned = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w), "--arm",
+                                 speedup=ap.speedup)
+        try:
+            assert unsigned.wait(120) in (1, 4), unsigned.log()[-1500:]   # ArduPilot ignores its commands
+        finally:
+            unsigned.stop()
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w), "--arm",
+                            "--signing-key", str(key_file), speedup=ap.speedup)
+        try:
+            assert svc.wait(150) == 0, svc.log()[-2000:]
+        finally:
+            svc.stop()
+        ap.stop()
+        assert attach_stats(ap)["collisions"] == 0
+
+
+def test_a_killed_service_leaves_the_rover_to_ardupilots_own_3_s_stop(tmp_path: Path) -> None:
+    with genuine(tmp_path, "empty", LIDAR72) as ap:
+        gcs = Gcs(ap.gcs_port)
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", "40,0", "--arm",
+                            speedup=ap.speedup)
+        try:
+            assert gcs.pump(120, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.x > 3.0), svc.log()[-1500:]
+            svc.stop()                                        # SIGKILL
+            killed = gcs.pump(5, lambda m: m.get_type() == "SYSTEM_TIME")
+            assert killed is not None
+            killed_ms = killed.time_boot_ms
+            stopped = gcs.pump(20, lambda m: m.get_type() == "STATUSTEXT" and "target not received" in m.text)
+            assert stopped is not None, gcs.texts
+            at_rest = gcs.pump(20, lambda m: m.get_type() == "LOCAL_POSITION_NED"
+                               and abs(m.vx) < 0.02 and abs(m.vy) < 0.02)
+            assert at_rest is not None
+        finally:
+            svc.stop()
+            gcs.close()
+        assert at_rest.time_boot_ms - killed_ms < 3000 + 2000     # 3 s of the last setpoint, then braking
+
+
+def test_serving_one_mqtt_goal_on_genuine_ardupilot(tmp_path: Path) -> None:
+    with run_broker(tmp_path) as broker, genuine(tmp_path, "single-block", LIDAR72, params={"INITIAL_MODE": 4}) as ap:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--serve", "--mqtt", broker.url,
+                            "--vehicle-id", "rover1", "--arm", speedup=ap.speedup, env=broker.env("rover1"))
+        try:
+            w = load_world(WORLDS / "single-block.toml")
+            goal = w.goal
+            asyncio.run(_one_goal(broker, goal.x_m - w.start.x_m, goal.y_m - w.start.y_m))
+        finally:
+            svc.stop()
+        ap.stop()
+        assert attach_stats(ap)["collisions"] == 0
+
+
+async def _one_goal(broker: Any, x_m: float, y_m: float) -> None:
+    async with Operator(broker.login("operator")) as op:
+        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("ready"), 150)
+        await op.send("rover-iba/rover1/goal", {"id": "g1", "x_m": x_m, "y_m": y_m})
+        ack = await op.wait_for("rover-iba/rover1/ack", lambda d: d.get("id") == "g1", 30)
+        assert ack.doc["accepted"], ack.doc
+        await op.wait_for("rover-iba/rover1/event", lambda d: d.get("event") == "reached", 150)
+
+
+class RecordingRelay:
+    """Between ArduPilot's SERIAL1 udpclient and the service: forwards both ways and records every
+    frame with the newest SITL time (time_boot_ms) seen from the autopilot when it passed."""
+
+    def __init__(self, ardupilot_sends_to: int) -> None:
+        from rover_iba.mavlink.framing import FrameCodec
+        self.ap_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ap_side.bind(("127.0.0.1", ardupilot_sends_to))
+        self.svc_side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.svc_side_sock.bind(("127.0.0.1", 0))
+        self.service_side = _free_port()
+        self.ap_peer: tuple[str, int] | None = None
+        self.from_service: list[tuple[int, Any]] = []
+        self.from_autopilot: list[tuple[int, Any]] = []
+        self._rx_ap, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
+        self.sitl_ms = 0
+        self._run = True
+        self._thread = threading.Thread(target=self._pump, daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        import select
+        while self._run:
+            ready, _, _ = select.select([self.ap_side, self.svc_side_sock], [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65536)
+                if s is self.ap_side:
+                    self.ap_peer = addr
+                    for m in self._rx_ap.feed(data, datagram=True):
+                        self.sitl_ms = max(self.sitl_ms, int(getattr(m, "time_boot_ms", 0) or 0))
+                        self.from_autopilot.append((self.sitl_ms, m))
+                    self.svc_side_sock.sendto(data, ("127.0.0.1", self.service_side))
+                elif self.ap_peer is not None:
+                    for m in self._rx_svc.feed(data, datagram=True):
+                        self.from_service.append((self.sitl_ms, m))
+                    self.ap_side.sendto(data, self.ap_peer)
+
+    def first_from_autopilot(self, match: Any) -> int | None:
+        seen_guided = False
+        for ms, m in self.from_autopilot:
+            if m.get_type() == "HEARTBEAT" and m.custom_mode == 15:
+                seen_guided = True
+            elif seen_guided and match(m):
+                return ms
+        return None
+
+    def close(self) -> None:
+        self._run = False
+        self._thread.join(2)
+        self.ap_side.close()
+        self.svc_side_sock.close()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
