@@ -9,7 +9,10 @@ the obstacle's last known place (its whole arc, for a wide sector) still lies in
 cone, :class:`VanishGuard` keeps reporting it there, at its distance from where the rover is
 now. Once the rover's own motion has taken every remembered point out of the cone (it turned
 away, drove past), or the beam reads an obstacle again, the memory goes. Gradual change (an
-obstacle seen receding) is never held: only a jump to "nothing". Pure; world frame from the pose.
+obstacle seen receding) is never held: only a jump to "nothing". Only wide beams (a sector of
+more than WIDE_RAD) are held: a narrow beam that sweeps past an obstacle's edge jumps to "nothing"
+all the time (a lidar slot passing a door jamb), and a lidar says "no data" in its own message
+(OBSTACLE_DISTANCE's UINT16_MAX, already unknown). Pure; world frame from the pose.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from rover_iba.types import FloatArray, Pose2D, RangeScan
 
 ARC_POINTS = 7          # points across a beam's field of view to remember an obstacle by
 HOLD_FRACTION = 0.5     # held while at least this much of the remembered arc is still in the cone
+WIDE_RAD = math.radians(10.0)
 
 
 class VanishGuard:
@@ -47,7 +51,7 @@ class VanishGuard:
         fov = np.asarray(scan.fov_rad)
         max_range = np.asarray(scan.max_range_m)
         last = self._last
-        vanished = np.isposinf(r) & np.isfinite(last)
+        vanished = np.isposinf(r) & np.isfinite(last) & (fov > WIDE_RAD)
         for j in np.nonzero(vanished)[0]:
             i = int(j)
             a = pose.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, ARC_POINTS)

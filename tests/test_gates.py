@@ -171,18 +171,25 @@ def test_a_pose_jump_stops_replans_and_forgets() -> None:
     assert v == Stop("pose jumped", replan=True, forget=True) and gate.jumps == 1
 
 
-def test_the_range_gate_holds_a_reading_that_vanished_in_front_of_the_rover() -> None:
+def test_the_range_gate_holds_a_sector_that_vanished_in_front_of_the_rover() -> None:
     said = Said()
     gate = RangeGate(said, vanish=VanishGuard())
-    wall = np.full(72, np.inf)
-    wall[70:72], wall[0:3] = 2.0, 2.0
-    assert gate.check(tick(ranges=RangeSnapshot(ring(wall), 9.95, 9.95, "obstacle_distance"))) is PASS
-    blank = wall.copy()
-    blank[0] = np.inf                                  # one slot now says "nothing"
-    v = gate.check(tick(ranges=RangeSnapshot(ring(blank), 10.05, 10.05, "obstacle_distance")))
+    sectors = [2.0] + [np.inf] * 7                     # ArduPilot's 8 proximity sectors
+    assert gate.check(tick(ranges=RangeSnapshot(ring(sectors, 45.0), 9.95, 9.95, "distance_sensor"))) is PASS
+    blank = [np.inf] * 8                               # the front sector now says "nothing"
+    v = gate.check(tick(ranges=RangeSnapshot(ring(blank, 45.0), 10.05, 10.05, "distance_sensor")))
     assert isinstance(v, Pass) and v.scan is not None
     assert v.scan.range_m[0] == pytest.approx(2.0, abs=0.05)
     assert gate.held_beams == 1 and "no data looks like free space" in said.texts[-1]
+
+
+def test_a_narrow_lidar_slot_passing_an_edge_is_believed() -> None:
+    gate = RangeGate(Said(), vanish=VanishGuard())
+    wall = np.full(72, np.inf)
+    wall[0:3] = 2.0
+    gate.check(tick(ranges=RangeSnapshot(ring(wall), 9.95, 9.95, "obstacle_distance")))
+    wall[0] = np.inf                                   # the slot swept past a jamb: a lidar says no-data itself
+    assert gate.check(tick(ranges=RangeSnapshot(ring(wall), 10.05, 10.05, "obstacle_distance"))) is PASS
 
 
 # --- the pipeline ---------------------------------------------------------------------------------
