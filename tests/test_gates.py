@@ -274,9 +274,9 @@ def test_nose_to_a_wall_it_turns_on_the_spot_instead_and_stops_pass_untouched() 
 
 def test_reversing_looks_behind() -> None:
     behind = ring([0.9 if abs(((i * 5) % 360) - 180) <= 20 else math.inf for i in range(72)])
-    v, w, limited = bounded_speed(-0.3, 0.0, obstacle_points(behind), 3.0, 0.38, 1.0)
+    v, _, limited = bounded_speed(-0.3, 0.0, obstacle_points(behind), 3.0, 0.38, 1.0)
     assert limited and -0.3 < v < 0.0
-    v, w, limited = bounded_speed(0.3, 0.0, obstacle_points(behind), 3.0, 0.38, 1.0)
+    v, _, limited = bounded_speed(0.3, 0.0, obstacle_points(behind), 3.0, 0.38, 1.0)
     assert not limited
 
 
