@@ -38,6 +38,12 @@ class PlannerParams:
     carve_tolerance_frac: float = 0.06  # ...plus this fraction of that reading (3 sigma of 2 % noise)
     max_travel_factor: float = 0.0     # >0: unreachable after this many x straight-line travel
     setpoint_lifetime_s: float = 0.0   # >0: every command safe to run this long, then brake (setpoint_safety.py)
+    memory: bool = True                # iba: remember what was sensed (planners/memory.py) ...
+    memory_side_choice: bool = True    # ... and choose the side by the shortest way round it
+    memory_leave: bool = True          # ... and never leave toward a remembered obstacle
+    memory_loop: bool = True           # ... and after a circuit or a stall: the known way, or a proof
+    memory_age_s: float = 900.0        # an obstacle not seen again this long is forgotten
+    route_lookahead_m: float = 2.0     # ROUTE mode steers at the way's point this far on
 
     @classmethod
     def from_config(cls, vehicle: VehicleLimits, settings: PlannerSettings,
@@ -68,6 +74,7 @@ _REGISTRY: dict[str, tuple[str, str, dict[str, bool]]] = {
     "distbug": ("rover_iba.planners.distbug", "DistBug", {}),
     "tangentbug": ("rover_iba.planners.tangent_bug", "TangentBug", {}),
     "iba": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False}),
+    "iba-nomem": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False, "memory": False}),
     "iba-paper": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": True}),
 }
 PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)

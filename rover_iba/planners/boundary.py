@@ -144,10 +144,11 @@ class RangeView:
         oy = np.broadcast_to(self._origin[idx, 1:2], (len(idx), self._kmax))[self._offset_valid[idx]]
         wx = ox + rr * np.cos(ang)
         wy = oy + rr * np.sin(ang)
+        wide = np.broadcast_to(self._wide[idx, None], (len(idx), self._kmax))[self._offset_valid[idx]]
         if self._carvers is not None:
-            wide = np.broadcast_to(self._wide[idx, None], (len(idx), self._kmax))[self._offset_valid[idx]]
             keep = ~wide | self._carved(wx, wy)
-            wx, wy = wx[keep], wy[keep]
+            wx, wy, wide = wx[keep], wy[keep], wide[keep]
+        self.pwide = wide      # per point: from a wide sector (spread over its arc, then carved)
         self.px = wx - self.x
         self.py = wy - self.y
         dist = np.hypot(self.px, self.py)
@@ -375,6 +376,11 @@ class LoopWatch:
         self._next_crumb_m = self.REFERENCE_AFTER_M
         self.circuit_start_m = 0.0       # travel (since start) at the crumb a circuit closed on
         self.circuit_m = 0.0             # length of that circuit
+
+    def circuit_points(self) -> FloatArray:
+        """The breadcrumbs of the circuit that closed last (x, y rows), in order."""
+        c = self._crumbs
+        return c[c[:, 3] >= self.circuit_start_m - 1e-9, :2] if len(c) else np.zeros((0, 2))
 
     def update(self, at: Point2D, yaw_rad: float, moved_m: float) -> bool:
         """True when this step closes a circuit (see the class docstring)."""

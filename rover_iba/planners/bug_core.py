@@ -31,6 +31,7 @@ class Mode(enum.Enum):
     MOTION_TO_GOAL = "motion_to_goal"
     FOLLOW_LEFT = "follow_left"      # obstacle on the robot's right, turning left round it
     FOLLOW_RIGHT = "follow_right"    # obstacle on the robot's left
+    ROUTE = "route"                  # along a way found in the memory of what was sensed (iba)
     DONE = "done"
 
 
@@ -82,6 +83,7 @@ class BugCore:
         self._last = here
         self.travel_m += moved
         self.view.update(obs)
+        self.on_sensed(obs)
         self._goal_free = None
         d_goal = here.distance_to(self.goal)
         self.d_min_m = min(self.d_min_m, d_goal)
@@ -89,6 +91,10 @@ class BugCore:
             return self.finish(PlanStatus.REACHED, f"goal reached after {self.travel_m:.1f} m")
         if self.travel_m > self.max_travel_m:
             return self.finish(PlanStatus.UNREACHABLE, "travel bound exceeded")
+        if self.mode is Mode.ROUTE:
+            routed = self.route_step(obs, d_goal, moved)
+            if routed is not None:
+                return routed
         if self.mode is Mode.MOTION_TO_GOAL:
             cmd = self.motion_to_goal(obs, d_goal)
             if cmd is not None:
@@ -156,15 +162,21 @@ class BugCore:
         elif obs.t_s - self._stall_anchor[1] > STALL_S:
             self.stalls += 1
             self._stall_anchor = (here, obs.t_s)
-            if self.stalls >= STALL_GIVE_UP:
-                return self.finish(PlanStatus.UNREACHABLE,
-                                   f"stuck near ({here.x_m:.1f}, {here.y_m:.1f}) after {self.stalls} stalls")
-            if self.stalls % 2 == 1:
-                self._no_squeeze_until_m = self.travel_m + STALL_NO_SQUEEZE_M
-            else:
-                self.begin_follow(-self.follower.side, self.follower.wall_bearing, here,
-                                  new_obstacle=False)
+            answer = self.on_stall(obs)
+            if answer is not None:
+                return answer
         self.follower.allow_squeeze = self.travel_m >= self._no_squeeze_until_m
+        return None
+
+    def on_stall(self, obs: Observation) -> VelocityCommand | None:
+        """The escalation of :meth:`_watch_stall` (``self.stalls`` counts them)."""
+        if self.stalls >= STALL_GIVE_UP:
+            return self.on_stuck(obs)
+        if self.stalls % 2 == 1:
+            self._no_squeeze_until_m = self.travel_m + STALL_NO_SQUEEZE_M
+        else:
+            self.begin_follow(-self.follower.side, self.follower.wall_bearing, obs.pose.point,
+                              new_obstacle=False)
         return None
 
     def _follow(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand:
@@ -221,6 +233,20 @@ class BugCore:
 
     def on_leave(self, here: Point2D, reason: str) -> None:
         """Called when the robot leaves the boundary."""
+
+    def on_sensed(self, obs: Observation) -> None:
+        """Called every step once the range view holds the new scan."""
+
+    def route_step(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand | None:
+        """In ROUTE mode: the command, or None once the mode has changed (then motion to goal)."""
+        self.mode = Mode.MOTION_TO_GOAL
+        return None
+
+    def on_stuck(self, obs: Observation) -> VelocityCommand:
+        """STALL_GIVE_UP stalls on one obstacle: by default the run ends."""
+        here = obs.pose.point
+        return self.finish(PlanStatus.UNREACHABLE,
+                           f"stuck near ({here.x_m:.1f}, {here.y_m:.1f}) after {self.stalls} stalls")
 
     def on_circuit(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
         """A full circuit of the obstacle without leaving: the classic unreachable test."""

@@ -35,13 +35,30 @@ import math
 
 import numpy as np
 
+from rover_iba.geometry import point_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore
-from rover_iba.types import FloatArray, Observation, Point2D, VelocityCommand
+from rover_iba.planners.boundary import LoopWatch, RangeView, drive
+from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
+from rover_iba.planners.memory import CELL_M, OCCUPIED, UNREACHED, ObstacleMemory, Route
+from rover_iba.types import FloatArray, Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
 
 SIDE_SWEEP_STEP_RAD = math.radians(5.0)
 EDGE_CLEAR_M = 2.0       # a heading counts as passing the obstacle's edge when this much is free
 FREE_PATH_EXTRA_M = 1.0  # "free toward the goal": this much beyond the meet distance is seen clear
+LEAVE_LOOK_M = 6.0       # a leave must not aim at a remembered obstacle this close
+ROUTE_CHECK_M = 3.0      # a new obstacle this far along the known way means planning again
+ROUTE_PROGRESS_M = 0.3   # down the known way: less than this in ROUTE_STALL_S is a stall
+ROUTE_STALL_S = 12.0
+ROUTE_BLOCK_M = 1.5      # a stall marks this much of the way ahead as impassable
+ROUTE_STALLS_IN_PLACE = 3   # then the boundary in front is followed instead
+FREE_SHARE = 0.7         # a reading vouches for free space over this share of its range...
+FREE_TOLERANCE_M = 0.15  # ...less this
+FREE_SPREAD_RAD = math.radians(4.0)
+FREE_FROM_M = 0.1
+EDGE_JUMP_M = 0.5        # a neighbour this much farther makes a beam an edge beam
+WALL_PROBE_M = 0.6       # a point this far toward the followed wall stands for the wall
+MIN_CIRCUIT_AREA_M2 = 0.5
+CIRCUIT_SLACK_M = 1.0
 
 
 def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:
@@ -77,14 +94,72 @@ def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:
 class IntelligentBug(BugCore):
     name = "iba"
 
-    def __init__(self, params: PlannerParams, paper_rules: bool = False) -> None:
+    def __init__(self, params: PlannerParams, paper_rules: bool = False, memory: bool = True) -> None:
         self.paper_rules = paper_rules
         super().__init__(params, params.min_margin_m + 0.1 if paper_rules else None,
                          hold_readings=not paper_rules)
+        self.use_memory = memory and params.memory and not paper_rules
         if paper_rules:
             self.name = "iba-paper"
+        elif not self.use_memory:
+            self.name = "iba-nomem"
 
+    def reset(self, start: Pose2D, goal: Point2D) -> None:
+        super().reset(start, goal)
+        p = self.params
+        self.memory = ObstacleMemory(start.point, goal, max_age_s=p.memory_age_s) if self.use_memory else None
+        self.route: Route | None = None
+        self.route_stalls = 0
+        self._route_best = (math.inf, 0.0)
+        self._route_stall_at: tuple[Point2D, int] | None = None
+        self.circuits = 0
+        self._t = 0.0
+        # back where it has been, heading the same way, whatever the mode: the Bug rules are
+        # cycling (leaving and meeting the same walls of a room): the memory decides instead
+        self.revisits = LoopWatch(self.params)
+        self.revisits.start(start.point)
+        self._at = start.point
+
+    # ------------------------------------------------------------------ memory
+    def on_sensed(self, obs: Observation) -> None:
+        self._t = obs.t_s
+        if self.memory is not None:
+            hx, hy, fx, fy = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
+            self.memory.sense(obs.t_s, hx, hy, fx, fy)
+            here = obs.pose.point
+            moved, self._at = here.distance_to(self._at), here
+            if self.revisits.update(here, obs.pose.yaw_rad, moved) and self.params.memory_loop \
+                    and self.mode is not Mode.ROUTE and self.mode is not Mode.DONE:
+                # one boundary followed all the way round is the follower's own circuit, which
+                # may prove something (circuit_proof); a cycle through several is only a cycle
+                following = self.mode in (Mode.FOLLOW_LEFT, Mode.FOLLOW_RIGHT)
+                if not (following and self.follow_travel_m >= self.revisits.circuit_m - CIRCUIT_SLACK_M):
+                    self.revisits.start(here)
+                    self.take_route(obs, "back where it had been")
+
+    def plan(self, obs: Observation, at_least: int = OCCUPIED, relaxed: bool = False) -> Route | None:
+        assert self.memory is not None
+        p = self.params
+        return self.memory.plan(obs.t_s, self.goal, obs.pose.point, p.radius_m, 0.0 if relaxed else p.min_margin_m,
+                                p.follow_margin_m, at_least)
+
+    def memory_line_clear(self, here: Point2D, toward: Point2D, length_m: float) -> bool:
+        """No remembered obstacle within the body's margin along ``length_m`` toward a point."""
+        if self.memory is None or (self.route is None and not self.params.memory_leave):
+            return True
+        d = here.distance_to(toward)
+        end = toward if d <= length_m else Point2D(here.x_m + (toward.x_m - here.x_m) * length_m / d,
+                                                   here.y_m + (toward.y_m - here.y_m) * length_m / d)
+        return self.memory.line_clear(here, end, self.params.radius_m + self.params.min_margin_m, self._t)
+
+    # ------------------------------------------------------------------ decisions
     def choose_side(self, obs: Observation, d_goal: float) -> int:
+        if self.memory is not None and self.params.memory_side_choice:
+            route = self.plan(obs)
+            if route is not None:
+                side = side_of_route(route, obs.pose.point, self.goal)
+                if side is not None:
+                    return side
         return choose_side_by_edges(self, obs, LEFT_TURN)
 
     def confirm_steps(self) -> int:
@@ -92,12 +167,18 @@ class IntelligentBug(BugCore):
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self.goal_visible(d_goal):
+            if self.memory is not None and self.params.memory_leave and \
+                    not self.memory_line_clear(obs.pose.point, self.goal, d_goal):
+                return ""
             return "goal visible"
         free = self.goal_free_m(d_goal)
         if free < min(d_goal, self.params.meet_distance_m + FREE_PATH_EXTRA_M):
             return ""
         if self.paper_rules:
             return "free path toward the goal"
+        if self.memory is not None and self.params.memory_leave and \
+                not self.memory_line_clear(obs.pose.point, self.goal, LEAVE_LOOK_M):
+            return ""   # toward a wall seen before, out of view now
         # The progress guard: closer than where this obstacle was met, or DistBug's promise.
         step = self.params.progress_step_m
         if (d_goal < self.hit_dist_m - step
@@ -108,4 +189,219 @@ class IntelligentBug(BugCore):
     def on_circuit(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
         if self.paper_rules:
             return None  # the paper has no such rule: keep following (the run may time out)
-        return super().on_circuit(obs, d_goal)
+        self.circuits += 1
+        proof = self.circuit_proof(obs)
+        if proof is not None:
+            return self.finish(PlanStatus.UNREACHABLE, proof)
+        # an island to get round, or a room with the goal in it: never a proof
+        if self.memory is not None and self.params.memory_loop and self.take_route(obs, "circled an obstacle"):
+            return None
+        # no known way (or no memory): go round the other way from here, Bug2's classic escape
+        self.begin_follow(-self.follower.side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
+        return None
+
+    def circuit_proof(self, obs: Observation) -> str | None:
+        """The unreachable verdict a closed circuit proves about the world, if any.
+
+        The circuit is the path the follower traced round one boundary (its breadcrumbs since the
+        crumb it closed on). With the followed wall inside the circuit it went round an island:
+        the goal is cut off only if the circuit encloses it. With the wall outside, it went round
+        the inside of a room: the goal is cut off only if the circuit does not enclose it. Any
+        other circuit (an island with the goal beyond it, a room with the goal in it) proves
+        nothing: there is a way on the Bug rules did not take."""
+        loop = self.loop.circuit_points()
+        if len(loop) < 4 or abs(polygon_signed_area(loop)) < MIN_CIRCUIT_AREA_M2:
+            return None
+        here = obs.pose.point
+        wb = self.follower.wall_bearing
+        wall = (here.x_m + WALL_PROBE_M * math.cos(wb), here.y_m + WALL_PROBE_M * math.sin(wb))
+        island = point_in_polygon(wall[0], wall[1], loop)
+        goal_in = point_in_polygon(self.goal.x_m, self.goal.y_m, loop)
+        if island and goal_in:
+            return (f"circled the obstacle met at ({self.hit_point.x_m:.1f}, {self.hit_point.y_m:.1f}): "
+                    "it encloses the goal")
+        if not island and not goal_in:
+            return f"circled the inside of a boundary near ({here.x_m:.1f}, {here.y_m:.1f}): it encloses the rover"
+        return None
+
+    def on_stall(self, obs: Observation) -> VelocityCommand | None:
+        if self.memory is not None and self.params.memory_loop and self.stalls >= 2 and \
+                self.take_route(obs, "stalled following"):
+            return None   # instead of going round the other way blind: the shortest known way
+        return super().on_stall(obs)
+
+    def on_stuck(self, obs: Observation) -> VelocityCommand:
+        if self.memory is not None and self.params.memory_loop and self.take_route(obs, "stuck following"):
+            self.stalls = 0
+            return VelocityCommand(0.0, 0.0, mode=self.mode.value)
+        return super().on_stuck(obs)
+
+    def take_route(self, obs: Observation, why: str) -> bool:
+        """Follow the shortest known way from now on; False (and nothing changes) if the memory
+        knows of none. Never a proof: the memory's detail (a door narrowed by the beam width of
+        its edges' returns) is not the world's, only a circuit's geometry is (circuit_proof).
+
+        Two tries: with the body's minimum margin, then with the body alone (a narrow door is
+        worth a look from close by, where the scan is sharper; the follower decides there)."""
+        route = self.plan(obs)
+        if route is None:
+            route = self.plan(obs, relaxed=True)
+        if route is None:
+            return False
+        self.route = route
+        self.mode = Mode.ROUTE
+        self._route_best = (UNREACHED, obs.t_s)
+        self.revisits.start(obs.pose.point)
+        return True
+
+    def leave_route(self, obs: Observation) -> VelocityCommand:
+        """The known way is gone: follow the boundary in front from here (IBA's rules again)."""
+        here = obs.pose.point
+        self.route = None
+        self.mode = Mode.MOTION_TO_GOAL
+        self.meet_obstacle(obs, here.distance_to(self.goal))
+        return VelocityCommand(0.0, 0.0, mode=self.mode.value)
+
+    def route_step(self, obs: Observation, d_goal: float, moved: float) -> VelocityCommand | None:
+        assert self.memory is not None and self.route is not None
+        here = obs.pose.point
+        p = self.params
+        if self.goal_visible(d_goal) and self.memory_line_clear(here, self.goal, d_goal):
+            self.mode = Mode.MOTION_TO_GOAL
+            self.route = None
+            self.on_leave(here, "goal visible")
+            return None
+        ahead = self.route.path(here, max_cells=int(ROUTE_CHECK_M / CELL_M))
+        if self.memory.version != self.route.version and \
+                self.memory.fresh_near(ahead, p.radius_m + p.min_margin_m + CELL_M) and \
+                not self.take_route(obs, "the known way closed"):
+            return self.leave_route(obs)
+        assert self.route is not None
+        target = self.route.waypoint(here, p.route_lookahead_m)
+        if target is None and self.take_route(obs, "no known way on"):
+            target = self.route.waypoint(here, p.route_lookahead_m)
+        if target is None:
+            return self.leave_route(obs)
+        stalled = self._route_stalled(obs)
+        if stalled is not None:
+            return stalled
+        if self.mode is not Mode.ROUTE:
+            return None
+        heading = here.bearing_to(target)
+        speed, rate = drive(self.view, p, obs.pose.yaw_rad, heading, d_goal, turn_sign=self._turn_sign)
+        self._turn_sign = math.copysign(1.0, rate) if speed < 0.02 and rate != 0.0 else 0.0
+        return VelocityCommand(speed, rate, mode=Mode.ROUTE.value)
+
+    def _route_stalled(self, obs: Observation) -> VelocityCommand | None:
+        """No progress down the known way (its cost-to-goal at the rover) for STALL_S: the way is
+        not passable where the memory thought it was (a gap narrower than the body, a corner the
+        sensors see sharper from close by). That stretch is marked as an obstacle in the memory,
+        for good, and the next way is planned; when none is left, the goal is unreachable."""
+        assert self.route is not None and self.memory is not None
+        here = obs.pose.point
+        start = self.route.path(here, max_cells=0)   # the rover's cell, or the nearest open one
+        cost = self.route.cost_at(start[0]) if start else math.inf
+        best, since = self._route_best
+        if cost < best - ROUTE_PROGRESS_M:
+            self._route_best = (cost, obs.t_s)
+            return None
+        if obs.t_s - since <= ROUTE_STALL_S:
+            return None
+        self.route_stalls += 1
+        ahead = self.route.path(here, max_cells=int(ROUTE_BLOCK_M / CELL_M))
+        self.memory.block([q for q in ahead if q.distance_to(here) > CELL_M], obs.t_s, spread=1)
+        stuck_here = self._route_stall_at is not None and here.distance_to(self._route_stall_at[0]) < 1.0
+        self._route_stall_at = (here, self._route_stall_at[1] + 1 if stuck_here and self._route_stall_at else 1)
+        if self._route_stall_at[1] < ROUTE_STALLS_IN_PLACE and self.take_route(obs, "the known way was not passable"):
+            return None
+        self._route_stall_at = None
+        return self.leave_route(obs)
+
+def side_of_route(route: Route, here: Point2D, goal: Point2D) -> int | None:
+    """Which way round the known way goes: RIGHT_TURN when it turns clockwise off the goal line."""
+    target = route.waypoint(here, 3.0)
+    if target is None or target.distance_to(here) < 0.3:
+        return None
+    off = wrap_angle(here.bearing_to(target) - here.bearing_to(goal))
+    if abs(off) < math.radians(2.0):
+        return None
+    return RIGHT_TURN if off > 0 else LEFT_TURN
+
+
+def bridged_hits(obs: Observation, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
+    """Points along the segment between neighbouring narrow beams' returns that lie closer than
+    ``max_gap_m`` (the body's width: no way through there): a wall seen at a grazing angle is
+    hit only every few decimetres, and the memory must not think it porous."""
+    scan, pose = obs.scan, obs.pose
+    r = np.asarray(scan.range_m, dtype=np.float64)
+    narrow = np.isfinite(r) & (np.asarray(scan.fov_rad) <= math.radians(10.0))
+    if narrow.sum() < 2:
+        return np.zeros(0), np.zeros(0)
+    b = np.asarray(scan.bearing_rad)[narrow] + pose.yaw_rad
+    order = np.argsort(np.remainder(b, math.tau))
+    x = (pose.x_m + r[narrow] * np.cos(b))[order]
+    y = (pose.y_m + r[narrow] * np.sin(b))[order]
+    nx, ny = np.roll(x, -1), np.roll(y, -1)
+    gap = np.hypot(nx - x, ny - y)
+    join = (gap < max_gap_m) & (gap > CELL_M * 0.5)
+    if not join.any():
+        return np.zeros(0), np.zeros(0)
+    t = np.linspace(0.0, 1.0, math.ceil(max_gap_m / (CELL_M * 0.5)) + 1)[1:-1]
+    sx = (x[join, None] + (nx - x)[join, None] * t[None, :]).ravel()
+    sy = (y[join, None] + (ny - y)[join, None] * t[None, :]).ravel()
+    return sx, sy
+
+
+def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray]:
+    """This scan's narrow-beam returns, but for a beam on the near side of a depth edge: a beam
+    that straddles an obstacle's edge reports the edge's range at its centre line, half a beam
+    width beside the edge, so edge beams would narrow every door the rover looks through (the
+    beam's free neighbours and the edge's own surface beams show it anyway)."""
+    scan, pose = obs.scan, obs.pose
+    r = np.asarray(scan.range_m, dtype=np.float64)
+    narrow = np.asarray(scan.fov_rad) <= math.radians(10.0)
+    far = np.where(np.isnan(r), 0.0, np.where(np.isfinite(r), r, np.inf))   # unknown neighbours: no edge
+    order = np.argsort(np.remainder(np.asarray(scan.bearing_rad), math.tau))
+    ro = far[order]
+    edge_o = (ro + EDGE_JUMP_M < np.roll(ro, 1)) | (ro + EDGE_JUMP_M < np.roll(ro, -1))
+    edge = np.empty_like(edge_o)
+    edge[order] = edge_o
+    keep = narrow & np.isfinite(r) & ~edge
+    b = np.asarray(scan.bearing_rad)[keep] + pose.yaw_rad
+    return pose.x_m + r[keep] * np.cos(b), pose.y_m + r[keep] * np.sin(b)
+
+
+def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[FloatArray, FloatArray,
+                                                                                   FloatArray, FloatArray]:
+    """What this step adds to the memory: the obstacle points of narrow beams off depth edges,
+    those of wide sectors as the view has them (spread over the arc, carved by recent free cones),
+    the gaps narrower than the body between neighbouring returns bridged, and points inside this
+    scan's free cones (world frame)."""
+    bx, by = bridged_hits(obs, max_gap_m)
+    nx, ny = narrow_hits(obs)
+    wide = view.pwide
+    hx = np.concatenate((view.px[wide] + view.x, nx, bx))
+    hy = np.concatenate((view.py[wide] + view.y, ny, by))
+    scan, pose = obs.scan, obs.pose
+    r = np.asarray(scan.range_m, dtype=np.float64)
+    ok = ~np.isnan(r)
+    if not ok.any():
+        return hx, hy, np.zeros(0), np.zeros(0)
+    reach = np.where(np.isfinite(r), r, np.asarray(scan.max_range_m))[ok]
+    # a ray meeting a wall at a shallow angle runs within a cell of it for its last stretch: only
+    # the first FREE_SHARE of a reading vouches for free space (at 10 degrees the last 1.1 m of a
+    # 4.3 m return lies within 0.2 m of the wall it ends on)
+    reach = reach * FREE_SHARE - FREE_TOLERANCE_M
+    bearing = np.asarray(scan.bearing_rad)[ok] + pose.yaw_rad
+    fov = np.asarray(scan.fov_rad)[ok]
+    k = np.maximum(1, np.ceil(fov / FREE_SPREAD_RAD)).astype(np.int64)
+    kmax = int(k.max())
+    frac = np.linspace(-0.45, 0.45, kmax) if kmax > 1 else np.zeros(1)
+    ang = bearing[:, None] + np.where(k[:, None] > 1, frac[None, :], 0.0) * fov[:, None]       # beams x k
+    radial = np.arange(FREE_FROM_M, float(reach.max(initial=0.0)), CELL_M)                      # samples
+    if not len(radial):
+        return hx, hy, np.zeros(0), np.zeros(0)
+    keep = np.broadcast_to(radial[None, None, :] < reach[:, None, None], (len(reach), kmax, len(radial)))
+    rr = np.broadcast_to(radial[None, None, :], keep.shape)[keep]
+    aa = np.broadcast_to(ang[:, :, None], keep.shape)[keep]
+    return hx, hy, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa)
