@@ -98,6 +98,7 @@ class MqttSettings:
     cert_file: str = ""
     key_file: str = ""
     state_rate_hz: float = 4.0         # retained state, 2-5 Hz
+    scan_rate_hz: float = 2.0          # the scan topic (sensed obstacle points), 0-2 Hz; 0 = off
     keepalive_s: int = 10
     geofence_radius_m: float = 500.0   # goals farther than this from home are refused
     geofence_polygon: tuple[tuple[float, float], ...] = ()  # local NED (north, east) metres
@@ -284,8 +285,8 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
 
 def _mqtt_settings(top: _Table, base: Path) -> MqttSettings:
     m = top.sub("mqtt", {"url", "vehicle_id", "username", "password_file", "ca_file", "cert_file", "key_file",
-                         "state_rate_hz", "keepalive_s", "geofence_radius_m", "geofence_polygon", "goal_burst",
-                         "goal_rate_per_s"})
+                         "state_rate_hz", "scan_rate_hz", "keepalive_s", "geofence_radius_m", "geofence_polygon",
+                         "goal_burst", "goal_rate_per_s"})
     return MqttSettings(
         url=m.opt_str("url"),
         vehicle_id=m.opt_str("vehicle_id"),
@@ -295,6 +296,7 @@ def _mqtt_settings(top: _Table, base: Path) -> MqttSettings:
         cert_file=m.path("cert_file", base),
         key_file=m.path("key_file", base),
         state_rate_hz=m.num("state_rate_hz", 4.0, 2.0, 5.0),
+        scan_rate_hz=m.num("scan_rate_hz", 2.0, 0.0, 2.0),
         keepalive_s=m.int_("keepalive_s", 10, 2, 600),
         geofence_radius_m=m.num("geofence_radius_m", 500.0, 1.0, 100_000.0),
         geofence_polygon=m.polygon("geofence_polygon"),

@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
+import itertools
+import json
 import signal
 import subprocess
 import sys
@@ -17,6 +19,8 @@ import aiomqtt
 import pytest
 
 from rover_iba.mqtt.protocol import STATE_FIELDS
+from rover_iba.mqtt.scan import SCAN_MAX_BYTES
+from rover_iba.world import load_world
 from tests.broker_process import ROOT, Broker, Operator, need_mosquitto, run_broker
 from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_sitl, start_service
 
@@ -184,6 +188,7 @@ def test_goals_replace_commands_pause_and_every_topic_speaks(tmp_path: Path) -> 
                 events = op.on(topic("event"))
                 assert any(e["event"] == "obstacle" and e["goal_id"] == "g2" for e in events), events
                 assert not any(e["event"] == "reached" and e["goal_id"] == "g1" for e in events)
+                _check_scans(op, [h for h in op.heard if h.topic == topic("scan")])
                 done = await op.wait_for(topic("state"), lambda d: d["goal"] is None and d["mode"] == "HOLD", 5.0,
                                          reached.t)
                 assert abs(done.doc["x_m"] - 25.0) < 0.5 and abs(done.doc["y_m"]) < 0.5
@@ -213,6 +218,24 @@ def test_goals_replace_commands_pause_and_every_topic_speaks(tmp_path: Path) -> 
                 states = [h.doc for h in op.heard if h.topic == topic("state") and h.retain]
                 assert states and states[-1]["ready"] is False
         asyncio.run(late_joiner())
+
+
+def _check_scans(op: Operator, scans: list[Any]) -> None:
+    """The scan topic as heard: never retained, never faster than 2 Hz of wall time (its t_s is
+    the service's clock, SPEEDUP times faster), within its byte limit, and its points on the
+    single-block world's block or boundary."""
+    world = load_world(ROOT / "configs/worlds/single-block.toml")
+    assert len(scans) > 10 and not any(h.retain for h in scans)
+    times = [h.doc["t_s"] for h in scans]
+    assert all(b - a >= 0.5 * SPEEDUP - 0.01 for a, b in itertools.pairwise(times)), times
+    assert all(len(json.dumps(h.doc, separators=(",", ":"))) <= SCAN_MAX_BYTES for h in scans)
+    points = [p for h in scans for p in h.doc["points"]]
+    assert len(points) > 100
+    # on the surface but for the 5-degree beam width and the rover turning between a reading and
+    # its pose (the lidar reads at 10 Hz): most within 0.3 m, all within 1.5 m; a frame mistake
+    # would put nearly all of them metres away
+    d = sorted(world.solids.surface_distance(n, e) for n, e in points)
+    assert d[int(0.9 * len(d))] < 0.3 and d[-1] < 1.5, d[-20:]
 
 
 def test_a_broker_restart_mid_run_never_stops_or_moves_the_rover_and_nothing_is_lost(tmp_path: Path) -> None:

@@ -5,8 +5,9 @@ rover1``). :meth:`Bridge.handle` is the whole of the incoming side and touches n
 turns a message into an ack, offering what parses to :class:`~rover_iba.serving.Serving`. The
 asyncio shell around it (:meth:`Bridge.run`) owns the connection: the last will (``online`` =
 ``false``, retained), ``online`` = ``true`` on every connect, state at ``state_rate_hz``
-(retained), events as they happen (QoS 1, kept while the broker is away and sent on reconnect),
-and reconnection with exponential backoff. Nothing here can move the rover: the broker going
+(retained), the sensed obstacle points on ``scan`` at up to 2 Hz (QoS 0, rover_iba.mqtt.scan),
+events as they happen (QoS 1, kept while the broker is away and sent on reconnect), and
+reconnection with exponential backoff. Nothing here can move the rover: the broker going
 away changes nothing the control loop reads.
 
 Sessions are clean: goals published while the rover was offline are not delivered later, and a
@@ -43,6 +44,7 @@ from rover_iba.mqtt.protocol import (
     parse_goal,
     state_payload,
 )
+from rover_iba.mqtt.scan import ScanSchedule, scan_payload
 from rover_iba.service import GoalSpec
 from rover_iba.serving import Serving
 
@@ -63,6 +65,7 @@ class BridgeOptions:
     vehicle_id: str
     state_rate_hz: float = 4.0
     keepalive_s: int = 10
+    scan_rate_hz: float = 2.0
     goal_burst: int = 3
     goal_rate_per_s: float = 2.0
 
@@ -75,8 +78,8 @@ def bridge_options(settings: MqttSettings, url: str | None, vehicle_id: str | No
         raise ConfigError("--vehicle-id" if vehicle_id else source, "mqtt.vehicle_id",
                           f"expected 1-64 letters, digits, '-' or '_', got {vid!r}")
     login = broker_login(settings, url, insecure, source, env)
-    return BridgeOptions(login, vid, settings.state_rate_hz, settings.keepalive_s, settings.goal_burst,
-                         settings.goal_rate_per_s)
+    return BridgeOptions(login, vid, settings.state_rate_hz, settings.keepalive_s, settings.scan_rate_hz,
+                         settings.goal_burst, settings.goal_rate_per_s)
 
 
 class _CommandsFirst(asyncio.PriorityQueue[Any]):
@@ -115,6 +118,7 @@ class Bridge:
         self.clock = clock
         self.topics = Topics.for_vehicle(options.vehicle_id)
         self.limiter = RateLimiter(options.goal_rate_per_s, options.goal_burst)
+        self.scan_schedule = ScanSchedule(options.scan_rate_hz)
         self.counts: Counter[str] = Counter()
         self.refusals: Counter[str] = Counter()
         self.connected = False
@@ -185,6 +189,15 @@ class Bridge:
 
     def state(self) -> bytes:
         return state_payload(self.serving.snapshot())
+
+    def scan(self) -> bytes:
+        """The obstacle points the rover senses now (empty without a fresh picture and pose)."""
+        svc = self.serving.svc
+        now = svc.clock.now()
+        pose, age_s = svc.vehicle.pose(now)
+        snapshot = svc.vehicle.range_snapshot(now)
+        fresh_pose = pose if age_s <= svc.config.service.stale_s else None
+        return scan_payload(now, fresh_pose, None if snapshot is None else snapshot.scan)
 
     # --- the asyncio shell ----------------------------------------------------------------------
 
@@ -265,11 +278,15 @@ class Bridge:
                     await client.publish(t.state, self.state(), qos=0, retain=True)
                     self.counts["states"] += 1
                     next_state = max(next_state + period_s, time.monotonic())
+                if self.scan_schedule.due(time.monotonic()):
+                    await client.publish(t.scan, self.scan(), qos=0, retain=False)
+                    self.counts["scans"] += 1
                 self._wake.clear()
                 if self._acks or self._events:
                     continue
+                wake_at = min(next_state, self.scan_schedule.next_s())
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), min(max(0.0, next_state - time.monotonic()), 0.1))
+                    await asyncio.wait_for(self._wake.wait(), min(max(0.0, wake_at - time.monotonic()), 0.1))
         finally:
             receiver.cancel()
             with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):

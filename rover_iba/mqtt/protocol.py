@@ -8,6 +8,7 @@ Topics, for a vehicle id ``<id>`` (letters, digits, ``-`` and ``_``; no MQTT wil
     rover-iba/<id>/command  in:  {"command": "stop" | "resume" | "hold"} (optional "id")
     rover-iba/<id>/ack      {"id": <id or null>, "accepted": true | false, "reason": "..."}
     rover-iba/<id>/online   retained true; false as the last will
+    rover-iba/<id>/scan     <= 2 Hz: the obstacle points sensed now (rover_iba.mqtt.scan)
 
 Every incoming payload becomes either a request or a :class:`Refusal` with the reason that
 goes back on ``ack``: oversized, not UTF-8 JSON, not an object, duplicate / missing / extra
@@ -41,6 +42,7 @@ class Topics:
     command: str
     ack: str
     online: str
+    scan: str
 
     @classmethod
     def for_vehicle(cls, vehicle_id: str) -> Topics:
@@ -48,7 +50,7 @@ class Topics:
             raise ValueError(f"vehicle id must be 1-64 letters, digits, '-' or '_', got {vehicle_id!r}")
         base = f"{ROOT}/{vehicle_id}"
         return cls(f"{base}/state", f"{base}/event", f"{base}/goal", f"{base}/command", f"{base}/ack",
-                   f"{base}/online")
+                   f"{base}/online", f"{base}/scan")
 
 
 @dataclass(frozen=True)
@@ -104,8 +106,10 @@ def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def _load_object(payload: bytes, max_bytes: int) -> Mapping[str, Any] | str:
-    """The payload as a JSON object, or the reason it is not one."""
+def load_object(payload: bytes, max_bytes: int) -> Mapping[str, Any] | str:
+    """The payload as a JSON object, or the reason it is not one: over ``max_bytes``, not UTF-8,
+    not JSON (NaN and infinity literals, duplicate keys and runaway nesting included), or not an
+    object. Never raises."""
     if len(payload) > max_bytes:
         return f"payload of {len(payload)} bytes is over the {max_bytes}-byte limit"
     try:
@@ -151,7 +155,7 @@ def parse_goal(payload: bytes, now_s: float, limiter: RateLimiter | None = None,
                max_bytes: int = MAX_PAYLOAD_BYTES) -> GoalRequest | Refusal:
     """A goal request, or why it is refused. Geofence checks need the local position and are the
     caller's (see :meth:`Geofence.refuses`); the rate limit counts every goal that parses."""
-    data = _load_object(payload, max_bytes)
+    data = load_object(payload, max_bytes)
     if isinstance(data, str):
         return Refusal(None, data)
     gid = _id_of(data)
@@ -181,7 +185,7 @@ def parse_goal(payload: bytes, now_s: float, limiter: RateLimiter | None = None,
 
 
 def parse_command(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> CommandRequest | Refusal:
-    data = _load_object(payload, max_bytes)
+    data = load_object(payload, max_bytes)
     if isinstance(data, str):
         return Refusal(None, data)
     cid = _id_of(data)
