@@ -39,7 +39,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web]'
 	@touch $@
 
 demo: venv

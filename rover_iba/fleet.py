@@ -4,6 +4,7 @@
     rover-iba-fleet goal rover2 12.0,-4.5       # local NED metres (north, east)
     rover-iba-fleet goal rover2 -35.3627,149.1652 --latlon
     rover-iba-fleet command rover2 stop         # stop | resume | hold
+    rover-iba-fleet web --passwd web.passwd     # the live map in a browser (docs/fleet-map.md)
 
 The broker and the operator's login: ``--mqtt URL`` (or ``[mqtt] url`` of ``--config``), the
 username and password from ``[mqtt]`` or ``$ROVER_IBA_MQTT_USERNAME`` /
@@ -32,7 +33,8 @@ import aiomqtt
 from rover_iba.config import MqttSettings, RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError
 from rover_iba.mqtt.connection import BrokerLogin, broker_login, make_client
-from rover_iba.mqtt.protocol import ROOT, VEHICLE_ID, Topics, ends_goal
+from rover_iba.mqtt.operator import REQUEST_QOS, Request, command_request, goal_request, new_id
+from rover_iba.mqtt.protocol import ROOT, VEHICLE_ID, Refusal, Topics, ends_goal
 
 ACK_TIMEOUT_S = 10.0
 
@@ -139,6 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("command", help="send a rover stop, resume or hold")
     c.add_argument("rover")
     c.add_argument("command", choices=("stop", "resume", "hold"))
+    try:
+        from rover_iba.web.command import add_commands
+    except ImportError:   # aiohttp missing: the map's commands say so when asked for
+        for name in ("web", "passwd"):
+            sub.add_parser(name, help="the fleet map (needs: pip install 'rover-iba[web]')")
+    else:
+        add_commands(sub)
     return p
 
 
@@ -171,26 +180,25 @@ async def watch(login: BrokerLogin, for_s: float | None, every_s: float, out: An
     return view
 
 
-async def request(login: BrokerLogin, rover: str, topic_kind: str, doc: dict[str, Any],
-                  wait_s: float | None = None, ack_timeout_s: float = ACK_TIMEOUT_S) -> tuple[int, str]:
+async def request(login: BrokerLogin, req: Request, wait_s: float | None = None,
+                  ack_timeout_s: float = ACK_TIMEOUT_S) -> tuple[int, str]:
     """Publish a goal or command and wait for its ack (and, with ``wait_s``, the goal's end)."""
-    topics = Topics.for_vehicle(rover)
-    rid = str(doc.get("id"))
+    topics = Topics.for_vehicle(req.rover)
     async with make_client(login, f"rover-iba-fleet-{uuid.uuid4().hex[:8]}") as client:
         await client.subscribe(topics.ack, qos=1)
         await client.subscribe(topics.event, qos=1)
-        await client.publish(topics.goal if topic_kind == "goal" else topics.command, json.dumps(doc), qos=1)
-        ack = await _first(client, topics.ack, lambda d: d.get("id") == rid, ack_timeout_s)
+        await client.publish(req.topic, req.payload, qos=REQUEST_QOS)
+        ack = await _first(client, topics.ack, lambda d: d.get("id") == req.id, ack_timeout_s)
         if ack is None:
-            return 3, f"{rover}: no ack within {ack_timeout_s:g} s (is it online?)"
+            return 3, f"{req.rover}: no ack within {ack_timeout_s:g} s (is it online?)"
         if not ack.get("accepted"):
-            return 1, f"{rover} refused {topic_kind} {rid}: {ack.get('reason')}"
+            return 1, f"{req.rover} refused {req.kind} {req.id}: {ack.get('reason')}"
         if wait_s is None:
-            return 0, f"{rover} accepted {topic_kind} {rid}"
-        end = await _first(client, topics.event, lambda d: d.get("goal_id") == rid and ends_goal(d), wait_s)
+            return 0, f"{req.rover} accepted {req.kind} {req.id}"
+        end = await _first(client, topics.event, lambda d: d.get("goal_id") == req.id and ends_goal(d), wait_s)
         if end is None:
-            return 3, f"{rover}: goal {rid} not finished within {wait_s:g} s"
-        return (0 if end["event"] == "reached" else 3), f"{rover}: goal {rid} {end['event']}"
+            return 3, f"{req.rover}: goal {req.id} not finished within {wait_s:g} s"
+        return (0 if end["event"] == "reached" else 3), f"{req.rover}: goal {req.id} {end['event']}"
 
 
 async def _first(client: aiomqtt.Client, topic: str, match: Any, timeout_s: float) -> dict[str, Any] | None:
@@ -213,6 +221,15 @@ async def _first(client: aiomqtt.Client, topic: str, match: Any, timeout_s: floa
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.action in ("web", "passwd"):
+        try:
+            from rover_iba.web.command import run_passwd
+        except ImportError as exc:
+            print(f"rover-iba-fleet {args.action}: the fleet map needs aiohttp: pip install 'rover-iba[web]' ({exc})",
+                  file=sys.stderr)
+            return 2
+        if args.action == "passwd":
+            return run_passwd(args)
     try:
         login = _login(args)
         if args.action in ("goal", "command") and not VEHICLE_ID.match(args.rover):
@@ -220,19 +237,26 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"rover-iba-fleet: {exc}", file=sys.stderr)
         return 2
+    if args.action == "web":
+        from rover_iba.web.command import run_web
+        return run_web(args, login)
     try:
         if args.action == "watch":
             asyncio.run(watch(login, args.for_s, args.every))
             return 0
+        req: Request | Refusal
         if args.action == "goal":
-            gid = args.id or f"g-{uuid.uuid4().hex[:8]}"
+            gid = args.id or new_id("g")
             a, b = args.target
-            doc = {"id": gid, "lat_deg": a, "lon_deg": b} if args.latlon else {"id": gid, "x_m": a, "y_m": b}
-            code, text = asyncio.run(request(login, args.rover, "goal", doc, args.wait, args.ack_timeout))
+            req = (goal_request(args.rover, gid, lat_deg=a, lon_deg=b) if args.latlon
+                   else goal_request(args.rover, gid, north_m=a, east_m=b))
         else:
-            cid = f"c-{uuid.uuid4().hex[:8]}"
-            code, text = asyncio.run(request(login, args.rover, "command", {"id": cid, "command": args.command},
-                                             ack_timeout_s=args.ack_timeout))
+            req = command_request(args.rover, new_id("c"), args.command)
+        if isinstance(req, Refusal):
+            print(f"rover-iba-fleet: {req.reason}", file=sys.stderr)
+            return 2
+        code, text = asyncio.run(request(login, req, args.wait if args.action == "goal" else None,
+                                         args.ack_timeout))
     except aiomqtt.MqttError as exc:
         print(f"rover-iba-fleet: broker {login.address}: {exc}", file=sys.stderr)
         return 3
