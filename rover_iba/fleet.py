@@ -65,7 +65,7 @@ class FleetView:
             return None
         try:
             value = json.loads(payload.decode("utf-8")) if payload else None
-        except (UnicodeDecodeError, ValueError):
+        except (UnicodeDecodeError, ValueError, RecursionError):  # RecursionError: runaway nesting
             self.malformed += 1
             return None
         view = self.rovers.setdefault(vid, RoverView(vid))
@@ -208,7 +208,7 @@ async def _first(client: aiomqtt.Client, topic: str, match: Any, timeout_s: floa
                 continue
             try:
                 doc = json.loads(m.payload)
-            except ValueError:
+            except (ValueError, RecursionError):
                 continue
             if isinstance(doc, dict) and match(doc):
                 return doc

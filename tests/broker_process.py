@@ -65,7 +65,7 @@ class Operator:
             raw = m.payload if isinstance(m.payload, bytes) else b""
             try:
                 doc = json.loads(raw)
-            except ValueError:
+            except (ValueError, RecursionError):
                 doc = raw
             self.heard.append(Heard(m.topic.value, doc, bool(m.retain), time.monotonic()))
 

@@ -56,8 +56,10 @@ class SitlProcess:
 @contextmanager
 def run_sitl(tmp_path: Path, *args: str, world: str = "empty", speedup: float = 10.0,
              pty: bool = False, boot_wait: bool = True) -> Iterator[SitlProcess]:
-    """The SITL on a free TCP port (and a pty if asked); yields once its endpoints are printed."""
-    cmd = [sys.executable, "-m", "sitl.cli", "--world", str(ROOT / "configs" / "worlds" / f"{world}.toml"),
+    """The SITL on a free TCP port (and a pty if asked); yields once its endpoints are printed.
+    ``world`` is a bundled world's name or a path to a .toml file."""
+    world_file = world if world.endswith(".toml") else str(ROOT / "configs" / "worlds" / f"{world}.toml")
+    cmd = [sys.executable, "-m", "sitl.cli", "--world", world_file,
            "--tcp", "0", "--speedup", str(speedup), *args]
     if pty:
         cmd.append("--pty")

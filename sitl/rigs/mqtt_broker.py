@@ -47,6 +47,7 @@ class Broker:
     kind: str = "mosquitto" if MOSQUITTO else "amqtt"
     tls: tuple[Path, Path, Path] | None = None   # (CA, certificate, key): adds a TLS listener (mosquitto)
     tls_port: int = field(default_factory=free_tcp_port)
+    acl_extra: str = ""   # lines added to the shipped ACL (a test's hostile publisher, say)
     _proc: subprocess.Popen[bytes] | None = None
     _thread: threading.Thread | None = None
     _loop: asyncio.AbstractEventLoop | None = None
@@ -85,7 +86,11 @@ class Broker:
             subprocess.run(["mosquitto_passwd", "-U", str(passwd)], check=True, capture_output=True)
         conf = (ROOT / "configs/mosquitto/mosquitto.conf").read_text()
         conf = conf.replace("/etc/mosquitto/conf.d/rover-iba.passwd", str(self.workdir / "rover-iba.passwd"))
-        conf = conf.replace("/etc/mosquitto/conf.d/rover-iba.acl", str(ROOT / "configs/mosquitto/rover-iba.acl"))
+        acl = ROOT / "configs/mosquitto/rover-iba.acl"
+        if self.acl_extra:
+            acl = self.workdir / "rover-iba.acl"
+            acl.write_text((ROOT / "configs/mosquitto/rover-iba.acl").read_text() + "\n" + self.acl_extra + "\n")
+        conf = conf.replace("/etc/mosquitto/conf.d/rover-iba.acl", str(acl))
         assert "listener 1883 127.0.0.1" in conf
         conf = conf.replace("listener 1883 127.0.0.1", f"listener {self.port} 127.0.0.1")
         if self.tls is not None:  # the shipped config's commented TLS listener, on a free port
@@ -138,8 +143,8 @@ class Broker:
 
 
 @contextlib.contextmanager
-def run_broker(workdir: Path, users: tuple[str, ...] = USERS) -> Iterator[Broker]:
-    broker = Broker(workdir, users=users)
+def run_broker(workdir: Path, users: tuple[str, ...] = USERS, acl_extra: str = "") -> Iterator[Broker]:
+    broker = Broker(workdir, users=users, acl_extra=acl_extra)
     broker.start()
     try:
         yield broker

@@ -53,7 +53,7 @@
   const exposed = {
     samples: [], drawn: {}, frames: 0, messages: 0, errors: 0, replies: [],
     rovers: () => Array.from(rovers.values()).map((r) => ({ id: r.id, on: r.on, s: r.s, st: r.st,
-      points: r.sc ? r.sc.points.length : 0, events: r.evs.map((e) => e.event) })),
+      scan: r.sc ? r.sc.points : [], events: r.evs.map((e) => e.event) })),
     project: (n, e) => toScreen(n, e, null),
     view: () => view,
     camera: () => (view === "local" ? { ...cam } : { ...camLL }),
@@ -467,10 +467,9 @@
     const bits = [ev.event];
     if (ev.goal_id) bits.push(ev.goal_id);
     if (ev.side) bits.push(ev.side);
-    if (ev.reason) bits.push(`: ${ev.reason}`);
     if (ev.mode) bits.push(`(${ev.mode})`);
     if (finite(ev.nearest_m)) bits.push(`at ${ev.nearest_m.toFixed(2)} m`);
-    return bits.join(" ");
+    return bits.join(" ") + (ev.reason ? `: ${ev.reason}` : "");
   }
   function clock(unixS) {
     return finite(unixS) ? new Date((unixS - serverOffsetS) * 1000).toLocaleTimeString() : "";
