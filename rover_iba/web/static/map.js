@@ -390,8 +390,8 @@
     ctx.fillText(r.id, x + 14, y - 4);
     ctx.font = "11px system-ui, sans-serif";
     ctx.fillStyle = colour;
-    ctx.fillText(old ? `${r.st[1]} (no state for ${((now - (r.seenMs || now)) / 1000).toFixed(0)} s)` : r.st[1],
-      x + 14, y + 10);
+    const label = old ? `${r.st[1]} (no state for ${((now - (r.seenMs || now)) / 1000).toFixed(0)} s)` : r.st[1];
+    ctx.fillText(label.length > 40 ? `${label.slice(0, 39)}…` : label, x + 14, y + 10);   // the card has it whole
     return { x_m: s.x_m, y_m: s.y_m, t_s: s.t_s, sx: x, sy: y, kind, colour: old ? "#ffffff" : colour };
   }
   function drawScale(w, h) {
