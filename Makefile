@@ -4,13 +4,16 @@
 #   make demo        the SITL on the paper's scene with rover-iba driving it over UDP, then the
 #                    same scene offline with all six algorithms -> out/demo/
 #   make fleet-demo  an MQTT broker, three SITL rovers and three services; goals sent through
-#                    the broker with rover-iba-fleet, the fleet table until all arrive
+#                    the broker with rover-iba-fleet, the fleet table until all arrive, and the
+#                    live fleet map in the browser (its URL and a login are printed)
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
 #   make bench-timing IBA alone on the suite, one process, for step times -> out/bench-timing/
 #   make bench-sitl  SITL CPU and clock drift; service latency, CPU, memory -> out/bench-sitl/
+#   make bench-map   the fleet map with 10 fake rovers: broker-to-screen latency, server CPU and
+#                    memory, in headless Chromium -> out/fleet-map-bench/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -25,7 +28,7 @@ LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 
-.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -96,6 +99,10 @@ bench-timing: venv
 # The SITL and the service as their own processes, 30 s of wall time per scenario.
 bench-sitl: venv
 	$(PY) -m sitl.rigs.benchmark --out out/bench-sitl --seconds 30
+
+# The fleet map's server, a real broker and a real browser: 60 s measured after the page is warm.
+bench-map: venv
+	$(PY) -m sitl.rigs.fleet_map_bench --rovers 10 --state-hz 5 --scan-hz 2 --seconds 60 --out out/fleet-map-bench
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench

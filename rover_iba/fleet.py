@@ -120,25 +120,35 @@ def _pair(text: str) -> tuple[float, float]:
     return a, b
 
 
+def _broker_options(p: argparse.ArgumentParser, default: Any) -> None:
+    p.add_argument("--mqtt", metavar="URL", default=default,
+                   help="broker (default: [mqtt] url of --config, else mqtt://127.0.0.1:1883)")
+    p.add_argument("--config", type=Path, default=default,
+                   help="a TOML file with an [mqtt] table (username, password_file, TLS)")
+    p.add_argument("--mqtt-insecure", action="store_true", default=default or False,
+                   help="allow a broker that is not on loopback without TLS")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rover-iba-fleet", description="Watch rover-iba rovers on an MQTT broker and "
                                 "send them goals.")
-    p.add_argument("--mqtt", metavar="URL", help="broker (default: [mqtt] url of --config, else mqtt://127.0.0.1:1883)")
-    p.add_argument("--config", type=Path, help="a TOML file with an [mqtt] table (username, password_file, TLS)")
-    p.add_argument("--mqtt-insecure", action="store_true", help="allow a broker that is not on loopback without TLS")
+    _broker_options(p, None)
     p.add_argument("--ack-timeout", type=float, default=ACK_TIMEOUT_S, metavar="S",
                    help=f"how long goal and command wait for the rover's ack (default {ACK_TIMEOUT_S:g} s)")
+    # the broker options may also follow the command (rover-iba-fleet web --mqtt URL)
+    after = argparse.ArgumentParser(add_help=False)
+    _broker_options(after, argparse.SUPPRESS)
     sub = p.add_subparsers(dest="action", required=True)
-    w = sub.add_parser("watch", help="a live table of every rover")
+    w = sub.add_parser("watch", parents=[after], help="a live table of every rover")
     w.add_argument("--for", dest="for_s", type=float, help="stop after this many seconds")
     w.add_argument("--every", type=float, default=1.0, help="redraw period in seconds (default 1)")
-    g = sub.add_parser("goal", help="send a rover a goal")
+    g = sub.add_parser("goal", parents=[after], help="send a rover a goal")
     g.add_argument("rover")
     g.add_argument("target", type=_pair, metavar="N,E", help="north,east metres (or lat,lon with --latlon)")
     g.add_argument("--latlon", action="store_true")
     g.add_argument("--id", help="the goal's id (default: a fresh one)")
     g.add_argument("--wait", type=float, metavar="S", help="also wait up to S seconds for the outcome")
-    c = sub.add_parser("command", help="send a rover stop, resume or hold")
+    c = sub.add_parser("command", parents=[after], help="send a rover stop, resume or hold")
     c.add_argument("rover")
     c.add_argument("command", choices=("stop", "resume", "hold"))
     try:
@@ -147,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         for name in ("web", "passwd"):
             sub.add_parser(name, help="the fleet map (needs: pip install 'rover-iba[web]')")
     else:
-        add_commands(sub)
+        add_commands(sub, after)
     return p
 
 

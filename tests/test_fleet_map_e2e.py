@@ -371,3 +371,42 @@ def _png_1x1() -> bytes:
 
 
 _PNG = _png_1x1()
+
+
+def test_the_page_says_when_the_broker_goes_and_catches_up_when_it_returns(tmp_path: Path) -> None:
+    passwd = make_passwd(tmp_path / "web.passwd", USER, PASSWORD)
+    with run_broker(tmp_path, ("operator", "rover1")) as broker:
+        web = start_web_map(broker, tmp_path, "--passwd", str(passwd))
+        try:
+            asyncio.run(_outage(broker, web.url))
+        finally:
+            code = web.stop()
+        assert code == 0, web.log()[-2000:]
+
+
+async def _outage(broker: Broker, url: str) -> None:
+    from playwright.async_api import async_playwright
+
+    state = {"t_s": 1.0, "x_m": 1.0, "y_m": 1.0, "heading_deg": 0.0, "mode": "HOLD", "planner_mode": "idle",
+             "goal": None, "link_ok": True, "ready": True}
+    async with async_playwright() as pw:
+        browser = await launch_chromium(pw)
+        try:
+            page = await new_page(browser)
+            await log_in(page, url, USER, PASSWORD)
+            async with Operator(broker.login("rover1"), "rover1") as rover:
+                await rover.send("rover-iba/rover1/state", state)
+                await _wait("rover1 drawn", lambda: page.evaluate("'rover1' in window.fleetMap.drawn"), 15.0)
+            broker.stop(hard=True)
+            await _wait("the outage shown", lambda: page.evaluate(
+                "document.getElementById('broker').textContent === 'broker DISCONNECTED'"), 15.0)
+            broker.start()
+            await _wait("the broker back", lambda: page.evaluate(
+                "document.getElementById('broker').textContent === 'broker connected'"), 30.0)
+            async with Operator(broker.login("rover1"), "rover1") as rover:
+                await rover.send("rover-iba/rover1/state", {**state, "t_s": 2.0, "x_m": 5.0})
+                await _wait("the new state drawn", lambda: page.evaluate(
+                    "(window.fleetMap.drawn.rover1 || {}).x_m === 5"), 15.0)
+            assert await page.evaluate("window.fleetMap.errors") == 0
+        finally:
+            await browser.close()

@@ -264,9 +264,14 @@ async def test_with_a_password_file_everything_needs_a_login_and_the_login_can_s
             with pytest.raises(aiohttp.WSServerHandshakeError) as cross:
                 await client.ws_connect("/ws", headers={"Origin": "http://evil.example"})
             assert cross.value.status == 403
-        # log out: the session is gone for good
-        r = await client.post("/logout", headers=origin(client), allow_redirects=False)
-        assert r.status == 303
+            # logged out in another tab: this page's next request is not sent, and the feed closes
+            r = await client.post("/logout", headers=origin(client), allow_redirects=False)
+            assert r.status == 303
+            await ws.send_str(json.dumps({"type": "command", "req": 8, "rover": "rover1", "command": "stop"}))
+            closing = await ws.receive()
+            assert closing.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED) and ws.close_code == 4401
+            assert len(broker.sent) == 1
+        # the session is gone for good
         client.session.cookie_jar.clear()
         assert (await client.get("/", allow_redirects=False)).status == 303
 

@@ -31,8 +31,9 @@ from rover_iba.web.server import MapServer, WebOptions, serve
 DEFAULT_LISTEN = "127.0.0.1:8080"
 
 
-def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    w = sub.add_parser("web", help="serve the live fleet map (docs/fleet-map.md)")
+def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser], broker: argparse.ArgumentParser) -> None:
+    """``web`` (with the broker options, which may follow it) and ``passwd``."""
+    w = sub.add_parser("web", parents=[broker], help="serve the live fleet map (docs/fleet-map.md)")
     w.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                    help=f"address of the page (default {DEFAULT_LISTEN}; port 0 = any free one)")
     w.add_argument("--passwd", type=Path, metavar="FILE",

@@ -59,6 +59,7 @@ COOKIE = "rover_iba_session"
 BATCH_GAP_S = 0.05          # at most 20 batches a second to a page
 TICK_S = 0.5                # ack timeouts, time-driven status changes, drop counts
 MAX_PAGES = 50
+SESSION_ENDED = 4401          # WebSocket close code: the page's login session is over
 MAX_FORM_BYTES = 4096
 WS_MAX_MESSAGE_BYTES = 64 * 1024   # beyond: closed with 1009; beyond 1024: refused with a reply
 STATIC = {"index.html": "text/html", "login.html": "text/html", "map.js": "text/javascript",
@@ -91,6 +92,7 @@ class Page:
     user: str | None
     control: bool
     ws: web.WebSocketResponse
+    token: str | None = None      # the login session it was opened with
     outbox: Outbox = field(default_factory=Outbox)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
 
@@ -286,7 +288,8 @@ class MapServer:
             raise web.HTTPServiceUnavailable(text=f"{MAX_PAGES} pages are open already\n")
         ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=WS_MAX_MESSAGE_BYTES)
         await ws.prepare(request)
-        page = Page(f"page-{next(self._page_ids)}", user, self.options.access.may_control(user), ws)
+        page = Page(f"page-{next(self._page_ids)}", user, self.options.access.may_control(user), ws,
+                    request.cookies.get(COOKIE))
         await ws.send_str(self.hello(page))
         self.pages[page.id] = page
         sender = asyncio.create_task(self._send(page), name=f"send-{page.id}")
@@ -315,6 +318,10 @@ class MapServer:
                    else "log in to steer: start the server with --passwd")
             req = _req_of(data)
             self._reply(page.id, reply(req, "error", why))
+            return
+        if self.options.access.login_required and self.sessions.user(page.token, self.clock()) is None:
+            self.counts["ws: session ended"] += 1   # logged out elsewhere, or idle too long: log in again
+            await page.ws.close(code=SESSION_ENDED, message=b"the login session ended")
             return
         request, answer = self.control.request(page.id, data, self.clock())
         self._reply(page.id, answer)

@@ -186,7 +186,7 @@ def measure(args: argparse.Namespace) -> int:
             memory = _memory_kb(web.proc.pid)
         finally:
             web.stop()
-            end_all([publisher])   # SIGTERM: it stops publishing and prints its counts
+            end_all([publisher], grace_s=60.0)   # SIGTERM: it stops publishing and prints its counts
         published = json.loads(publisher.stdout.read().decode() or "{}") if publisher.stdout else {}
     latencies = [s["drawn_ms"] / 1000.0 - (epoch + s["t_s"]) for s in page["samples"]]
     cpu_window = cpu["end_t"] - cpu["start_t"]
@@ -194,7 +194,7 @@ def measure(args: argparse.Namespace) -> int:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "rovers": args.rovers, "state_hz": args.state_hz, "scan_hz": args.scan_hz,
         "window_s": round(page["window_s"], 1), "states_drawn": len(latencies),
-        "states_expected": round(args.rovers * args.state_hz * page["window_s"]),
+        "states_sent": round(args.rovers * args.state_hz * args.seconds),
         "frames_per_s": round(page["frames"] / page["window_s"], 1), "page_errors": page["errors"],
         "latency_s": {"p50": _percentile(latencies, 0.5), "p95": _percentile(latencies, 0.95),
                       "p99": _percentile(latencies, 0.99), "max": max(latencies),
@@ -227,7 +227,7 @@ def _markdown(r: dict[str, Any]) -> str:
         f"| broker to screen, median | {ms.get('p50', '–')} ms |",
         f"| broker to screen, p95 / p99 / max | {ms.get('p95', '–')} / {ms.get('p99', '–')} / "
         f"{ms.get('max', '–')} ms |",
-        f"| states drawn / published in the window | {r['states_drawn']} / {r['states_expected']} |",
+        f"| states drawn / sent in the window | {r['states_drawn']} / {r['states_sent']} |",
         f"| page frames per second | {r['frames_per_s']:g} |",
         f"| server CPU (utime + stime over {r['server_cpu_window_s']:g} s) | {r['server_cpu_pct']:.1f} % of one core |",
         f"| server memory, resident at the end / peak | {r['server_rss_mb']:g} MB / {r['server_peak_rss_mb']:g} MB |",

@@ -17,8 +17,9 @@
     stopped: "#c0392b", failsafe: "#e6007a", pilot: "#b8860b", starting: "#5d6d7e", idle: "#7f8c8d",
     offline: "#34383b", unknown: "#aab7b8", other: "#1f618d",
   };
-  const ROVER_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf",
-    "#bcbd22", "#ff7f0e", "#7f7f7f"];
+  // each rover's own colour (outline, trail, goal): dark enough on the light map, none of them the scans' red
+  const ROVER_COLOURS = ["#1f77b4", "#00897b", "#8c564b", "#6a3d9a", "#c2185b", "#827717", "#283593", "#ef6c00",
+    "#455a64", "#2e7d32"];
   const STALE_MS = 3000;          // no state for this long: drawn as stale
   const SCAN_KEEP_MS = 3000;      // a scan older than this is no longer drawn
   const LATLON_TO_M = 0.011131884502145034;   // ArduPilot Location.h: metres per 1e-7 degree
