@@ -58,7 +58,7 @@ demo: venv
 	@echo "Figures: out/demo/live_run.png (the MAVLink run), out/demo/plots/paper__lidar72__paths.png"
 
 fleet-demo: venv
-	$(PY) -m sitl.rigs.fleet_demo --speedup 10 --out out/fleet-demo
+	$(PY) -m sitl.rigs.fleet_demo --speedup 5 --out out/fleet-demo
 
 # The unit, property and planner layers run on both cores; the end-to-end layer (real processes
 # on loopback, whose timing is part of what is tested) runs alone after them.

@@ -1,7 +1,7 @@
 """``make fleet-demo``: a broker, three SITL rovers in one yard, three services, one operator,
 and the live fleet map.
 
-    python -m sitl.rigs.fleet_demo [--speedup 10] [--out out/fleet-demo] [--no-map] [--open]
+    python -m sitl.rigs.fleet_demo [--speedup 5] [--out out/fleet-demo] [--no-map] [--open]
                                    [--screenshot PNG] [--linger S]
 
 Every piece runs as it would on a real fleet, on loopback: the broker (mosquitto with the
@@ -120,9 +120,10 @@ async def _watch(broker: Broker, goals: dict[str, str],
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.rigs.fleet_demo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--speedup", type=float, default=10.0)
+    # 5: watchable on the map, and what a 2-core machine holds with a browser open beside it
+    p.add_argument("--speedup", type=float, default=5.0)
     p.add_argument("--out", type=Path, default=Path("out/fleet-demo"))
-    p.add_argument("--timeout", type=float, default=180.0, help="wall seconds to wait for the goals")
+    p.add_argument("--timeout", type=float, default=240.0, help="wall seconds to wait for the goals")
     p.add_argument("--no-map", action="store_true", help="without rover-iba-fleet web")
     p.add_argument("--open", action="store_true", help="open the map in a browser (needs a display)")
     p.add_argument("--screenshot", type=Path, help="save the map as a PNG when all have arrived (needs chromium)")
