@@ -60,7 +60,7 @@ class Access:
 
 
 def access_rules(listen_host: str, passwd: str | None, tls: bool, http_insecure: bool, view_only: bool,
-                 source: str = "rover-iba-fleet web") -> Access:
+                 source: str = "web") -> Access:
     """The rules for a listen address, or a ConfigError naming the flag that is missing."""
     if not is_loopback(listen_host):
         if passwd is None:

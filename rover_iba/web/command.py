@@ -60,27 +60,27 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser], broke
 def parse_listen(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host:
-        raise ConfigError("--listen", text, "expected HOST:PORT, e.g. 127.0.0.1:8080")
+        raise ConfigError("web --listen", text, "expected HOST:PORT, e.g. 127.0.0.1:8080")
     host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
     try:
         number = int(port)
     except ValueError:
-        raise ConfigError("--listen", text, "the port must be a number") from None
+        raise ConfigError("web --listen", text, "the port must be a number") from None
     if not 0 <= number <= 65535:
-        raise ConfigError("--listen", text, "the port must be 0..65535")
+        raise ConfigError("web --listen", text, "the port must be 0..65535")
     return host, number
 
 
 def _tls(args: argparse.Namespace) -> ssl.SSLContext | None:
     if bool(args.cert) != bool(args.key):
-        raise ConfigError("rover-iba-fleet web", "--cert", "HTTPS needs both --cert and --key")
+        raise ConfigError("web", "--cert", "HTTPS needs both --cert and --key")
     if not args.cert:
         return None
     ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
     try:
         ctx.load_cert_chain(args.cert, args.key)
     except (OSError, ssl.SSLError) as exc:
-        raise ConfigError("rover-iba-fleet web", "--cert / --key", f"cannot use for HTTPS: {exc}") from None
+        raise ConfigError("web", "--cert / --key", f"cannot use for HTTPS: {exc}") from None
     return ctx
 
 
@@ -97,7 +97,7 @@ def web_options(args: argparse.Namespace, broker: str) -> tuple[WebOptions, ssl.
         world = world_layer(load_world(args.world))
     tiles: Tiles | None = tiles_from(args.tiles, args.tiles_attribution, args.tiles_max_zoom) if args.tiles else None
     if not 0.1 <= args.trail_minutes <= 24 * 60:
-        raise ConfigError("rover-iba-fleet web", "--trail-minutes", "expected 0.1..1440")
+        raise ConfigError("web", "--trail-minutes", "expected 0.1..1440")
     return WebOptions(host, port, access, passwords, tiles, world, args.trail_minutes * 60.0, broker), tls
 
 
@@ -105,7 +105,7 @@ def run_web(args: argparse.Namespace, login: BrokerLogin) -> int:
     try:
         options, tls = web_options(args, str(login.address))
     except (ConfigError, WorldError) as exc:
-        print(f"rover-iba-fleet web: {exc}", file=sys.stderr)
+        print(f"rover-iba-fleet: {exc}", file=sys.stderr)   # the source names the command or the file
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     try:

@@ -48,7 +48,7 @@ class Tiles:
         return {"url": self.url, "attribution": self.attribution, "max_zoom": self.max_zoom}
 
 
-def tiles_from(template: str, attribution: str = "", max_zoom: int = 19, source: str = "--tiles") -> Tiles:
+def tiles_from(template: str, attribution: str = "", max_zoom: int = 19, source: str = "web --tiles") -> Tiles:
     """A checked tile template: http(s), a host, ``{z}``/``{x}``/``{y}`` and no other placeholder,
     and nothing that could break out of a URL or a header."""
     parts = urllib.parse.urlsplit(template)
