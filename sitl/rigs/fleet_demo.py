@@ -9,7 +9,7 @@ shipped configs/mosquitto files and generated passwords, or amqtt where mosquitt
 installed), ``rover-iba-sitl`` per rover, ``rover-iba --serve --mqtt ... --vehicle-id roverN``
 per rover (credentials in its environment), the operator's ``rover-iba-fleet goal`` and
 ``rover-iba-fleet web`` (its URL and a generated login are printed; ``--open`` opens a browser
-where there is a display). The three rovers share the clutter yard from different starts, each
+where there is a display). The three rovers share the paper's scene from different starts, each
 in its own SITL, so they never see one another: their paths may cross. It prints the fleet table
 until every rover has reached its goal, then how long each took. On a terminal it waits for
 Enter before sending the goals (time to open the map) and again before ending.
@@ -47,10 +47,13 @@ from sitl.rigs.web_map import (
     write_passwd,
 )
 
-YARD = "clutter"
-# start (north, east) and goal in the yard's local NED metres; all three reachable (make bench on them)
-FLEET = {"rover1": ((0.0, 0.0), (40.0, 0.0)), "rover2": ((0.0, -10.0), (40.0, 8.0)),
-         "rover3": ((0.0, 10.0), (40.0, -8.0))}
+# The paper's scene (two blocks in a 68 m x 40 m yard): few edges to ray-cast, so three SITLs fit
+# on a busy 2-core machine beside the map (the clutter yard's 18 obstacles did not, under load).
+YARD = "paper"
+# start (north, east) and goal in the yard's local NED metres; each line crosses a block, all three
+# reachable (rover-iba-bench on them)
+FLEET = {"rover1": ((0.0, 0.0), (52.4, 0.0)), "rover2": ((0.0, -12.0), (52.0, 4.0)),
+         "rover3": ((0.0, 12.0), (52.0, -4.0))}
 
 
 def write_worlds(out: Path) -> dict[str, Path]:
@@ -142,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                 port = free_udp_port()
                 procs.append(_start([sys.executable, "-m", "sitl.cli", "--world", str(world),
                                      "--no-tcp", "--out", f"udp:127.0.0.1:{port}", "--speedup", str(args.speedup),
-                                     "--lidar-hz", "20", "--param", "INITIAL_MODE=4"], args.out / f"{vid}-sitl.log"))
+                                     "--param", "INITIAL_MODE=4"], args.out / f"{vid}-sitl.log"))
                 cmd = ["rover-iba", "--connect", f"udp:127.0.0.1:{port}", "--serve", "--mqtt", broker.url,
                        "--vehicle-id", vid, "--arm", "--speedup", str(args.speedup)]
                 procs.append(_start([sys.executable, "-m", "rover_iba.cli", *cmd[1:]], args.out / f"{vid}.log",
