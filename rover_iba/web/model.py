@@ -41,9 +41,9 @@ class Rover:
     trail: deque[list[Any]] = field(default_factory=deque)   # [wall s, x_m, y_m, lat_deg, lon_deg]
     heard_s: float = -math.inf
     status: tuple[str, str] = ("unknown", "no state yet")
-    _followed: str | None = None      # the side of the follow that ended
-    _left_follow_s: float = -math.inf
-    _failsafe_s: float = -math.inf
+    followed: str | None = None      # the side of the follow that ended
+    left_follow_s: float = -math.inf
+    failsafe_s: float = -math.inf
 
     def view(self) -> dict[str, Any]:
         """Everything a page opening now needs about this rover."""
@@ -71,14 +71,14 @@ def rover_status(r: Rover, now_s: float) -> tuple[str, str]:
     if s["ready"] is False:
         return "starting", "starting up"
     last = r.events[-1] if r.events else None
-    if last is not None and last["event"] == "failsafe" and now_s - r._failsafe_s <= FAILSAFE_SHOW_S:
+    if last is not None and last["event"] == "failsafe" and now_s - r.failsafe_s <= FAILSAFE_SHOW_S:
         return "failsafe", f"stopped: {last.get('reason') or 'failsafe'}"
     pm = s["planner_mode"]
     if s["paused"] or pm == "paused":
         return "stopped", "stopped by the operator"
     if pm == "motion_to_goal":
-        if now_s - r._left_follow_s <= LEAVING_SHOW_S and r._followed:
-            return "leaving", f"leaving the obstacle ({r._followed.replace('_', ' ')} ended)"
+        if now_s - r.left_follow_s <= LEAVING_SHOW_S and r.followed:
+            return "leaving", f"leaving the obstacle ({r.followed.replace('_', ' ')} ended)"
         return "to_goal", "driving to the goal"
     if pm in FOLLOW_LABELS:
         return pm, FOLLOW_LABELS[pm]
@@ -176,7 +176,7 @@ class FleetModel:
         event["rx"] = now_s
         rover.events.append(event)
         if event["event"] == "failsafe" and event.get("goal_kept"):
-            rover._failsafe_s = now_s
+            rover.failsafe_s = now_s
         rover.status = rover_status(rover, now_s)
         return {"k": "event", "id": rover.id, "ev": event, "st": list(rover.status), "rx": now_s}
 
@@ -185,9 +185,9 @@ class FleetModel:
         before = None if rover.state is None else rover.state["planner_mode"]
         now_mode = state["planner_mode"]
         if before in FOLLOW_LABELS and now_mode == "motion_to_goal":
-            rover._followed, rover._left_follow_s = before, now_s
+            rover.followed, rover.left_follow_s = before, now_s
         elif now_mode != "motion_to_goal":
-            rover._followed, rover._left_follow_s = None, -math.inf
+            rover.followed, rover.left_follow_s = None, -math.inf
 
     def _trail(self, rover: Rover, state: dict[str, Any], now_s: float) -> list[Any] | None:
         trail = rover.trail

@@ -290,8 +290,9 @@ class MapServer:
         await ws.prepare(request)
         page = Page(f"page-{next(self._page_ids)}", user, self.options.access.may_control(user), ws,
                     request.cookies.get(COOKIE))
-        await ws.send_str(self.hello(page))
-        self.pages[page.id] = page
+        hello = self.hello(page)
+        self.pages[page.id] = page   # before the await: what arrives while the hello goes out queues behind it
+        await ws.send_str(hello)
         sender = asyncio.create_task(self._send(page), name=f"send-{page.id}")
         try:
             async for message in ws:
