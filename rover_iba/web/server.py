@@ -292,9 +292,10 @@ class MapServer:
                     request.cookies.get(COOKIE))
         hello = self.hello(page)
         self.pages[page.id] = page   # before the await: what arrives while the hello goes out queues behind it
-        await ws.send_str(hello)
-        sender = asyncio.create_task(self._send(page), name=f"send-{page.id}")
+        sender: asyncio.Task[None] | None = None
         try:
+            await ws.send_str(hello)
+            sender = asyncio.create_task(self._send(page), name=f"send-{page.id}")
             async for message in ws:
                 if message.type is aiohttp.WSMsgType.TEXT:
                     await self._from_page(page, message.data)
@@ -306,9 +307,10 @@ class MapServer:
         finally:
             self.pages.pop(page.id, None)
             self.control.forget(page.id)
-            sender.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sender
+            if sender is not None:
+                sender.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await sender
         return ws
 
     async def _from_page(self, page: Page, data: str) -> None:
