@@ -180,21 +180,23 @@ async def _drive_through_the_page(broker: Broker, url: str, tmp_path: Path) -> N
             r2 = (await page.evaluate(READ_DRAWN))["rover2"]
             assert abs(r2["y_m"] + 9.0) < 0.3, "rover2 starts 9 m west"
 
-            # 2. what rover1 senses (the block's south face, 10 m ahead) is drawn where it is
-            await _wait("rover1's scan", lambda: page.evaluate(
-                "window.fleetMap.rovers().find((r) => r.id === 'rover1').scan.length > 5"), 20.0)
-            points = await page.evaluate(READ_SCAN, "rover1")
-            scans = [h.doc["points"] for h in op.heard if h.topic == "rover-iba/rover1/scan"]
-            assert [[p["n"], p["e"]] for p in points] in scans, "the page draws a scan the rover published"
-            # on a surface of the world, but for the beam width: a 5-degree beam reports its nearest
-            # return at its centre bearing, up to range x sin(2.5 deg) off a slanted wall (rover1 stands still)
+            # 2. what each senses (rover1 the block's south face 10 m ahead, rover2 the yard's west and
+            # south walls) is drawn where it is
             world = load_world(ROOT / "configs/worlds/single-block.toml")
-            here = (await rovers())["rover1"]["s"]
-            for p in points:
-                reach = math.hypot(p["n"] - here["x_m"], p["e"] - here["y_m"])
-                assert world.solids.surface_distance(p["n"], p["e"]) < 0.05 + 0.05 * reach, p
-            red = [p for p in points if tuple(p["pixel"]) == SCAN_RGB]
-            assert len(red) >= 0.8 * len(points), f"{len(red)} of {len(points)} scan points red on the canvas"
+            for vid in ("rover1", "rover2"):
+                await _wait(f"{vid}'s scan", lambda vid=vid: page.evaluate(
+                    f"window.fleetMap.rovers().find((r) => r.id === '{vid}').scan.length > 5"), 20.0)
+                points = await page.evaluate(READ_SCAN, vid)
+                scans = [h.doc["points"] for h in op.heard if h.topic == f"rover-iba/{vid}/scan"]
+                assert [[p["n"], p["e"]] for p in points] in scans, f"the page draws a scan {vid} published"
+                # on a surface of the world, but for the beam width: a 5-degree beam reports its nearest
+                # return at its centre bearing, up to range x sin(2.5 deg) off a slanted wall (both stand still)
+                here = (await rovers())[vid]["s"]
+                for p in points:
+                    reach = math.hypot(p["n"] - here["x_m"], p["e"] - here["y_m"])
+                    assert world.solids.surface_distance(p["n"], p["e"]) < 0.05 + 0.05 * reach, (vid, p)
+                red = [p for p in points if tuple(p["pixel"]) == SCAN_RGB]
+                assert len(red) >= 0.8 * len(points), f"{vid}: {len(red)} of {len(points)} scan points red"
 
             # 3. select rover1 on the map, arm a goal, click the world's goal behind the block
             r1 = (await page.evaluate(READ_DRAWN))["rover1"]
