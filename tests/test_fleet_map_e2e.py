@@ -25,6 +25,7 @@ from typing import Any
 
 import pytest
 
+from rover_iba.mavlink.geodesy import ned_from_latlon
 from rover_iba.types import Pose2D
 from rover_iba.world import load_world, world_to_toml
 from sitl.rigs.web_map import browser_missing, launch_chromium, log_in, new_page, start_web_map
@@ -249,6 +250,23 @@ async def _drive_through_the_page(broker: Broker, url: str, tmp_path: Path) -> N
             await page.click("#cmd-resume")
             no_goal = page.locator("#requests li.refused", has_text="no goal to resume")
             await _wait("resume refused", no_goal.count, 15.0)
+
+            # 5b. the same in the lat/lon view: the goal goes out as lat/lon, and the rover's geofence
+            # reason gives the distance it made of it, which matches the click's through ArduPilot's
+            # flat-earth conversion about home
+            await page.click("#view-latlon")
+            await page.click("#goal-arm")
+            t_ll = time.monotonic()
+            await page.mouse.click(canvas["x"] + fx + 40, canvas["y"] + fy)
+            sent = await op.wait_for("rover-iba/rover2/goal", lambda d: "lat_deg" in d, 15.0, t_ll)
+            ll_refused = await op.wait_for("rover-iba/rover2/ack", lambda d: d["id"] == sent.doc["id"], 15.0)
+            home = load_world(ROOT / "configs/worlds/single-block.toml").home
+            north, east = ned_from_latlon(home.lat_deg, home.lon_deg, sent.doc["lat_deg"], sent.doc["lon_deg"])
+            said_m = float(ll_refused.doc["reason"].split("outside the geofence: ")[1].split(" m ")[0])
+            assert abs(said_m - math.hypot(north, east)) < 1.0, (ll_refused.doc, north, east)
+            ll_shown = page.locator("#requests li.refused", has_text=sent.doc["id"])
+            await _wait("the lat/lon refusal shown", ll_shown.count, 15.0)
+            await page.click("#view-local")
 
             # 6. the picture
             assert screenshot is not None
