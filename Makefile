@@ -7,6 +7,7 @@
 #                    the broker with rover-iba-fleet, the fleet table until all arrive, and the
 #                    live fleet map in the browser (its URL and a login are printed)
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
+#   make ardupilot-e2e  the service against ArduPilot's own SITL alone (needs ARDUPILOT_ROVER_SITL)
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
@@ -28,7 +29,7 @@ LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 
-.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -63,6 +64,10 @@ fleet-demo: venv
 # The unit, property and planner layers run on both cores; the end-to-end layer (real processes
 # on loopback, whose timing is part of what is tested) runs alone after them.
 E2E_TESTS := $(sort $(wildcard tests/test_*e2e.py)) tests/test_sitl_mavsdk.py tests/test_sitl_mavproxy.py
+
+# ArduPilot's own SITL (ARDUPILOT_ROVER_SITL; docs/ardupilot.md): the genuine layer alone
+ardupilot-e2e: venv
+	$(PY) -m pytest -q tests/test_ardupilot_e2e.py
 
 test: venv
 	$(PY) -m pytest -q -n 2 $(addprefix --ignore=,$(E2E_TESTS)) tests/

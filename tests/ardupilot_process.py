@@ -25,12 +25,13 @@ import pytest
 from rover_iba.world import World, load_world
 from sitl.rigs.ardupilot import ArduPilotBuild, ArduPilotProcess, find_ardupilot, start_ardupilot
 from tests.sitl_process import ServiceProcess, start_service
+from tests.timing import speedup_for
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLDS = ROOT / "configs" / "worlds"
 BUILD, WHY_NOT = find_ardupilot()
 need_ardupilot = pytest.mark.skipif(BUILD is None, reason=f"genuine ArduPilot SITL: {WHY_NOT}")
-SPEEDUP = 10.0
+NOMINAL_SPEEDUP = 10.0   # on an idle machine; tests.timing scales it by the CPU share available
 # What the service's rover needs of ArduPilot beyond the defaults (docs/ardupilot.md): GUIDED
 # speed capped at the vehicle's (WP_SPEED; CRUISE_* left as calibrated), and ArduPilot's own
 # simple avoidance off: on by default as soon as a proximity sensor exists (AVOID_ENABLE 3, a 2 m
@@ -54,9 +55,10 @@ class GenuineRun:
     collided_rows: int = 0
     wall_s: float = 0.0
     ardupilot_log: str = ""
+    speedup: float = 0.0
 
     def why(self) -> str:
-        return (f"{self.world}/{self.sensors}: exit {self.code}, attach {self.attach}\n"
+        return (f"{self.world}/{self.sensors}: exit {self.code}, speed-up x{self.speedup:g}, attach {self.attach}\n"
                 f"service log (end):\n{self.service_log[-2500:]}\nardupilot (end):\n{self.ardupilot_log[-600:]}")
 
 
@@ -70,9 +72,11 @@ def collided_rows(trajectory: Path) -> int:
 @contextmanager
 def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, float] | None = None,
             faults: Sequence[str] = (), signing_key: Path | None = None,
-            speedup: float = SPEEDUP) -> Iterator[ArduPilotProcess]:
-    """ArduPilot's SITL at the world's start with the world attached; stopped on exit."""
+            speedup: float | None = None) -> Iterator[ArduPilotProcess]:
+    """ArduPilot's SITL at the world's start with the world attached; stopped on exit. The
+    speed-up is what the machine can give now (tests/timing.py) unless one is asked for."""
     assert BUILD is not None
+    speedup = speedup if speedup is not None else speedup_for(NOMINAL_SPEEDUP)
     work = tmp_path / f"ap-{world}-{sensors.stem}-{time.monotonic_ns()}"
     ap = start_ardupilot(BUILD, load_world(WORLDS / f"{world}.toml"), speedup=speedup,
                          params={**ROVER_PARAMS, **(params or {})}, workdir=work, sensors=sensors,
@@ -89,13 +93,15 @@ def attach_stats(ap: ArduPilotProcess) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: float = 240.0,
-          params: dict[str, float] | None = None, faults: Sequence[str] = ()) -> GenuineRun:
+def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: float = 600.0,
+          params: dict[str, float] | None = None, faults: Sequence[str] = (),
+          speedup: float | None = None) -> GenuineRun:
     """The service to the world's goal on a fresh genuine SITL, to the end."""
     run = GenuineRun(world, sensors.stem)
     t0 = time.monotonic()
     w = load_world(WORLDS / f"{world}.toml")
-    with genuine(tmp_path, world, sensors, params=params, faults=faults) as ap:
+    with genuine(tmp_path, world, sensors, params=params, faults=faults, speedup=speedup) as ap:
+        run.speedup = ap.speedup
         stats = ap.workdir / "service.json"
         svc: ServiceProcess = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w),
                                             "--arm", "--stats", str(stats),
@@ -122,5 +128,5 @@ def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = 
         return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))
 
 
-__all__ = ["BUILD", "ROVER_PARAMS", "SPEEDUP", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
+__all__ = ["BUILD", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
            "drive_all", "ekf_goal", "genuine", "need_ardupilot"]

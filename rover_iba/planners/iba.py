@@ -39,7 +39,7 @@ from rover_iba.geometry import point_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import LoopWatch, RangeView, drive
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
-from rover_iba.planners.memory import CELL_M, OCCUPIED, UNREACHED, ObstacleMemory, Route
+from rover_iba.planners.memory import CELL_M, HIT_WIDE, OCCUPIED, UNREACHED, ObstacleMemory, Route
 from rover_iba.types import FloatArray, Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
 
 SIDE_SWEEP_STEP_RAD = math.radians(5.0)
@@ -52,11 +52,10 @@ ROUTE_STALL_S = 12.0
 ROUTE_BLOCK_M = 1.5      # a stall marks this much of the way ahead as impassable
 ROUTE_STALLS_IN_PLACE = 3   # then the boundary in front is followed instead
 FREE_SHARE = 0.7         # a reading vouches for free space over this share of its range...
-FREE_TOLERANCE_M = 0.15  # ...less this
+FREE_TOLERANCE_M = 0.15  # ...less this (a wide sector: its whole cone, less this or 6 %)
 FREE_SPREAD_RAD = math.radians(4.0)
 FREE_FROM_M = 0.1
 EDGE_JUMP_M = 0.5        # a neighbour this much farther makes a beam an edge beam
-WALL_PROBE_M = 0.6       # a point this far toward the followed wall stands for the wall
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
 
@@ -124,8 +123,10 @@ class IntelligentBug(BugCore):
     def on_sensed(self, obs: Observation) -> None:
         self._t = obs.t_s
         if self.memory is not None:
-            hx, hy, fx, fy = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
+            hx, hy, wx, wy, fx, fy = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
             self.memory.sense(obs.t_s, hx, hy, fx, fy)
+            if len(wx):
+                self.memory.sense(obs.t_s, wx, wy, wx[:0], wy[:0], gain=HIT_WIDE)
             here = obs.pose.point
             moved, self._at = here.distance_to(self._at), here
             if self.revisits.update(here, obs.pose.yaw_rad, moved) and self.params.memory_loop \
@@ -203,26 +204,33 @@ class IntelligentBug(BugCore):
     def circuit_proof(self, obs: Observation) -> str | None:
         """The unreachable verdict a closed circuit proves about the world, if any.
 
-        The circuit is the path the follower traced round one boundary (its breadcrumbs since the
-        crumb it closed on). With the followed wall inside the circuit it went round an island:
-        the goal is cut off only if the circuit encloses it. With the wall outside, it went round
-        the inside of a room: the goal is cut off only if the circuit does not enclose it. Any
-        other circuit (an island with the goal beyond it, a room with the goal in it) proves
-        nothing: there is a way on the Bug rules did not take."""
+        The circuit is the path the follower traced round one boundary, keeping it on one side
+        (its breadcrumbs since the crumb it closed on). Which way round it went, with the side the
+        wall was on, says where the wall is: kept on the left and going round counter-clockwise
+        (seen from above) it circled an island, the wall inside the circuit; the other way round,
+        it circled the inside of a room, the wall outside. An island proves the goal cut off only
+        if the circuit encloses the goal; a room only if it does not. Any other circuit (an
+        island with the goal beyond it, a room with the goal in it) proves nothing. With the
+        memory, the proof must also be the memory's: if it knows a way through (a door the
+        follower would not squeeze through, seen by wide sectors as a wall), that is tried first.
+        """
         loop = self.loop.circuit_points()
-        if len(loop) < 4 or abs(polygon_signed_area(loop)) < MIN_CIRCUIT_AREA_M2:
+        if len(loop) < 4:
+            return None
+        area = polygon_signed_area(loop)     # in (x north, y east): positive = clockwise seen from above
+        if abs(area) < MIN_CIRCUIT_AREA_M2:
+            return None
+        island = (self.follower.side > 0) == (area < 0)
+        goal_in = point_in_polygon(self.goal.x_m, self.goal.y_m, loop)
+        if island != goal_in:
+            return None
+        if self.memory is not None and self.params.memory_loop and self.plan(obs, relaxed=True) is not None:
             return None
         here = obs.pose.point
-        wb = self.follower.wall_bearing
-        wall = (here.x_m + WALL_PROBE_M * math.cos(wb), here.y_m + WALL_PROBE_M * math.sin(wb))
-        island = point_in_polygon(wall[0], wall[1], loop)
-        goal_in = point_in_polygon(self.goal.x_m, self.goal.y_m, loop)
-        if island and goal_in:
+        if island:
             return (f"circled the obstacle met at ({self.hit_point.x_m:.1f}, {self.hit_point.y_m:.1f}): "
                     "it encloses the goal")
-        if not island and not goal_in:
-            return f"circled the inside of a boundary near ({here.x_m:.1f}, {here.y_m:.1f}): it encloses the rover"
-        return None
+        return f"circled the inside of a boundary near ({here.x_m:.1f}, {here.y_m:.1f}): it encloses the rover"
 
     def on_stall(self, obs: Observation) -> VelocityCommand | None:
         if self.memory is not None and self.params.memory_loop and self.stalls >= 2 and \
@@ -371,37 +379,38 @@ def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray]:
     return pose.x_m + r[keep] * np.cos(b), pose.y_m + r[keep] * np.sin(b)
 
 
-def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[FloatArray, FloatArray,
-                                                                                   FloatArray, FloatArray]:
-    """What this step adds to the memory: the obstacle points of narrow beams off depth edges,
-    those of wide sectors as the view has them (spread over the arc, carved by recent free cones),
-    the gaps narrower than the body between neighbouring returns bridged, and points inside this
-    scan's free cones (world frame)."""
+def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
+        FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """What this step adds to the memory (world frame): the obstacle points of narrow beams off
+    depth edges with the gaps narrower than the body between neighbouring returns bridged; those
+    of wide sectors as the view has them (spread over the arc, carved by recent free cones); and
+    points inside this scan's free cones. A narrow beam vouches for FREE_SHARE of its range (a ray
+    meeting a wall at a shallow angle runs within a cell of it for its last stretch); a wide
+    sector for its whole cone short of its return, which is what its reading means."""
     bx, by = bridged_hits(obs, max_gap_m)
     nx, ny = narrow_hits(obs)
     wide = view.pwide
-    hx = np.concatenate((view.px[wide] + view.x, nx, bx))
-    hy = np.concatenate((view.py[wide] + view.y, ny, by))
     scan, pose = obs.scan, obs.pose
     r = np.asarray(scan.range_m, dtype=np.float64)
     ok = ~np.isnan(r)
+    empty = np.zeros(0)
+    hits = (np.concatenate((nx, bx)), np.concatenate((ny, by)))
+    wide_hits = (view.px[wide] + view.x, view.py[wide] + view.y)
     if not ok.any():
-        return hx, hy, np.zeros(0), np.zeros(0)
+        return *hits, *wide_hits, empty, empty
     reach = np.where(np.isfinite(r), r, np.asarray(scan.max_range_m))[ok]
-    # a ray meeting a wall at a shallow angle runs within a cell of it for its last stretch: only
-    # the first FREE_SHARE of a reading vouches for free space (at 10 degrees the last 1.1 m of a
-    # 4.3 m return lies within 0.2 m of the wall it ends on)
-    reach = reach * FREE_SHARE - FREE_TOLERANCE_M
-    bearing = np.asarray(scan.bearing_rad)[ok] + pose.yaw_rad
     fov = np.asarray(scan.fov_rad)[ok]
+    is_wide = fov > math.radians(10.0)
+    reach = np.where(is_wide, reach - np.maximum(FREE_TOLERANCE_M, 0.06 * reach), reach * FREE_SHARE - FREE_TOLERANCE_M)
+    bearing = np.asarray(scan.bearing_rad)[ok] + pose.yaw_rad
     k = np.maximum(1, np.ceil(fov / FREE_SPREAD_RAD)).astype(np.int64)
     kmax = int(k.max())
     frac = np.linspace(-0.45, 0.45, kmax) if kmax > 1 else np.zeros(1)
     ang = bearing[:, None] + np.where(k[:, None] > 1, frac[None, :], 0.0) * fov[:, None]       # beams x k
     radial = np.arange(FREE_FROM_M, float(reach.max(initial=0.0)), CELL_M)                      # samples
     if not len(radial):
-        return hx, hy, np.zeros(0), np.zeros(0)
+        return *hits, *wide_hits, empty, empty
     keep = np.broadcast_to(radial[None, None, :] < reach[:, None, None], (len(reach), kmax, len(radial)))
     rr = np.broadcast_to(radial[None, None, :], keep.shape)[keep]
     aa = np.broadcast_to(ang[:, :, None], keep.shape)[keep]
-    return hx, hy, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa)
+    return *hits, *wide_hits, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa)

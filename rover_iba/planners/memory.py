@@ -39,6 +39,7 @@ from scipy.sparse.csgraph import dijkstra
 from rover_iba.types import FloatArray, Point2D
 
 HIT = 3
+HIT_WIDE = 1               # a point of a wide sector's arc: the return is somewhere on the arc, not here
 MISS = 1
 OCCUPIED = 3
 CONFIRMED = 6              # hit at least twice more than seen free: what an unreachable proof rests on
@@ -206,7 +207,7 @@ class ObstacleMemory:
     # --- sensing --------------------------------------------------------------------------------
 
     def sense(self, t_s: float, hits_x: FloatArray, hits_y: FloatArray, free_x: FloatArray,
-              free_y: FloatArray) -> None:
+              free_y: FloatArray, gain: int = HIT) -> None:
         """Obstacle points seen now, and points a reading vouches are free now (world frame).
 
         A free point next to a cell hit in this same scan does not clear anything: a ray that
@@ -228,7 +229,7 @@ class ObstacleMemory:
             return
         hi, hj = hit_cells // self.n, hit_cells % self.n
         before = self.occupied(t_s)[hi, hj]
-        self.score[hi, hj] = np.minimum(CAP, self.score[hi, hj] + HIT).astype(np.int8)
+        self.score[hi, hj] = np.minimum(CAP, self.score[hi, hj] + gain).astype(np.int8)
         self.seen_t[hi, hj] = t_s
         new = ~before & (self.score[hi, hj] >= OCCUPIED)
         if new.any():

@@ -1,0 +1,118 @@
+"""The planner's memory of what was sensed (rover_iba/planners/memory.py) and what iba does with it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import RoverConfig
+from rover_iba.planners.memory import CAP, OCCUPIED, ObstacleMemory
+from rover_iba.types import Point2D
+from rover_iba.world import World, world_from_dict
+
+
+def wall(memory: ObstacleMemory, t: float, x0: float, x1: float, y: float, times: int = 2) -> None:
+    xs = np.arange(x0, x1, 0.05)
+    for k in range(times):
+        memory.sense(t + k, xs, np.full(len(xs), y), np.zeros(0), np.zeros(0))
+
+
+def test_a_return_seen_is_remembered_and_seen_free_is_forgotten() -> None:
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    m.sense(0.0, np.array([5.0]), np.array([1.0]), np.zeros(0), np.zeros(0))
+    cell = m.cell(Point2D(5.0, 1.0))
+    assert cell is not None and m.occupied(0.0)[cell]
+    # free readings through that cell (nothing hit nearby this time) wear it away
+    for k in range(OCCUPIED):
+        m.sense(1.0 + k, np.zeros(0), np.zeros(0), np.array([5.0]), np.array([1.0]))
+    assert not m.occupied(5.0)[cell]
+
+
+def test_a_free_reading_next_to_a_hit_of_the_same_scan_clears_nothing() -> None:
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    wall(m, 0.0, 4.0, 6.0, 1.0, times=1)
+    cell = m.cell(Point2D(5.0, 1.0))
+    assert cell is not None
+    before = int(m.score[cell])
+    # a grazing ray: free samples a few cm beside the wall, in the same scan as a hit on it
+    m.sense(2.0, np.array([5.0]), np.array([1.0]), np.full(10, 5.0), np.linspace(0.95, 1.05, 10))
+    assert int(m.score[cell]) == min(CAP, before + 3)
+
+
+def test_forgotten_after_its_age() -> None:
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0), max_age_s=10.0)
+    wall(m, 0.0, 4.0, 6.0, 1.0)
+    cell = m.cell(Point2D(5.0, 1.0))
+    assert cell is not None and m.occupied(5.0)[cell] and not m.occupied(20.0)[cell]
+
+
+def test_the_known_way_goes_round_the_short_side_and_keeps_the_margin() -> None:
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    wall(m, 0.0, 10.0, 10.05, 0.0)                   # a point...
+    ys = np.arange(-6.0, 2.0, 0.05)                  # ... then a wall across the line, longer to the west
+    for k in range(2):
+        m.sense(float(k), np.full(len(ys), 10.0), ys, np.zeros(0), np.zeros(0))
+    route = m.plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45)
+    assert route is not None
+    path = route.path(Point2D(0, 0), max_cells=400)
+    assert path[-1].distance_to(Point2D(20, 0)) < 0.3
+    crossing = min(path, key=lambda p: abs(p.x_m - 10.0))
+    assert crossing.y_m > 2.0                        # round the east end, the short way
+    assert crossing.y_m - 2.0 >= 0.3 + 0.45 - 0.2    # the follow margin kept (within a cell)
+    assert route.cost_at(Point2D(0, 0)) < 30.0
+
+
+def test_a_closed_ring_round_the_goal_leaves_no_known_way_but_a_gap_does() -> None:
+    def ring(gap: bool) -> ObstacleMemory:
+        m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+        a = np.linspace(0, 2 * math.pi, 400, endpoint=False)
+        if gap:
+            a = a[(a > 0.3) & (a < 2 * math.pi - 0.3)]   # about 1.2 m open on the west side
+        for k in range(2):
+            m.sense(float(k), 20.0 + 2.0 * np.cos(a + math.pi), 2.0 * np.sin(a + math.pi), np.zeros(0), np.zeros(0))
+        return m
+    assert ring(gap=False).plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45) is None
+    assert ring(gap=True).plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45) is not None
+
+
+def test_a_line_toward_a_remembered_wall_is_not_clear_but_moving_away_from_one_is() -> None:
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    wall(m, 0.0, -3.0, 3.0, 5.0)
+    assert not m.line_clear(Point2D(0, 0), Point2D(0, 8), 0.38)
+    assert m.line_clear(Point2D(0, 0), Point2D(8, 0), 0.38)
+    assert m.line_clear(Point2D(0, 4.7), Point2D(0, 2.0), 0.38)   # squeezed beside it, leaving it
+
+
+def _world(obstacles: list[dict[str, object]], goal: tuple[float, float], start: tuple[float, float] = (0.0, 0.0),
+           reachable: bool = True) -> World:
+    return world_from_dict({
+        "name": "t", "reachable": reachable,
+        "start": {"x_m": start[0], "y_m": start[1], "yaw_deg": 0.0}, "goal": {"x_m": goal[0], "y_m": goal[1]},
+        "boundary": {"points": [[-10.0, -15.0], [40.0, -15.0], [40.0, 15.0], [-10.0, 15.0]]},
+        "obstacles": obstacles})
+
+
+def _box(x0: float, x1: float, y0: float, y1: float) -> dict[str, object]:
+    return {"kind": "polygon", "points": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]}
+
+
+def test_circling_an_island_that_does_not_hold_the_goal_is_never_a_proof(lidar_config: RoverConfig) -> None:
+    # a small island right in front, a wall beyond it with the way round at its end: the old
+    # circuit rule gave up after going round the island
+    w = _world([_box(8.0, 10.0, -1.0, 1.0), _box(13.0, 13.4, -12.0, 6.0)], goal=(20.0, 0.0))
+    for name in ("iba", "iba-nomem"):
+        r = run_episode(w, name, lidar_config, record=False)
+        assert r.outcome == "reached", (name, r.note)
+
+
+def test_only_an_enclosure_proves_unreachable(lidar_config: RoverConfig) -> None:
+    walls = [_box(14.0, 14.4, -3.0, 3.0), _box(19.6, 20.0, -3.0, 3.0), _box(14.0, 20.0, -3.0, -2.6),
+             _box(14.0, 20.0, 2.6, 3.0)]
+    boxed_goal = _world(walls, goal=(17.0, 0.0), reachable=False)
+    boxed_rover = _world(walls, goal=(0.0, 0.0), start=(17.0, 0.0), reachable=False)
+    for w, says in ((boxed_goal, "encloses the goal"), (boxed_rover, "encloses the rover")):
+        for name in ("iba", "iba-nomem"):
+            r = run_episode(w, name, lidar_config, record=False)
+            assert r.outcome == "unreachable" and says in r.note, (name, r.note)
