@@ -7,11 +7,16 @@ arrives, :meth:`step` to advance simulated time, and :meth:`stream` to collect w
 due to receive; everything the autopilot says lands in :attr:`outbox` as (link or None for
 all links, message, component id). Nothing here knows about sockets or the wall clock.
 
-Behaviour follows ArduPilot Rover 4.x as recorded in shared/reference/ardupilot-rover-mavlink.md:
-boot in INITIALISING, "ArduPilot Ready", "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS";
-GUIDED targets ignored outside GUIDED or without an origin; GUID_TIMEOUT stop with
-"target not received last Nsecs, stopping"; every COMMAND_LONG/COMMAND_INT addressed to us
-answered with COMMAND_ACK.
+Behaviour follows ArduPilot Rover 4.7's source and what a genuine ArduRover 4.7 SITL was
+recorded doing (``tests/fixtures/ardupilot-rover-4.7.json``, ``sitl/rigs/record_ardupilot.py``):
+boot in INITIALISING, messages handled from "ArduPilot Ready" on, "EKF3 IMU0 origin set", "EKF3
+IMU0 is using GPS"; any mode accepted while disarmed, armed ones checked (``sitl/checks.py``);
+GUIDED targets ignored outside GUIDED or without an origin, and a velocity, heading or turn-rate
+target dropped after a fixed 3 s with "target not received last 3secs, stopping"
+(``Rover/mode_guided.cpp``: Rover has no GUID_TIMEOUT); every COMMAND_LONG/COMMAND_INT addressed
+to us answered with COMMAND_ACK, the SET_MODE message with none; parameters written as
+``GCS_Param.cpp`` does (no range check, unknown names and non-finite values dropped silently);
+proximity re-streamed as ``AP_Proximity`` does (``sitl/proximity.py``).
 """
 
 from __future__ import annotations
@@ -38,14 +43,22 @@ from rover_iba.mavlink.geodesy import latlon_from_ned
 from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Pose2D, RangeScan, wrap_angle
 from rover_iba.world import World
+from sitl.checks import Failsafes, arming_failures, can_enter
 from sitl.mission import MissionItem, MissionStore
-from sitl.params import ParamStore, param_type
+from sitl.modes import SIMULATED
+from sitl.params import MAV_OPTIONS_ENFORCE_GCS_SYSID, PRX_TYPE_MAVLINK, PRX_TYPE_SITL, ParamStore, param_type
+from sitl.proximity import Proximity
 from sitl.sensor_faults import SensorFaults
 from sitl.streams import StreamSchedule
 from sitl.telemetry import BUILDERS as _BUILDERS
+from sitl.telemetry import obstacle_distance
+from sitl.telemetry_extra import BUILDERS as _EXTRA_BUILDERS
 
 M = mavlink
-SIMULATED_MODES = {RoverMode.MANUAL, RoverMode.ACRO, RoverMode.HOLD, RoverMode.LOITER, RoverMode.GUIDED}
+SIMULATED_MODES = SIMULATED
+GUIDED_TIMEOUT_S = 3.0          # Rover/mode_guided.cpp: "target not received last 3secs, stopping"
+MAX_EARLY_MESSAGES = 2000       # held until "ArduPilot Ready", as ArduPilot's port buffers hold them
+FORCE_ARM_MAGIC_ALT = 2989      # GCS_Common.cpp magic_force_arm_value (21196 also disarms by force)
 FTP_NAK = 129
 FTP_ERR_FILE_NOT_FOUND = 10
 HEADING_GAIN_PER_S = 2.5  # turn rate per radian of heading error (steering controller stand-in)
@@ -53,15 +66,24 @@ HEADING_GAIN_PER_S = 2.5  # turn rate per radian of heading error (steering cont
 
 @dataclass(frozen=True)
 class BootTimes:
-    """Simulated seconds after power-on (a genuine ArduRover SITL: 2 / 20 / 40 s)."""
+    """Simulated seconds after power-on. ``like_ardupilot``: as a genuine ArduRover 4.7 SITL
+    was recorded (tests/fixtures/ardupilot-rover-4.7.json; three runs at speedup 10 agreed
+    within 0.05 s): messages handled and streams from 2.4 s, EKF_STATUS_REPORT flags 1024 then
+    0 (5.4 s) then 167 (6.05 s), a GPS fix at 10.05 s, LOCAL_POSITION_NED (zeros) from 11.05 s,
+    the origin at 19.84 s, arming possible from ~24 s, the EKF on GPS at 42.07 s."""
 
     ready_s: float = 2.0
+    ekf_init_s: float = 2.5
+    aligned_s: float = 3.0
+    gps_fix_s: float = 3.0
+    local_position_s: float = 3.5
     origin_s: float = 4.0
+    imu_settled_s: float = 4.0
     gps_s: float = 6.0
 
     @classmethod
     def like_ardupilot(cls) -> BootTimes:
-        return cls(2.0, 20.0, 40.0)
+        return cls(2.4, 5.43, 6.05, 10.05, 11.05, 19.84, 24.0, 42.07)
 
 
 @dataclass
@@ -80,7 +102,7 @@ class Counters:
 @dataclass
 class LinkState:
     schedule: StreamSchedule = field(default_factory=StreamSchedule)
-    last_gcs_heartbeat_s: float | None = None
+    proximity_ever_valid: set[int] = field(default_factory=set)   # GCS_MAVLINK::proximity_ever_valid_bitmask
 
 
 Outgoing = tuple[int | None, MAVMessage, int]
@@ -118,7 +140,7 @@ class Autopilot:
 
     def _reset_vehicle(self) -> None:
         w = self.world
-        self.system_id = int(self.params["SYSID_THISMAV"])
+        self.system_id = int(self.params["MAV_SYSID"])
         self.t_s = 0.0
         self.state = VehicleState(Pose2D(w.start.x_m, w.start.y_m, w.start.yaw_rad))
         self.mode = RoverMode.INITIALISING
@@ -128,16 +150,31 @@ class Autopilot:
         self.target: GuidedTarget | None = None
         self.target_t_s = 0.0
         self.in_contact = False
-        self.failsafe_gcs = False
         self.rng = np.random.default_rng(self.seed)
         self._scan: RangeScan | None = None
         self._scan_t = -1.0
         self._next_lidar_t = 0.0
-        self._last_gcs_hb: float | None = None
+        self._early: list[tuple[int, MAVMessage, bool | None]] = []
+        self.checks = Failsafes()
+        self.proximity = Proximity()
+        for state in self.links.values():
+            state.proximity_ever_valid.clear()
 
     def reboot(self) -> None:
         self._reset_vehicle()
         self.say(M.MAV_SEVERITY_INFO, "Rebooting")
+
+    @property
+    def failsafe_gcs(self) -> bool:
+        return self.checks.gcs_triggered
+
+    @property
+    def imu_settled(self) -> bool:
+        return self.t_s >= self.boot.imu_settled_s
+
+    def proximity_ok(self) -> bool:
+        """The proximity sensor has data (or none is configured): "PRX1: No Data" otherwise."""
+        return int(self.params["PRX1_TYPE"]) == 0 or self.proximity.healthy(self.t_s)
 
     def link_opened(self, link: int) -> None:
         self.links[link] = LinkState()
@@ -155,6 +192,14 @@ class Autopilot:
     @property
     def pose(self) -> Pose2D:
         return self.state.pose
+
+    @property
+    def yaw_rate_radps(self) -> float:
+        return self.state.yaw_rate_radps
+
+    @property
+    def home_alt_m(self) -> float:
+        return self.world.home.alt_m
 
     def latlon(self, north_m: float, east_m: float) -> tuple[float, float]:
         return latlon_from_ned(self.world.home.lat_deg, self.world.home.lon_deg, north_m, east_m)
@@ -177,17 +222,14 @@ class Autopilot:
         self.outbox.append((link, msg, 1))
 
     def speed_cap_mps(self) -> float:
-        wp = self.params["WP_SPEED"]
-        return wp if wp > 0 else self.params["CRUISE_SPEED"]
+        """GUIDED speed cap: WP_SPEED alone (``Mode::get_speed_default``); CRUISE_SPEED is the
+        throttle feed-forward calibration, not a cap."""
+        return max(self.params["WP_SPEED"], 0.0)
 
     def prearm_failure(self) -> str | None:
-        if not self.ready:
-            return "PreArm: Waiting for RC"
-        if not self.origin_set:
-            return "PreArm: AHRS: waiting for home"
-        if not self.gps_used:
-            return "PreArm: EKF3 not using GPS"
-        return None
+        """The first reason arming would fail, as the periodic report says it, or None."""
+        failures = arming_failures(self) if self.ready else ["System not initialised"]
+        return f"PreArm: {failures[0]}" if failures else None
 
     def reported_pose(self) -> tuple[Pose2D, float]:
         """Pose and speed as the EKF reports them (the truth, unless a pose fault is active)."""
@@ -207,7 +249,9 @@ class Autopilot:
         """Advance simulated time by dt_s: boot, failsafes, guided control, motion, contacts."""
         self.t_s += dt_s
         self._boot_progress()
-        self._failsafes()
+        self._guided_timeout()
+        self.checks.step(self)
+        self._proximity_step()
         speed_cmd, rate_cmd = self._control()
         before = self.state
         self.state = step_vehicle(self.state, speed_cmd, rate_cmd, dt_s, self.config.vehicle, self.solids)
@@ -229,21 +273,36 @@ class Autopilot:
             self.collided_this_step = False
         for link, msg in self.mission.tick(self.t_s):
             self.send(link, msg)
-        if self.sensor_kind == "lidar" and self.t_s + 1e-9 >= self._next_lidar_t and self.lidar_rate_hz > 0:
+        if (self.sensor_kind == "lidar" and self.ready and self.t_s + 1e-9 >= self._next_lidar_t
+                and self.lidar_rate_hz > 0):
             self._next_lidar_t = self.t_s + 1.0 / self.lidar_rate_hz
-            self.lidar_due = True
-        else:
-            self.lidar_due = False
+            self._lidar_bridge()
+
+    def _lidar_bridge(self) -> None:
+        """The emulated lidar bridge (component 158): its OBSTACLE_DISTANCE goes to every link
+        and, as it would over a serial port, into the proximity library. With ``PRX1_TYPE 2``
+        the bridge is off: a client is the bridge then."""
+        prx_type = int(self.params["PRX1_TYPE"])
+        if prx_type == PRX_TYPE_MAVLINK:
+            return
+        msg = obstacle_distance(self)
+        if msg is None:
+            return
+        if prx_type == PRX_TYPE_SITL:
+            self.proximity.obstacle_distance(msg, self.t_s)
+        self.outbox.append((None, msg, M.MAV_COMP_ID_PERIPHERAL))
 
     def _boot_progress(self) -> None:
         b = self.boot
         if not self.ready and self.t_s >= b.ready_s:
             self.ready = True
-            self.mode = RoverMode(int(self.params["INITIAL_MODE"])) if int(
-                self.params["INITIAL_MODE"]) in {m.value for m in SIMULATED_MODES} else RoverMode.MANUAL
-            if self.mode is RoverMode.GUIDED:
-                self.mode = RoverMode.HOLD  # GUIDED needs a position, which is not there yet
+            initial = int(self.params["INITIAL_MODE"])
+            # ArduPilot enters INITIAL_MODE disarmed, where every mode is allowed (GUIDED too)
+            self._enter_mode(RoverMode(initial) if initial in {m.value for m in SIMULATED_MODES} else RoverMode.MANUAL)
             self.say(M.MAV_SEVERITY_INFO, "ArduPilot Ready")
+            early, self._early = self._early, []
+            for link, msg, local in early:
+                self.handle(link, msg, local)
         if self.ready and not self.origin_set and self.t_s >= b.origin_s:
             self.origin_set = True
             h = self.world.home
@@ -254,25 +313,48 @@ class Autopilot:
         if self.origin_set and not self.gps_used and self.t_s >= b.gps_s:
             self.gps_used = True
             self.say(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+            self.say(M.MAV_SEVERITY_INFO, "AHRS: EKF3 active")
 
-    def _failsafes(self) -> None:
-        if self.target is not None and self.target.kind is not TargetKind.POSITION:
-            timeout = self.params["GUID_TIMEOUT"]
-            if self.t_s - self.target_t_s > timeout:
-                self.target = None
-                self.counters.guided_timeouts += 1
-                secs = f"{timeout:.0f}" if abs(timeout - round(timeout)) < 1e-6 else f"{timeout:.1f}"
-                self.say(M.MAV_SEVERITY_WARNING, f"target not received last {secs}secs, stopping")
-        if (int(self.params["FS_GCS_ENABLE"]) and self.armed and self._last_gcs_hb is not None
-                and not self.failsafe_gcs and self.t_s - self._last_gcs_hb > self.params["FS_TIMEOUT"]):
-            self.failsafe_gcs = True
-            if int(self.params["FS_ACTION"]) != 0:
-                self._enter_mode(RoverMode.HOLD)
-            self.say(M.MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD")
+    def _guided_timeout(self) -> None:
+        """Rover/mode_guided.cpp: a heading/speed or turn-rate/speed target older than 3 s is
+        dropped and the rover stops; position targets never time out."""
+        if (self.target is not None and self.target.kind is not TargetKind.POSITION
+                and self.mode is RoverMode.GUIDED and self.t_s - self.target_t_s > GUIDED_TIMEOUT_S):
+            self.target = None
+            self.counters.guided_timeouts += 1
+            self.say(M.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
+
+    def _proximity_step(self) -> None:
+        """Feed the proximity library from the simulator's own sensor (``PRX1_TYPE 10``); with
+        ``PRX1_TYPE 2`` only what clients send feeds it (``_on_proximity_input``)."""
+        prx = self.proximity
+        if (int(self.params["PRX1_TYPE"]) == PRX_TYPE_SITL and self.sensor_kind == "proximity"
+                and not self.faults.ranges_stopped(self.t_s)):
+            scan = self.scan()
+            prx.own_sensor([float(r) for r in scan.range_m], float(np.min(scan.min_range_m)),
+                           float(np.max(scan.max_range_m)), self.t_s)
+        prx.update(self.t_s)
+
+    def change_mode(self, mode: RoverMode, reason: str) -> bool:
+        """``Rover::set_mode`` for the failsafes (no texts of its own)."""
+        if mode is self.mode:
+            return True
+        if mode not in SIMULATED_MODES or not can_enter(self, mode):
+            return False
+        self._enter_mode(mode)
+        return True
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.armed = False
+            self.say(M.MAV_SEVERITY_INFO, "Throttle disarmed")
+            if self.ekf_failsafe:
+                self.ekf_failsafe = False
+                self.say(M.MAV_SEVERITY_CRITICAL, "EKF failsafe cleared")
 
     def _control(self) -> tuple[float, float]:
         """(speed, turn rate) demanded of the motors now."""
-        if not self.armed or self.ekf_failsafe or self.mode is not RoverMode.GUIDED or self.target is None:
+        if not self.armed or self.mode is not RoverMode.GUIDED or self.target is None:
             return 0.0, 0.0
         t = self.target
         yaw = self.pose.yaw_rad
@@ -287,8 +369,8 @@ class Autopilot:
         dx, dy = t.north_m - self.pose.x_m, t.east_m - self.pose.y_m
         dist = math.hypot(dx, dy)
         if dist <= max(self.params["WP_RADIUS"], 0.05):
-            self.target = None
-            self.say(M.MAV_SEVERITY_INFO, "Reached destination")
+            self.target = None   # GUIDED stays put and says so with MISSION_ITEM_REACHED (Rover/mode_guided.cpp)
+            self.send(None, M.MAVLink_mission_item_reached_message(0))
             return 0.0, 0.0
         err = wrap_angle(math.atan2(dy, dx) - yaw)
         rate = max(-max_rate, min(max_rate, HEADING_GAIN_PER_S * err))
@@ -298,30 +380,39 @@ class Autopilot:
     # --- incoming ------------------------------------------------------------------------------
 
     def _for_us(self, msg: MAVMessage) -> bool:
+        """Without the router's word (the in-process harness): for system 0 or ours, component
+        0 or the autopilot's."""
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
         return ts in (0, self.system_id) and tc in (0, 1)
 
     def _trusted(self, msg: MAVMessage) -> bool:
-        if not int(self.params["SYSID_ENFORCE"]):
+        """``GCS_MAVLINK::accept_packet``: with MAV_OPTIONS bit 0, only our own system, the
+        ground station (MAV_GCS_SYSID) and radios (RADIO, RADIO_STATUS) are listened to."""
+        if not int(self.params["MAV_OPTIONS"]) & MAV_OPTIONS_ENFORCE_GCS_SYSID:
             return True
         src = msg.get_srcSystem()
-        return src in (int(self.params["SYSID_MYGCS"]), self.system_id)
+        return (src in (int(self.params["MAV_GCS_SYSID"]), self.system_id)
+                or msg.get_msgId() in (M.MAVLINK_MSG_ID_RADIO, M.MAVLINK_MSG_ID_RADIO_STATUS))
 
-    def handle(self, link: int, msg: MAVMessage) -> None:
-        """One message from a client on a link."""
+    def handle(self, link: int, msg: MAVMessage, local: bool | None = None) -> None:
+        """One message from a client on a link. ``local``: the router's verdict (ArduPilot's
+        MAVLink_routing: process it here?); None: judge by the target fields alone."""
+        if not self.ready:
+            if len(self._early) < MAX_EARLY_MESSAGES:
+                self._early.append((link, msg, local))   # ArduPilot reads its ports from the main loop on
+            return
         self.counters.handled += 1
         kind = msg.get_type()
         handler = self._handlers.get(kind)
         if handler is None:
             return
-        if kind != "HEARTBEAT":
-            if not self._for_us(msg):
-                self.counters.ignored_not_for_us += 1
-                return
-            if not self._trusted(msg):
-                self.counters.ignored_sysid += 1
-                return
+        if not (self._for_us(msg) if local is None else local):
+            self.counters.ignored_not_for_us += 1
+            return
+        if not self._trusted(msg):
+            self.counters.ignored_sysid += 1
+            return
         try:
             handler(self, link, msg)
         except (ValueError, TypeError, OverflowError, KeyError, IndexError):
@@ -329,11 +420,18 @@ class Autopilot:
             self.counters.handler_errors += 1
 
     def _on_heartbeat(self, link: int, msg: MAVMessage) -> None:
-        if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]) and msg.type == M.MAV_TYPE_GCS:
-            self._last_gcs_hb = self.t_s
-            if self.failsafe_gcs:
-                self.failsafe_gcs = False
-                self.say(M.MAV_SEVERITY_INFO, "Failsafe: GCS heartbeat back")
+        """Any HEARTBEAT from MAV_GCS_SYSID counts as the ground station (GCS_Common.cpp)."""
+        if msg.get_srcSystem() == int(self.params["MAV_GCS_SYSID"]):
+            self.checks.gcs_heartbeat(self.t_s)
+
+    def _on_proximity_input(self, link: int, msg: MAVMessage) -> None:
+        """DISTANCE_SENSOR / OBSTACLE_DISTANCE from a companion, for ``PRX1_TYPE 2``."""
+        if int(self.params["PRX1_TYPE"]) != PRX_TYPE_MAVLINK:
+            return
+        if msg.get_type() == "DISTANCE_SENSOR":
+            self.proximity.distance_sensor(msg, self.t_s)
+        else:
+            self.proximity.obstacle_distance(msg, self.t_s)
 
     def _peer(self, msg: MAVMessage) -> tuple[int, int]:
         return msg.get_srcSystem(), msg.get_srcComponent()
@@ -369,18 +467,23 @@ class Autopilot:
         return self.set_mode(p[1])
 
     def set_mode(self, number: float) -> int:
+        """``Rover::set_mode`` from a ground station: ACCEPTED or FAILED. Disarmed, any mode is
+        accepted whatever the EKF; armed, a mode that needs a position refuses without one."""
         if not (0 <= number < 256) or number != int(number):
             return int(M.MAV_RESULT_DENIED)
         try:
             mode = RoverMode(int(number))
         except ValueError:
             return int(M.MAV_RESULT_FAILED)
-        if mode not in SIMULATED_MODES or not self.ready:
-            if mode not in SIMULATED_MODES:
-                self.say(M.MAV_SEVERITY_WARNING, f"Mode change to {mode.name} failed: not simulated")
+        if mode is self.mode:
+            return int(M.MAV_RESULT_ACCEPTED)
+        if mode is RoverMode.INITIALISING:
             return int(M.MAV_RESULT_FAILED)
-        if mode in (RoverMode.GUIDED, RoverMode.LOITER) and not self.origin_set:
-            self.say(M.MAV_SEVERITY_WARNING, f"Mode change to {mode.name} failed: requires position")
+        if mode not in SIMULATED_MODES:
+            self.say(M.MAV_SEVERITY_WARNING, f"Mode change to {mode.name} failed: not simulated")
+            return int(M.MAV_RESULT_FAILED)
+        if not can_enter(self, mode):
+            self.say(M.MAV_SEVERITY_WARNING, "Flight mode change failed")
             return int(M.MAV_RESULT_FAILED)
         self._enter_mode(mode)
         return int(M.MAV_RESULT_ACCEPTED)
@@ -388,36 +491,39 @@ class Autopilot:
     def _enter_mode(self, mode: RoverMode) -> None:
         if mode != self.mode:
             self.target = None
-        self.mode = mode
+            self.mode = mode
+            self.outbox.extend((None, m, 1) for m in _BUILDERS[M.MAVLINK_MSG_ID_HEARTBEAT](self) or ())
+        self.mode = mode   # Rover::set_mode sends a HEARTBEAT on every channel at once
 
     def _cmd_arm(self, link: int, msg: MAVMessage, p: tuple[float, ...]) -> int:
+        """``GCS_MAVLINK::handle_command_component_arm_disarm`` and ``AP_Arming::arm``."""
         if p[0] == 0.0:
-            self.armed = False
-            self.ekf_failsafe = False
-            self.say(M.MAV_SEVERITY_INFO, "Disarming motors")
+            self.disarm()
             return int(M.MAV_RESULT_ACCEPTED)
         if p[0] != 1.0:
             return int(M.MAV_RESULT_UNSUPPORTED)
         if self.armed:
             return int(M.MAV_RESULT_ACCEPTED)
-        forced = int(p[1]) == FORCE_ARM_MAGIC
-        failure = self.prearm_failure()
-        if failure is not None and not forced and int(self.params["ARMING_CHECK"]) != 0:
-            self.say(M.MAV_SEVERITY_CRITICAL, failure)
+        forced = p[1] in (FORCE_ARM_MAGIC, FORCE_ARM_MAGIC_ALT)
+        failures = [] if forced else arming_failures(self)
+        if failures:
+            for why in failures:
+                self.say(M.MAV_SEVERITY_CRITICAL, f"Arm: {why}")
             return int(M.MAV_RESULT_FAILED)
-        if not self.ready:
-            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
         self.armed = True
-        self.say(M.MAV_SEVERITY_INFO, "Arming motors")
-        if not self.gps_used:
-            self.ekf_failsafe = True  # a forced arm without a position: the rover will not move
-            self.say(M.MAV_SEVERITY_CRITICAL, "EKF failsafe")
+        if not forced and int(self.params["ARMING_CHECK"]) == 0:
+            self.say(M.MAV_SEVERITY_WARNING, "Warning: Arming Checks Disabled")
+        self.say(M.MAV_SEVERITY_INFO, "Throttle armed")
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_set_interval(self, link: int, msg: MAVMessage, p: tuple[float, ...]) -> int:
-        if not _message_id(p[0]):
+        """``GCS_MAVLINK::set_message_interval``: -1 off, 0 default, other negatives DENIED; a
+        message ArduPilot does not send (OBSTACLE_DISTANCE among them) DENIED with its SITL text."""
+        if not _message_id(p[0]) or (p[1] < 0 and p[1] != -1):
             return int(M.MAV_RESULT_DENIED)
         ok = self.links.setdefault(link, LinkState()).schedule.set_interval(int(p[0]), p[1])
+        if not ok:
+            self.say(M.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({int(p[0])})")
         return int(M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED)
 
     def _cmd_get_interval(self, link: int, msg: MAVMessage, p: tuple[float, ...]) -> int:
@@ -463,9 +569,10 @@ class Autopilot:
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _on_set_mode(self, link: int, msg: MAVMessage) -> None:
-        result = (self.set_mode(msg.custom_mode) if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                  else int(M.MAV_RESULT_DENIED))
-        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
+        """The SET_MODE message: the mode changes as with DO_SET_MODE, but no COMMAND_ACK comes
+        back (GCS_Common.cpp ``handle_set_mode``, since February 2024)."""
+        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.set_mode(msg.custom_mode)
 
     def _on_request_data_stream(self, link: int, msg: MAVMessage) -> None:
         self.links.setdefault(link, LinkState()).schedule.request_data_stream(
@@ -485,14 +592,11 @@ class Autopilot:
             self.send(link, self.param_value(name))
 
     def _on_param_set(self, link: int, msg: MAVMessage) -> None:
+        """``GCS_MAVLINK::handle_param_set``: an unknown name or a non-finite value gets no
+        reply at all; anything else is stored, in range or not, and the new value goes to every
+        channel (``AP_Param::save`` notifies them all)."""
         name = _param_name(msg.param_id)
-        if self.params.spec(name) is None:
-            return  # ArduPilot stays silent about parameters it does not have
-        reason = self.params.set(name, float(msg.param_value))
-        if reason is not None:
-            self.say(M.MAV_SEVERITY_WARNING, f"Param {name} refused: {reason}"[:50])
-            self.send(link, self.param_value(name))
-        else:
+        if self.params.set(name, float(msg.param_value)):
             self.send(None, self.param_value(name))
 
     def _on_mission(self, link: int, msg: MAVMessage) -> None:
@@ -568,6 +672,8 @@ class Autopilot:
         "TIMESYNC": _on_timesync,
         "SET_GPS_GLOBAL_ORIGIN": _on_set_origin,
         "FILE_TRANSFER_PROTOCOL": _on_file_transfer,
+        "DISTANCE_SENSOR": _on_proximity_input,
+        "OBSTACLE_DISTANCE": _on_proximity_input,
     }
     _commands: ClassVar[dict[int, Callable[[Autopilot, int, MAVMessage, tuple[float, ...]], int]]] = {
         M.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
@@ -589,7 +695,6 @@ class Autopilot:
     reboot_pending = False
     _text_id = 0
     collided_this_step = False
-    lidar_due = False
 
     # --- outgoing ------------------------------------------------------------------------------
 
@@ -600,12 +705,31 @@ class Autopilot:
             return []
         out: list[MAVMessage] = []
         for msg_id in state.schedule.due(self.t_s):
-            out.extend(self.build(msg_id) or ())
+            if not self.ready and msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
+                continue   # only the HEARTBEAT goes out before the main loop runs
+            if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
+                out.extend(self.distance_sensors(state))
+            else:
+                out.extend(self.build(msg_id) or ())
         return out
 
+    def distance_sensors(self, state: LinkState | None = None) -> list[MAVMessage]:
+        """DISTANCE_SENSOR for one channel: rangefinders, or the proximity library's faces."""
+        if self.sensor_kind == "rangefinder":
+            return _BUILDERS[M.MAVLINK_MSG_ID_DISTANCE_SENSOR](self) or []
+        if int(self.params["PRX1_TYPE"]) == 0:
+            return []
+        ever = state.proximity_ever_valid if state is not None else set()
+        return self.proximity.messages(self.t_s, self.time_boot_ms, ever)
+
     def build(self, msg_id: int) -> list[MAVMessage] | None:
+        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
+            return self.distance_sensors()
         builder = _BUILDERS.get(msg_id)
-        return None if builder is None else builder(self)
+        if builder is not None:
+            return builder(self)
+        extra = _EXTRA_BUILDERS.get(msg_id)
+        return None if extra is None else extra(self)
 
     def param_value(self, name: str) -> MAVMessage:
         spec = self.params.spec(name)
@@ -632,7 +756,7 @@ class Autopilot:
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
                 | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
-        version = (4 << 24) | (5 << 16) | (7 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        version = (4 << 24) | (7 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_DEV   # 4.7.0-dev, as recorded
         return M.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                    0, 0, 0x52494241, [0] * 18)
 
@@ -677,4 +801,4 @@ def check_sensor_layout(config: RoverConfig) -> None:
                           "or an evenly spaced ring of at most 72 beams")
 
 
-_BUILDABLE = set(_BUILDERS)
+_BUILDABLE = set(_BUILDERS) | set(_EXTRA_BUILDERS)

@@ -1,7 +1,11 @@
 """The SITL's asyncio shell: simulated clock, links, trajectory and statistics.
 
 Simulated time advances in fixed physics steps (default 50 Hz) and is paced against the wall
-clock at ``speedup`` times real time. All timestamps the vehicle sends (time_boot_ms, Unix
+clock at ``speedup`` times real time. Messages are routed between the links as ArduPilot's
+``libraries/GCS_MAVLink/MAVLink_routing.cpp`` does (see :meth:`Server._route`), and with signing
+each link accepts unsigned frames as ``GCS_Signing.cpp`` does: RADIO and RADIO_STATUS
+everywhere, everything on the TCP server's connections (the SITL's SERIAL0, ArduPilot's
+channel 0, which it trusts as its USB port). All timestamps the vehicle sends (time_boot_ms, Unix
 times, tlog stamps) come from simulated time, so a run at 20x looks to a client exactly like a
 real-time run, only faster. If the host cannot keep pace, simulated time falls behind rather
 than jumping; the lag is reported as ``drift`` in the statistics.
@@ -24,9 +28,13 @@ from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.signing import Signing
 from sitl.autopilot import Autopilot
 from sitl.links import Link, PtyLink, TcpLink, TlogLink, UdpLink
-from sitl.telemetry import SimEpoch, obstacle_distance, unix_usec
+from sitl.telemetry import SimEpoch, unix_usec
 
 MAX_STEPS_PER_WAKE = 100  # then let I/O run even when behind
+MAX_ROUTES = 20           # MAVLINK_MAX_ROUTES
+RADIO_IDS = (mavlink.MAVLINK_MSG_ID_RADIO, mavlink.MAVLINK_MSG_ID_RADIO_STATUS)
+UNSIGNED_OK = frozenset(RADIO_IDS)                      # GCS_Signing.cpp accept_list
+UNSIGNED_OK_CHANNEL0 = frozenset(mavlink.mavlink_map)   # channel 0: everything
 
 
 @dataclass
@@ -76,7 +84,9 @@ class Server:
         self.tcp_address: tuple[str, int] | None = None
         self.pty_path: str | None = None
         self._servers: list[asyncio.AbstractServer] = []
-        self._routes: dict[tuple[int, int], int] = {}  # (system, component) -> link it was heard on
+        self._routes: list[tuple[int, int, int]] = []   # (system, component, link), in the order learned
+        self._active: set[int] = set()                  # links a MAVLink message came in on
+        self._early: list[tuple[Link, MAVMessage, bytes]] = []   # before "ArduPilot Ready"
 
     # --- links ---------------------------------------------------------------------------------
 
@@ -86,13 +96,21 @@ class Server:
 
     def _opened(self, link: Link) -> None:
         if self.signing_key is not None:  # each channel signs with its own link id, as ArduPilot does
-            link.codec = FrameCodec(self.ap.system_id, 1, Signing(self.signing_key, link.id % 256))
+            allowed = UNSIGNED_OK_CHANNEL0 if isinstance(link, TcpLink) else UNSIGNED_OK
+            link.codec = FrameCodec(self.ap.system_id, 1,
+                                    Signing(self.signing_key, link.id % 256, allow_unsigned=allowed))
         self.links[link.id] = link
         self.ap.link_opened(link.id)
+
+    def attach(self, link: Link) -> None:
+        """A link opened by the caller (an in-process client, see sitl/rigs/lockstep.py)."""
+        self._opened(link)
 
     def _lost(self, link: Link) -> None:
         self.links.pop(link.id, None)
         self._closed_links.append(link)
+        self._active.discard(link.id)
+        self._routes = [r for r in self._routes if r[2] != link.id]
         self.ap.link_closed(link.id)
 
     def receive(self, link: Link, data: bytes) -> None:
@@ -102,32 +120,65 @@ class Server:
             tlog = self._tlog
             if tlog is not None:
                 tlog.write(raw)
-            self._route(link, msg, raw)
-            self.ap.handle(link.id, msg)
+            if not self.ap.ready:
+                self._early.append((link, msg, raw))   # read once the main loop runs, as ArduPilot does
+                continue
+            self._deliver(link, msg, raw)
         self.flush()
 
-    def _route(self, link: Link, msg: MAVMessage, raw: bytes) -> None:
-        """Forward as ArduPilot's MAVLink_routing does: broadcasts to every other channel, messages
-        for another system or component to the channels where it has been heard. So a ground
-        station sees the companion's HEARTBEAT and STATUSTEXT, and the other way round."""
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        self._routes[src] = link.id
-        target_sys = getattr(msg, "target_system", 0)
-        target_comp = getattr(msg, "target_component", 0)
-        if target_sys == self.ap.system_id and target_comp in (0, 1):
-            return  # for the autopilot itself
-        if target_sys == 0:
-            dests = set(self.links)
-        else:
-            dests = {lid for (s, c), lid in self._routes.items()
-                     if s == target_sys and (target_comp == 0 or c == target_comp)}
-        dests.discard(link.id)
-        dests.discard(0)  # the tlog already has it
-        for lid in dests:
-            other = self.links.get(lid)
-            if other is not None:
-                other.write(raw)
-                self.stats.forwarded += 1
+    def _deliver(self, link: Link, msg: MAVMessage, raw: bytes) -> None:
+        local = self._route(link, msg, raw)
+        if local is not None:
+            self.ap.handle(link.id, msg, local)
+
+    def _forward(self, lid: int, raw: bytes) -> None:
+        other = self.links.get(lid)
+        if other is not None and lid != 0:   # link 0 is the tlog, which has it already
+            other.write(raw)
+            self.stats.forwarded += 1
+
+    def _route(self, link: Link, msg: MAVMessage, raw: bytes) -> bool | None:
+        """``MAVLink_routing::check_and_forward``: forward ``msg`` and say whether the autopilot
+        should process it (None: not even that, it is our own frame looping back).
+
+        Routes (system, component, link) are learned from every sender. HEARTBEAT goes to every
+        other link that has ever sent us a MAVLink message, except links where that sender is
+        known; RADIO and RADIO_STATUS are never forwarded; any other broadcast goes only to
+        links where some route was learned; a targeted message to the links where its target
+        was heard, and is processed here only if it is for us or its target is nowhere known."""
+        me = self.ap.system_id
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if (src_sys, src_comp) == (me, 1):
+            return None
+        msg_id = msg.get_msgId()
+        if msg_id not in RADIO_IDS:
+            self._active.add(link.id)
+        if (src_sys != 0 and not (src_sys == me and src_comp == 0)
+                and (src_sys, src_comp, link.id) not in self._routes and len(self._routes) < MAX_ROUTES):
+            self._routes.append((src_sys, src_comp, link.id))
+        if msg_id in RADIO_IDS:
+            return True
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            known = {lid for s, c, lid in self._routes if (s, c) == (src_sys, src_comp)}
+            for lid in sorted(self._active - known - {link.id}):
+                self._forward(lid, raw)
+            return True
+        target_sys = int(getattr(msg, "target_system", -1))
+        target_comp = int(getattr(msg, "target_component", -1))
+        broadcast_sys = target_sys in (0, -1)
+        broadcast_comp = target_comp in (0, -1)
+        match_sys = broadcast_sys or target_sys == me
+        local = match_sys and (broadcast_comp or target_comp == 1)
+        if local and not broadcast_sys and not broadcast_comp:
+            return True
+        sent: set[int] = set()
+        for s, c, lid in self._routes:
+            if lid == link.id or lid in sent:
+                continue
+            if broadcast_sys or (target_sys == s and (broadcast_comp or target_comp == c or not match_sys)):
+                self._forward(lid, raw)
+                sent.add(lid)
+        return local or (not sent and match_sys) or broadcast_sys
 
     def send(self, link: Link, msg: MAVMessage, component: int = 1) -> None:
         link.codec.system_id = self.ap.system_id
@@ -149,6 +200,8 @@ class Server:
         if self.ap.reboot_pending:
             self.ap.reboot_pending = False
             self.ap.reboot()
+            self._routes.clear()
+            self._active.clear()
             for link in self.links.values():
                 self.ap.link_opened(link.id)
             self.flush()
@@ -189,15 +242,16 @@ class Server:
     def sim_step(self) -> None:
         ap = self.ap
         ap.step(self.dt)
+        if ap.ready and self._early:
+            early, self._early = self._early, []
+            for link, msg, raw in early:
+                if link.id in self.links:
+                    self._deliver(link, msg, raw)
         self.stats.steps += 1
         self._write_traj(ap.collided_this_step)
         for link in list(self.links.values()):
             for msg in ap.stream(link.id):
                 self.send(link, msg)
-        if ap.lidar_due:
-            msg = obstacle_distance(ap)
-            if msg is not None:
-                ap.outbox.append((None, msg, mavlink.MAV_COMP_ID_PERIPHERAL))
         self.flush()
 
     async def run(self, duration_s: float | None = None) -> RunStats:

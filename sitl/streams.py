@@ -2,8 +2,8 @@
 
 ArduPilot keeps rates per channel, so a ground station at 1 Hz and a companion at 20 Hz on
 another link do not disturb each other. Defaults are the ~1 Hz measured on a genuine ArduRover
-SITL (shared/reference/ardupilot-rover-mavlink.md); the stream groups are those of
-``Rover/GCS_Mavlink.cpp`` (EXTENDED_STATUS, POSITION, EXTRA1, EXTRA2, EXTRA3).
+SITL (tests/fixtures/ardupilot-rover-4.7.json): every stream at 1 Hz, TIMESYNC every 10 s; the
+stream groups are those of ``libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp``.
 """
 
 from __future__ import annotations
@@ -14,17 +14,24 @@ from rover_iba.mavlink.dialect import mavlink
 
 M = mavlink
 HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
+# the groups of libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp, with the messages this SITL has
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
-                                        M.MAVLINK_MSG_ID_MISSION_CURRENT,
-                                        M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT),
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_RAW_IMU, M.MAVLINK_MSG_ID_SCALED_IMU2,
+                                    M.MAVLINK_MSG_ID_SCALED_IMU3, M.MAVLINK_MSG_ID_SCALED_PRESSURE,
+                                    M.MAVLINK_MSG_ID_SCALED_PRESSURE2),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_POWER_STATUS,
+                                        M.MAVLINK_MSG_ID_MEMINFO, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+                                        M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_RAW_CONTROLLER: (M.MAVLINK_MSG_ID_RC_CHANNELS_SCALED,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_RC_CHANNELS),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_SIMSTATE, M.MAVLINK_MSG_ID_AHRS2),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_DISTANCE_SENSOR,
-                               M.MAVLINK_MSG_ID_EKF_STATUS_REPORT),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_AHRS, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+                               M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+                               M.MAVLINK_MSG_ID_VIBRATION),
 }
-DEFAULT_INTERVAL_S: dict[int, float] = {HEARTBEAT: 1.0}
+DEFAULT_INTERVAL_S: dict[int, float] = {HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_TIMESYNC: 10.0}
 for _ids in STREAM_GROUPS.values():
     for _id in _ids:
         DEFAULT_INTERVAL_S[_id] = 1.0

@@ -1,10 +1,14 @@
 """Telemetry messages built from the simulated vehicle, one builder per message id.
 
-Field conventions are ArduPilot's (GCS_Common.cpp): SYS_STATUS sensor bits including the
-pre-arm bit, GLOBAL_POSITION_INT in degE7 / mm / cm/s / cdeg, GPS_RAW_INT fix 3 after the
-GPS fix, LOCAL_POSITION_NED only once the EKF has an origin, EKF_STATUS_REPORT flags that go
-from UNINITIALIZED through relative to absolute horizontal position. Ranges use the shared
-codec (rover_iba.mavlink.codec) so the service decodes exactly what is encoded here.
+Field conventions are ArduPilot's (GCS_Common.cpp, Rover/GCS_MAVLink_Rover.cpp): HEARTBEAT
+base_mode and system_status per mode (sitl/modes.py), SYS_STATUS sensor bits including the
+pre-arm bit, GLOBAL_POSITION_INT in degE7 / mm / cm/s / cdeg, NAV_CONTROLLER_OUTPUT only in the
+autopilot modes. The boot-time values are those recorded on a genuine ArduRover 4.7 SITL
+(tests/fixtures/ardupilot-rover-4.7.json): GPS_RAW_INT fix 0 then 6 (the SITL's GPS reports RTK
+fixed), LOCAL_POSITION_NED zeros from shortly after the GPS fix until the origin, EKF_STATUS_REPORT
+flags 1024 (uninitialised), 0, 167 (attitude, velocities, vertical position, constant-position
+mode), then 831 once the EKF uses GPS. Ranges use the shared codec (rover_iba.mavlink.codec)
+so the service decodes exactly what is encoded here.
 """
 
 from __future__ import annotations
@@ -13,8 +17,6 @@ import math
 import time
 from collections.abc import Callable
 from typing import Protocol
-
-import numpy as np
 
 from rover_iba.config import RoverConfig
 from rover_iba.kinematics import VehicleState
@@ -27,16 +29,29 @@ from rover_iba.mavlink.codec import (
     distance_sensor_message,
     local_position_ned_message,
     obstacle_distance_message,
-    proximity_messages,
-    sector_minimum,
 )
 from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
 from rover_iba.types import Pose2D, RangeScan
 from rover_iba.world import World
 from sitl.mission import MissionStore
+from sitl.modes import MODES, base_mode, system_status
 from sitl.sensor_faults import SensorFaults
 
 M = mavlink
+
+
+class BootSchedule(Protocol):
+    @property
+    def ekf_init_s(self) -> float: ...
+
+    @property
+    def aligned_s(self) -> float: ...
+
+    @property
+    def gps_fix_s(self) -> float: ...
+
+    @property
+    def local_position_s(self) -> float: ...
 
 
 class Autopilot(Protocol):
@@ -55,9 +70,14 @@ class Autopilot(Protocol):
     ready: bool
     origin_set: bool
     gps_used: bool
-    failsafe_gcs: bool
     ekf_failsafe: bool
     sensor_kind: str
+
+    @property
+    def failsafe_gcs(self) -> bool: ...
+
+    @property
+    def boot(self) -> BootSchedule: ...
 
     @property
     def time_boot_ms(self) -> int: ...
@@ -97,21 +117,9 @@ def unix_usec(ap: Autopilot) -> int:
 
 
 def heartbeat(ap: Autopilot) -> list[MAVMessage]:
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    if ap.armed:
-        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-    if ap.mode is RoverMode.GUIDED:
-        base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    elif ap.mode is not RoverMode.INITIALISING:
-        base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    if not ap.ready:
-        status = M.MAV_STATE_BOOT
-    elif ap.failsafe_gcs or ap.ekf_failsafe:
-        status = M.MAV_STATE_CRITICAL
-    else:
-        status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
-    return [M.MAVLink_heartbeat_message(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                        int(ap.mode), status, 3)]
+    return [M.MAVLink_heartbeat_message(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                        base_mode(ap.mode, ap.armed), int(ap.mode),
+                                        system_status(ap.mode, ap.failsafe_gcs or ap.ekf_failsafe), 3)]
 
 
 def sys_status(ap: Autopilot) -> list[MAVMessage]:
@@ -126,8 +134,10 @@ def sys_status(ap: Autopilot) -> list[MAVMessage]:
 
 def gps_raw_int(ap: Autopilot) -> list[MAVMessage]:
     lat, lon = ap.latlon(ap.pose.x_m, ap.pose.y_m)
-    fix = 3 if ap.origin_set else (1 if ap.ready else 0)
-    sats = 10 if fix == 3 else 0
+    fix = M.GPS_FIX_TYPE_RTK_FIXED if ap.t_s >= ap.boot.gps_fix_s else M.GPS_FIX_TYPE_NO_GPS
+    sats = 10 if fix else 0
+    if not fix:
+        lat = lon = 0.0
     cog = int(math.degrees(ap.pose.yaw_rad) % 360 * 100) if abs(ap.state.speed_mps) > 0.05 else 0
     return [M.MAVLink_gps_raw_int_message(unix_usec(ap), fix, int(lat * 1e7), int(lon * 1e7),
                                           int(ap.world.home.alt_m * 1000), 121, 200,
@@ -135,8 +145,10 @@ def gps_raw_int(ap: Autopilot) -> list[MAVMessage]:
 
 
 def global_position_int(ap: Autopilot) -> list[MAVMessage]:
+    """From the first stream on; before the EKF has an origin ArduPilot reports lat/lon 0."""
     if not ap.origin_set:
-        return []
+        hdg = round(math.degrees(ap.pose.yaw_rad) % 360 * 100) % 36000
+        return [M.MAVLink_global_position_int_message(ap.time_boot_ms, 0, 0, 0, 0, 0, 0, 0, hdg)]
     p, v = ap.reported_pose()
     lat, lon = ap.latlon(p.x_m, p.y_m)
     hdg = round(math.degrees(p.yaw_rad) % 360 * 100) % 36000
@@ -146,8 +158,11 @@ def global_position_int(ap: Autopilot) -> list[MAVMessage]:
 
 
 def local_position_ned(ap: Autopilot) -> list[MAVMessage]:
-    if not ap.origin_set:
+    """Zeros from shortly after the GPS fix until the EKF has an origin, then the EKF's pose."""
+    if ap.t_s < ap.boot.local_position_s:
         return []
+    if not ap.origin_set:
+        return [M.MAVLink_local_position_ned_message(ap.time_boot_ms, 0, 0, 0, 0, 0, 0)]
     pose, speed = ap.reported_pose()
     return [local_position_ned_message(ap.time_boot_ms, pose, speed)]
 
@@ -173,6 +188,8 @@ def mission_current(ap: Autopilot) -> list[MAVMessage]:
 
 
 def nav_controller_output(ap: Autopilot) -> list[MAVMessage]:
+    if not MODES[ap.mode].autopilot:
+        return []   # GCS_MAVLINK_Rover::send_nav_controller_output: autopilot modes only
     t = ap.target
     bearing = dist = 0
     if t is not None and t.kind is TargetKind.POSITION:
@@ -184,40 +201,33 @@ def nav_controller_output(ap: Autopilot) -> list[MAVMessage]:
 
 
 def ekf_status_report(ap: Autopilot) -> list[MAVMessage]:
-    if not ap.ready:
+    if ap.t_s < ap.boot.ekf_init_s:
         flags = d.EKF_UNINITIALIZED
-    elif not ap.origin_set:
-        flags = d.EKF_ATTITUDE | d.EKF_CONST_POS_MODE
+    elif ap.t_s < ap.boot.aligned_s:
+        flags = 0
     elif not ap.gps_used:
-        flags = (d.EKF_ATTITUDE | d.EKF_VELOCITY_HORIZ | d.EKF_VELOCITY_VERT | d.EKF_POS_HORIZ_REL
-                 | d.EKF_POS_VERT_ABS | d.EKF_PRED_POS_HORIZ_REL | d.EKF_CONST_POS_MODE)
+        flags = (d.EKF_ATTITUDE | d.EKF_VELOCITY_HORIZ | d.EKF_VELOCITY_VERT | d.EKF_POS_VERT_ABS
+                 | d.EKF_CONST_POS_MODE)
     else:
         flags = (d.EKF_ATTITUDE | d.EKF_VELOCITY_HORIZ | d.EKF_VELOCITY_VERT | d.EKF_POS_HORIZ_REL
                  | d.EKF_POS_HORIZ_ABS | d.EKF_POS_VERT_ABS | d.EKF_PRED_POS_HORIZ_REL | d.EKF_PRED_POS_HORIZ_ABS)
     return [M.MAVLink_ekf_status_report_message(flags, 0.02, 0.03, 0.02, 0.05, 0.0, 0.0)]
 
 
-def distance_sensors(ap: Autopilot) -> list[MAVMessage]:
-    """What ArduPilot streams for the configured layout (see sitl.autopilot.sensor_kind)."""
-    if ap.faults.ranges_stopped(ap.t_s):
+def rangefinders(ap: Autopilot) -> list[MAVMessage]:
+    """Plain rangefinders (``GCS_MAVLINK::send_distance_sensor``): id = instance, their own
+    orientation. The proximity sectors are sitl.proximity's."""
+    if ap.faults.ranges_stopped(ap.t_s) or ap.sensor_kind != "rangefinder":
         return []
     scan = ap.scan()
-    layout = ap.config.sensors
-    lo, hi = float(np.min(scan.min_range_m)), float(np.max(scan.max_range_m))
-    if ap.sensor_kind == "rangefinder":
-        out = []
-        for i, beam in enumerate(layout.beams):
-            r = float(scan.range_m[i])
-            orient = bearing_orientation(beam.bearing_rad)
-            if math.isnan(r) or orient is None:
-                continue
-            out.append(distance_sensor_message(ap.time_boot_ms, i, orient, r, beam.min_range_m,
-                                               beam.max_range_m, beam.fov_rad))
-        return out
-    # a proximity sensor (or a lidar feeding AP_Proximity): 8 sectors plus the upward one
-    sectors = np.asarray(scan.range_m) if ap.sensor_kind == "proximity" else sector_minimum(scan)
-    out = proximity_messages(ap.time_boot_ms, sectors, lo, hi)
-    out.append(distance_sensor_message(ap.time_boot_ms, d.PROXIMITY_ID_UP, d.ORIENTATION_UP, math.inf, lo, hi, 0.0))
+    out = []
+    for i, beam in enumerate(ap.config.sensors.beams):
+        r = float(scan.range_m[i])
+        orient = bearing_orientation(beam.bearing_rad)
+        if math.isnan(r) or orient is None:
+            continue
+        out.append(distance_sensor_message(ap.time_boot_ms, i, orient, r, beam.min_range_m,
+                                           beam.max_range_m, beam.fov_rad))
     return out
 
 
@@ -258,7 +268,7 @@ BUILDERS: dict[int, Callable[[Autopilot], list[MAVMessage] | None]] = {
     M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
     M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: nav_controller_output,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ekf_status_report,
-    M.MAVLINK_MSG_ID_DISTANCE_SENSOR: distance_sensors,
+    M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rangefinders,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda ap: [ap.autopilot_version()],
     M.MAVLINK_MSG_ID_HOME_POSITION: _when_origin(lambda ap: ap.home_position()),
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _when_origin(lambda ap: ap.gps_global_origin()),

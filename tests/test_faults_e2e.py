@@ -132,27 +132,26 @@ def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp
            resumed_after_s=round(moving_after[0] - best[1], 2))
 
 
-def _guid_timeout_eeprom(tmp_path: Path) -> Path:
-    eeprom = tmp_path / "eeprom.json"
-    eeprom.write_text('{"params": {"GUID_TIMEOUT": 1.0}}')
-    return eeprom
+GUIDED_TIMEOUT_S = 3.0        # Rover/mode_guided.cpp: fixed, no parameter (Rover has no GUID_TIMEOUT)
+BRAKING_S = 0.44 / 1.0        # from the vehicle's 0.44 m/s at its 1 m/s^2 deceleration (configs/rover.toml)
 
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
-def test_a_killed_or_frozen_service_is_stopped_by_guid_timeout(tmp_path: Path, how: str) -> None:
+def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp_path: Path, how: str) -> None:
+    """Nothing but the autopilot stops the rover when the service dies or freezes: 3 s after the
+    last setpoint it drops the target ("target not received last 3secs, stopping") and brakes."""
     speedup = 5.0
     port = free_udp_port()
     tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
     with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--tlog", str(tlog), "--trajectory",
-                  str(traj), "--eeprom", str(_guid_timeout_eeprom(tmp_path)), world="long-wall",
-                  speedup=speedup) as sitl:
+                  str(traj), world="long-wall", speedup=speedup) as sitl:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_of("long-wall"), "--arm",
                             speedup=speedup)
         try:
             svc.wait_log("driving to", 30)
             time.sleep(1.0)   # 5 simulated seconds of driving
             os.kill(svc.proc.pid, signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
-            time.sleep(1.0)   # 5 simulated seconds frozen or dead
+            time.sleep(1.2)   # 6 simulated seconds frozen or dead: past the 3 s timeout and the braking
             if how == "SIGSTOP":
                 os.kill(svc.proc.pid, signal.SIGCONT)   # it carries on: lost, then fresh data, then driving
                 svc.wait_log("fresh data after the stall", 30)
@@ -169,15 +168,22 @@ def test_a_killed_or_frozen_service_is_stopped_by_guid_timeout(tmp_path: Path, h
     points = _setpoints(tlog)
     gaps = [(a[0], b[0]) for a, b in itertools.pairwise(points) if b[0] - a[0] > 2.0]
     last_before = gaps[0][0] if gaps else points[-1][0]
-    texts = [m for m in frames_from(tlog, 1) if m.get_type() == "STATUSTEXT"
-             and m.text == "target not received last 1secs, stopping"]
-    assert texts, "GUID_TIMEOUT never fired"
+    frames = frames_from(tlog, 1)
+    clock = next(m for m in frames if m.get_type() == "SYSTEM_TIME")
+    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
+    texts = [m._timestamp - t0 for m in frames if m.get_type() == "STATUSTEXT"
+             and m.text == "target not received last 3secs, stopping"]
+    assert texts, "the autopilot never dropped the target"
+    assert GUIDED_TIMEOUT_S < texts[0] - last_before <= GUIDED_TIMEOUT_S + 0.1   # simulated seconds (tlog stamps)
     rows = trajectory(traj)
     moving_before = [r["t_s"] for r in rows if r["t_s"] <= last_before and abs(r["speed_mps"]) > 0.05]
     assert moving_before, "the rover was not driving when the service went away"
-    stopped_at = next(r["t_s"] for r in rows if r["t_s"] > last_before + 1.0 and abs(r["speed_mps"]) <= 0.01)
-    assert stopped_at - last_before <= 1.0 + 0.44 / 1.0 + 0.3   # GUID_TIMEOUT, then braking at 1 m/s^2
+    stopped_at = next(r["t_s"] for r in rows if r["t_s"] > last_before + GUIDED_TIMEOUT_S
+                      and abs(r["speed_mps"]) <= 0.01)
+    assert stopped_at - last_before <= GUIDED_TIMEOUT_S + BRAKING_S + 0.1   # the timeout, then braking
     assert all(r["collided"] == 0 for r in rows)
     if how == "SIGSTOP":
         assert [t for t, vx in points if t > last_before + 2.0 and abs(vx) > 1e-6], "never drove on after SIGCONT"
-    record(f"service {how}", guid_timeout_s=1.0, stopped_after_last_setpoint_s=round(stopped_at - last_before, 2))
+    record(f"service {how}", timeout_s=GUIDED_TIMEOUT_S,
+           stop_text_after_last_setpoint_s=round(texts[0] - last_before, 2),
+           stopped_after_last_setpoint_s=round(stopped_at - last_before, 2))

@@ -246,19 +246,17 @@ def test_serve_holds_the_link_without_moving(tmp_path: Path) -> None:
     assert not commands & {176, 400}  # never a mode change or an arm
 
 
-def test_a_cut_link_ends_in_exit_4_and_guid_timeout_stops_the_rover(tmp_path: Path) -> None:
+def test_a_cut_link_ends_in_exit_4_and_the_autopilots_3_s_timeout_stops_the_rover(tmp_path: Path) -> None:
     """The SITL keeps running while the radio link is cut: the service gives up (exit 4) and
-    the autopilot's GUID_TIMEOUT (set to 1 s, as docs/deploy-raspberry-pi.md recommends) stops
-    the rover, as the SITL's ground truth shows."""
+    the autopilot drops the last target after its fixed 3 s (Rover/mode_guided.cpp) and the
+    rover brakes to rest, as the SITL's ground truth shows."""
     from tests.sitl_process import UdpRelay
     service_port = free_udp_port()
     relay = UdpRelay(service_port)
     traj, tlog = tmp_path / "traj.csv", tmp_path / "run.tlog"
-    eeprom = tmp_path / "eeprom.json"
-    eeprom.write_text('{"params": {"GUID_TIMEOUT": 1.0}}')
     try:
         with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{relay.sitl_side}", "--trajectory", str(traj),
-                      "--tlog", str(tlog), "--eeprom", str(eeprom), world="long-wall", speedup=2.0) as sitl:
+                      "--tlog", str(tlog), world="long-wall", speedup=2.0) as sitl:
             svc = start_service(tmp_path, f"udp:127.0.0.1:{service_port}", "--goal", goal_arg("long-wall"),
                                 "--arm", speedup=2.0)
             try:
@@ -270,7 +268,7 @@ def test_a_cut_link_ends_in_exit_4_and_guid_timeout_stops_the_rover(tmp_path: Pa
                 t_cut = time.monotonic()
                 assert svc.wait(10) == 4, svc.log()[-2000:]
                 assert time.monotonic() - t_cut < 3.0  # (1 s + 3 s) simulated at x2, plus slack
-                time.sleep(1.0)
+                time.sleep(1.5)   # the 3 s timeout and the braking, at x2, all inside the run
             finally:
                 svc.stop()
             sitl.stop()
@@ -282,13 +280,13 @@ def test_a_cut_link_ends_in_exit_4_and_guid_timeout_stops_the_rover(tmp_path: Pa
     # simulated time of the last setpoint that got through, and of the autopilot's timeout text
     setpoints = [m for m in frames_from(tlog, 191) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     texts = [m for m in frames_from(tlog, 1) if m.get_type() == "STATUSTEXT"
-             and m.text == "target not received last 1secs, stopping"]
+             and m.text == "target not received last 3secs, stopping"]
     assert setpoints and len(texts) == 1
     # tlog stamps run on simulated time: Unix time at t = 0 plus t, as SYSTEM_TIME shows
     clock = next(m for m in frames_from(tlog, 1) if m.get_type() == "SYSTEM_TIME")
     t0 = clock._timestamp - clock.time_boot_ms / 1000.0
     last_setpoint_s = setpoints[-1]._timestamp - t0
-    assert 1.0 <= texts[0]._timestamp - t0 - last_setpoint_s <= 1.2  # GUID_TIMEOUT after the last setpoint
+    assert 3.0 < texts[0]._timestamp - t0 - last_setpoint_s <= 3.2  # the fixed 3 s after the last setpoint
     stopped_at = max(moving)
-    assert stopped_at - last_setpoint_s <= 1.0 + 0.44 / 1.0 + 0.2  # timeout, then braking at 1 m/s^2
+    assert stopped_at - last_setpoint_s <= 3.0 + 0.44 / 1.0 + 0.2  # timeout, then braking at 1 m/s^2
     assert rows[-1][0] - stopped_at > 1.0 and all(abs(v) <= 0.01 for t, v in rows if t > stopped_at)

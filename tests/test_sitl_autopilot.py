@@ -101,42 +101,86 @@ def guided_armed(h: Harness) -> Harness:
 def test_boot_sequence_like_ardupilot() -> None:
     h = Harness()
     h.run(0.5)
-    beats = [m for m in h.inbox if m.get_type() == "HEARTBEAT"]
-    assert beats and beats[0].custom_mode == RoverMode.INITIALISING
-    assert (beats[0].type, beats[0].autopilot) == (M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
-    assert not any(m.get_type() == "LOCAL_POSITION_NED" for m in h.inbox)
+    assert {m.get_type() for m in h.inbox} == {"HEARTBEAT"}   # nothing else before the main loop runs
+    beat = h.inbox[0]
+    assert (beat.custom_mode, beat.base_mode, beat.system_status) == (RoverMode.INITIALISING, 65,
+                                                                     M.MAV_STATE_CALIBRATING)
+    assert (beat.type, beat.autopilot) == (M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    # a command before "ArduPilot Ready" waits in the port, as ArduPilot's do, and is answered then
+    assert not h.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, RoverMode.HOLD,
+                                                     0, 0, 0, 0, 0))
     h.run(3.0)  # t = 3.5: ready, no origin
-    assert h.texts() == ["ArduPilot Ready"]
-    assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == M.MAV_RESULT_FAILED  # needs position
+    assert [m.result for m in h.inbox if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_ACCEPTED]
+    assert h.ap.mode is RoverMode.HOLD and h.texts() == ["ArduPilot Ready"]
+    # disarmed, any mode is accepted whatever the EKF (Rover/mode.cpp): GUIDED without an origin too
+    assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == M.MAV_RESULT_ACCEPTED
     h.run(3.0)
-    assert h.texts()[:4] == ["ArduPilot Ready", "Mode change to GUIDED failed: requires position",
-                             "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"]
+    assert h.texts()[:4] == ["ArduPilot Ready", "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS",
+                             "AHRS: EKF3 active"]
     assert any(m.get_type() == "HOME_POSITION" for m in h.inbox)
     ekf = [m for m in h.inbox if m.get_type() == "EKF_STATUS_REPORT"]
-    assert ekf[0].flags & d.EKF_UNINITIALIZED and ekf[-1].flags & d.EKF_POS_HORIZ_ABS
-    assert h.inbox[-1].get_srcSystem() == 1 and h.inbox[-1].get_srcComponent() == 1
+    assert ekf[0].flags == d.EKF_UNINITIALIZED and ekf[-1].flags & d.EKF_POS_HORIZ_ABS
+    beats = [m for m in h.inbox if m.get_type() == "HEARTBEAT"]
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in beats} == {(1, 1)}
 
 
-def test_arming_checks_and_the_force_code() -> None:
+def last_heartbeat(h: Harness) -> Any:
+    beats = h.ap.build(M.MAVLINK_MSG_ID_HEARTBEAT)
+    assert beats is not None
+    return beats[0]
+
+
+def test_arming_before_gps_needs_a_mode_without_position() -> None:
+    """AP_Arming_Rover.cpp: with ARMING_NEED_LOC 0 the position checks run only for a mode that
+    needs one; armed, GUIDED then refuses (Rover/mode.cpp), and 1 s on the EKF failsafe is set."""
     h = Harness()
     h.run(4.5)  # origin set, EKF not yet using GPS
+    assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == M.MAV_RESULT_ACCEPTED   # disarmed: fine
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-    assert h.texts()[-1].startswith("PreArm:")
-    assert not h.ap.armed
-    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, d.FORCE_ARM_MAGIC) == M.MAV_RESULT_ACCEPTED
-    assert h.ap.armed and "EKF failsafe" in h.texts()
+    assert h.texts()[-1] == "Arm: AHRS: not using configured AHRS type" and not h.ap.armed
+    assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.HOLD) == M.MAV_RESULT_ACCEPTED
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert h.ap.armed and h.texts()[-1] == "Throttle armed"
+    assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == M.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Flight mode change failed" and h.ap.mode is RoverMode.HOLD
+    assert last_heartbeat(h).system_status == M.MAV_STATE_STANDBY
+    h.run(1.1)
+    assert last_heartbeat(h).system_status == M.MAV_STATE_CRITICAL   # EKF failsafe, silently in HOLD
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
+    assert h.texts()[-2:] == ["Throttle disarmed", "EKF failsafe cleared"]
+    assert last_heartbeat(h).system_status == M.MAV_STATE_STANDBY
+
+
+def test_a_forced_arm_in_guided_without_position_falls_back_to_hold() -> None:
+    h = Harness()
+    h.run(4.5)
     assert h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == M.MAV_RESULT_ACCEPTED
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, d.FORCE_ARM_MAGIC) == M.MAV_RESULT_ACCEPTED
+    assert h.ap.armed and h.ap.mode is RoverMode.GUIDED
+    h.run(1.1)   # Rover/ekf_check.cpp: 1 s without a position, and GUIDED needs one: Hold
+    assert h.ap.mode is RoverMode.HOLD and "EKF failsafe" in h.texts()
     start = h.ap.pose
     h.run(1.0, lambda: h.velocity(0.4, 0.0))
-    assert h.ap.pose == start  # a forced arm without a position does not drive
-    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED and not h.ap.armed
+    assert h.ap.pose == start
+
+
+def test_arming_before_the_imus_settle_and_with_wp_speed_zero_fails() -> None:
+    h = Harness()
+    h.run(2.5)   # ready, nothing settled yet
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Arm: Gyros inconsistent"
+    h.ready()
+    assert h.ap.params.set("WP_SPEED", 0.0)
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Arm: WP_SPEED too low"
 
 
 def test_arming_check_zero_skips_checks() -> None:
     h = Harness()
-    assert h.ap.params.set("ARMING_CHECK", 0) is None
+    assert h.ap.params.set("ARMING_CHECK", 0)
     h.run(2.5)
     assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert h.texts()[-2:] == ["Warning: Arming Checks Disabled", "Throttle armed"]
 
 
 @pytest.mark.parametrize(("base", "mode", "result"), [
@@ -156,13 +200,13 @@ def test_mode_changes(base: int, mode: float, result: int) -> None:
     assert (h.ap.mode == mode) if result == M.MAV_RESULT_ACCEPTED else (h.ap.mode == before)
 
 
-def test_set_mode_message_is_acked_with_its_id() -> None:
+def test_set_mode_message_changes_the_mode_without_an_ack() -> None:
+    """GCS_Common.cpp handle_set_mode (since February 2024): no COMMAND_ACK; the mode change
+    sends a HEARTBEAT at once, as every mode change does (Rover::set_mode)."""
     h = Harness().ready()
     replies = h.send(M.MAVLink_set_mode_message(1, 1, RoverMode.GUIDED))
-    (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
-    assert ack.command == M.MAVLINK_MSG_ID_SET_MODE and ack.result == M.MAV_RESULT_ACCEPTED
-    beat = h.ap.build(M.MAVLINK_MSG_ID_HEARTBEAT)
-    assert beat is not None and beat[0].custom_mode == RoverMode.GUIDED
+    assert not [m for m in replies if m.get_type() == "COMMAND_ACK"]
+    assert [(m.custom_mode, m.base_mode) for m in replies if m.get_type() == "HEARTBEAT"] == [(RoverMode.GUIDED, 9)]
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -170,7 +214,7 @@ def test_set_mode_message_is_acked_with_its_id() -> None:
                                        min_size=7, max_size=7))
 def test_every_command_gets_exactly_one_ack_and_nothing_moves(cmd: int, p: list[float]) -> None:
     h = Harness()
-    h.run(0.1)
+    h.run(2.1)  # ready: commands are read from the main loop on
     h.command(cmd, *p)  # asserts exactly one COMMAND_ACK with the right command id
     h.run(0.2)
     assert h.ap.state.speed_mps == 0.0
@@ -191,7 +235,7 @@ def test_commands_for_other_systems_are_left_alone() -> None:
 
 def test_sysid_enforce_drops_strangers() -> None:
     h = Harness(sysid=42).ready()
-    h.ap.params.set("SYSID_ENFORCE", 1)
+    h.ap.params.set("MAV_OPTIONS", 1)   # bit 0: SYSID_ENFORCE before 4.7
     replies = h.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert not replies and not h.ap.armed and h.ap.counters.ignored_sysid == 1
 
@@ -213,8 +257,9 @@ def test_guided_velocity_turns_and_drives_along_the_vector() -> None:
     assert h.ap.pose.yaw_rad == pytest.approx(math.pi / 2, abs=0.05)
 
 
-def test_speed_is_capped_by_wp_speed() -> None:
+def test_speed_is_capped_by_wp_speed_alone() -> None:
     h = guided_armed(Harness())
+    assert h.ap.params["WP_SPEED"] == 2.0 and h.ap.params.spec("CRUISE_SPEED") is None
     h.ap.params.set("WP_SPEED", 0.2)
     drive(h, 6.0, 1.0, 0.0)
     assert h.ap.state.speed_mps == pytest.approx(0.2, abs=1e-6)
@@ -236,22 +281,27 @@ def test_position_target_reached_within_wp_radius() -> None:
                                                            5.0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
     h.run(30.0)  # no stream needed: position targets do not time out
     assert math.hypot(h.ap.pose.x_m - 5.0, h.ap.pose.y_m - 3.0) <= 0.6
-    assert h.ap.state.speed_mps == pytest.approx(0.0, abs=0.05) and "Reached destination" in h.texts()
+    assert h.ap.state.speed_mps == pytest.approx(0.0, abs=0.05)
+    assert [m.seq for m in h.inbox if m.get_type() == "MISSION_ITEM_REACHED"] == [0]   # Rover/mode_guided.cpp
 
 
-def test_guid_timeout_stops_the_rover_with_ardupilots_text() -> None:
+def test_guided_target_dropped_after_a_fixed_3_s() -> None:
+    """Rover/mode_guided.cpp: more than 3000 ms without a target, "target not received last
+    3secs, stopping". Rover has no GUID_TIMEOUT: setting it changes nothing and gets no reply."""
     h = guided_armed(Harness())
-    h.ap.params.set("GUID_TIMEOUT", 1.0)
+    assert not h.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 1.0, M.MAV_PARAM_TYPE_REAL32))
     drive(h, 3.0, 0.4, 0.0)
     last = h.ap.target_t_s  # when the last setpoint arrived
     assert h.ap.state.speed_mps > 0.3
-    stopped_at = None
-    for _ in range(150):
+    stopped_at = at_rest = None
+    for _ in range(250):
         h.run(0.02)
-        if stopped_at is None and "target not received last 1secs, stopping" in h.texts():
+        if stopped_at is None and "target not received last 3secs, stopping" in h.texts():
             stopped_at = h.ap.t_s
-    assert stopped_at is not None and 1.0 <= stopped_at - last + 1e-9 <= 1.05
-    assert h.ap.state.speed_mps == 0.0
+        if at_rest is None and h.ap.state.speed_mps == 0.0:
+            at_rest = h.ap.t_s
+    assert stopped_at is not None and 3.0 < stopped_at - last <= 3.05
+    assert at_rest is not None and stopped_at <= at_rest <= stopped_at + 0.4 + 0.03   # braking at 1 m/s^2
 
 
 def test_setpoints_ignored_outside_guided() -> None:
@@ -340,13 +390,52 @@ def test_proximity_layout_is_reported_as_ardupilot_sectors() -> None:
 def test_lidar_layout_sends_obstacle_distance_from_a_bridge() -> None:
     h = Harness("single-block").ready()
     assert h.ap.sensor_kind == "lidar"
-    found = False
+    h.ap.outbox.clear()
     for _ in range(10):
         h.ap.step(0.02)
-        found = found or h.ap.lidar_due
-    assert found
+    bridge = [(m, comp) for _, m, comp in h.ap.outbox if m.get_type() == "OBSTACLE_DISTANCE"]
+    assert bridge and {comp for _, comp in bridge} == {M.MAV_COMP_ID_PERIPHERAL}
+    msgs = h.ap.build(M.MAVLINK_MSG_ID_DISTANCE_SENSOR)   # the proximity library's faces, from the bridge
+    # a face with no valid slot (nothing within range: max + 1) has no distance, and one that has
+    # never had one is not sent at all (AP_Proximity_MAV.cpp, GCS_Common.cpp send_proximity)
+    assert msgs is not None and 10 in {m.id for m in msgs} and {m.id for m in msgs} < set(range(10, 18))
+    assert {m.horizontal_fov for m in msgs} == {0.0} and {m.max_distance for m in msgs} == {1200}
+
+
+def test_proximity_from_a_companion_with_prx1_type_2() -> None:
+    """AP_Proximity_MAV: a sweep's readings share a time_boot_ms and are applied when the next
+    sweep starts; a face without a reading for 1 s goes out at max_distance, and when nothing
+    has come for 0.5 s nothing goes out at all (sitl/proximity.py)."""
+    params = ParamStore()
+    params.override("PRX1_TYPE", 2)
+    h = Harness(params=params).ready()
+    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Arm: PRX1: No Data"
+    sectors = set(range(8))
+
+    def sweep() -> None:
+        if round(h.ap.t_s * 50) % 5 == 0:   # 10 Hz
+            for s in sorted(sectors):
+                h.send(M.MAVLink_distance_sensor_message(h.ap.time_boot_ms, 20, 1000, 300 + 10 * s, 0, s, s, 0))
+    h.run(1.0, sweep)
     msgs = h.ap.build(M.MAVLINK_MSG_ID_DISTANCE_SENSOR)
-    assert msgs is not None and len([m for m in msgs if 10 <= m.id <= 17]) == 8
+    # centimetres go through float32 metres and are truncated back: 20 -> 19, 320 -> 319, 370 -> 369
+    assert msgs is not None and [(m.id, m.current_distance, m.min_distance) for m in msgs] == [
+        (10, 300, 19), (11, 310, 19), (12, 319, 19), (13, 330, 19), (14, 340, 19), (15, 350, 19), (16, 360, 19),
+        (17, 369, 19)]
+    sectors.discard(3)
+
+    def sector13() -> int | None:   # as this link is sent it (it has seen id 13 valid before)
+        return next((m.current_distance for m in h.ap.distance_sensors(h.ap.links[LINK]) if m.id == 13), None)
+    h.run(0.9, sweep)
+    assert sector13() == 330
+    h.run(1.2, sweep)
+    assert sector13() == 1000      # no data for over 1 s: max_distance, as if nothing were there
+    assert h.ap.build(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) is not None
+    assert 13 not in {m.id for m in h.ap.build(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) or []}   # a new channel: never valid
+    sectors.clear()
+    h.run(0.6, sweep)
+    assert h.ap.build(M.MAVLINK_MSG_ID_DISTANCE_SENSOR) == []
 
 
 def test_bad_layout_refused() -> None:
@@ -357,33 +446,47 @@ def test_bad_layout_refused() -> None:
         check_sensor_layout(replace(RoverConfig(), sensors=ring_layout("x", 90, 4.0, 0.2, 10.0)))
 
 
-def test_params_read_set_refuse_and_persist(tmp_path: Path) -> None:
+def set_param(h: Harness, name: str, value: float) -> list[Any]:
+    return [m for m in h.send(M.MAVLink_param_set_message(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
+            if m.get_type() == "PARAM_VALUE"]
+
+
+def test_params_read_set_and_persist_as_ardupilot_does(tmp_path: Path) -> None:
+    """GCS_Param.cpp / AP_Param.cpp: ranges are not enforced, an unknown name or a non-finite
+    value gets no reply, integers are truncated (+0.01) and clamped to their C type."""
     store = tmp_path / "eeprom.json"
     h = Harness(params=ParamStore(store)).ready()
     replies = h.send(M.MAVLink_param_request_list_message(1, 1))
     values = {m.param_id: m for m in replies if m.get_type() == "PARAM_VALUE"}
-    assert values["GUID_TIMEOUT"].param_value == pytest.approx(3.0)
+    assert "GUID_TIMEOUT" not in values and "SYSID_THISMAV" not in values and values["MAV_SYSID"].param_value == 1
+    assert values["MAV_SYSID"].param_type == M.MAV_PARAM_TYPE_INT16
+    assert values["WP_RADIUS"].param_type == M.MAV_PARAM_TYPE_REAL32
     assert {m.param_count for m in values.values()} == {len(values)}
     assert {m.param_index for m in values.values()} == set(range(len(values)))
-    (v,) = h.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 1.5, M.MAV_PARAM_TYPE_REAL32))
-    assert v.param_value == pytest.approx(1.5)
-    for bad in (9.0, math.nan, math.inf):
-        replies = h.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", bad, M.MAV_PARAM_TYPE_REAL32))
-        assert [m.param_value for m in replies if m.get_type() == "PARAM_VALUE"] == [pytest.approx(1.5)]
-    assert not h.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32))
+    assert [v.param_value for v in set_param(h, "WP_RADIUS", 1.5)] == [1.5]
+    assert [v.param_value for v in set_param(h, "FS_TIMEOUT", 0.5)] == [0.5]          # documented range 1..100
+    assert [v.param_value for v in set_param(h, "WP_RADIUS", 500.0)] == [500.0]        # documented range 0..100
+    for bad in (math.nan, math.inf, -math.inf):
+        assert set_param(h, "WP_RADIUS", bad) == []
+    assert h.ap.params["WP_RADIUS"] == 500.0
+    assert set_param(h, "NO_SUCH_PARAM", 1.0) == [] and set_param(h, "GUID_TIMEOUT", 1.0) == []
+    assert [v.param_value for v in set_param(h, "INITIAL_MODE", 4.5)] == [4.0]       # int8: truncated ...
+    assert [v.param_value for v in set_param(h, "INITIAL_MODE", 3.995)] == [4.0]     # ... after adding 0.01
+    assert [v.param_value for v in set_param(h, "INITIAL_MODE", 300.0)] == [127.0]   # int8: clamped
     (r,) = h.send(M.MAVLink_param_request_read_message(1, 1, b"WP_SPEED", -1))
     assert r.param_id == "WP_SPEED"
     (r,) = h.send(M.MAVLink_param_request_read_message(1, 1, b"", 0))
     assert r.param_index == 0
-    h.send(M.MAVLink_param_set_message(1, 1, b"SYSID_THISMAV", 7, M.MAV_PARAM_TYPE_INT32))
+    assert not h.send(M.MAVLink_param_request_read_message(1, 1, b"GUID_TIMEOUT", -1))
+    set_param(h, "MAV_SYSID", 7)
     assert h.ap.system_id == 1  # applies after a reboot
     again = Harness(params=ParamStore(store))
-    assert again.ap.params["GUID_TIMEOUT"] == pytest.approx(1.5) and again.ap.system_id == 7
+    assert again.ap.params["WP_RADIUS"] == 500.0 and again.ap.system_id == 7
 
 
 def test_reboot_applies_sysid_and_refuses_when_armed() -> None:
     h = Harness().ready()
-    h.ap.params.set("SYSID_THISMAV", 9)
+    h.ap.params.set("MAV_SYSID", 9)
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert h.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == M.MAV_RESULT_FAILED
     h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
@@ -428,6 +531,7 @@ def test_mission_round_trip_and_persistence(tmp_path: Path) -> None:
     assert [[getattr(m, f) for f in fields] for m in got] == [[getattr(m, f) for f in fields] for m in sent]
     assert all(math.isnan(m.param4) for m in got)
     later = Harness(params=ParamStore(store))
+    later.run(2.1)   # read once ready
     assert [(m.x, m.y) for m in download(later)] == [(m.x, m.y) for m in sent]
     (ack,) = h.send(M.MAVLink_mission_clear_all_message(1, 1, 0))
     assert ack.type == M.MAV_MISSION_ACCEPTED and len(download(h)) == 1  # home stays
@@ -463,14 +567,38 @@ def test_mission_bad_items_refused() -> None:
     assert ack.type == M.MAV_MISSION_INVALID_SEQUENCE
 
 
-def test_gcs_failsafe_holds() -> None:
+def test_gcs_failsafe_holds_after_fs_gcs_timeout_then_fs_timeout() -> None:
+    """Rover.cpp gcs_failsafe_check + failsafe.cpp: MAV_GCS_SYSID silent for FS_GCS_TIMEOUT (5 s),
+    then FS_TIMEOUT (1.5 s) more: FS_ACTION (Hold)."""
     h = guided_armed(Harness())
     h.ap.params.set("FS_GCS_ENABLE", 1)
     h.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-    drive(h, 1.0, 0.4, 0.0)
+    heard = h.ap.t_s
+    fired: list[float] = []
+
+    def each() -> None:
+        h.velocity(0.4, 0.0)
+        if not fired and "GCS Failsafe" in h.texts():
+            fired.append(h.ap.t_s - heard)
+    h.run(7.0, each)
+    assert fired and 6.5 < fired[0] <= 6.55 and h.ap.mode is RoverMode.HOLD   # 5 s + 1.5 s, then Hold
+    h.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    h.run(0.1)
+    assert h.texts()[-1] == "GCS Failsafe Cleared"
+
+
+def test_gcs_failsafe_never_without_a_gcs_nor_in_hold() -> None:
+    h = guided_armed(Harness())
+    h.ap.params.set("FS_GCS_ENABLE", 1)
+    h.run(10.0)                         # the ground station was never heard: no failsafe
     assert h.ap.mode is RoverMode.GUIDED
-    h.run(2.0)  # no GCS heartbeat for > FS_TIMEOUT (1.5 s)
-    assert h.ap.mode is RoverMode.HOLD and "Failsafe: GCS heartbeat lost, HOLD" in h.texts()
+    h.command(M.MAV_CMD_DO_SET_MODE, 1, RoverMode.HOLD)
+    h.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    h.run(10.0)                         # in HOLD without FS_OPTIONS bit 0: none either
+    assert "GCS Failsafe" not in h.texts()
+    h.ap.params.set("FS_OPTIONS", 1)
+    h.run(0.1)
+    assert "GCS Failsafe" in h.texts()
 
 
 def seed_messages() -> list[Any]:
@@ -536,16 +664,16 @@ def test_mutated_frames_never_crash_and_never_move_a_disarmed_rover() -> None:
 
 def test_a_corrupt_stored_mission_is_ignored_with_a_warning(tmp_path: Path) -> None:
     store = tmp_path / "eeprom.json"
-    store.write_text('{"params": {"GUID_TIMEOUT": 2.0}, "mission": [{"seq": 0}, "junk"]}')
+    store.write_text('{"params": {"WP_RADIUS": 2.5}, "mission": [{"seq": 0}, "junk"]}')
     params = ParamStore(store)
     h = Harness(params=params)
     assert h.ap.mission.items == [] and any("stored mission ignored" in e for e in params.load_errors)
-    assert h.ap.params["GUID_TIMEOUT"] == 2.0
+    assert h.ap.params["WP_RADIUS"] == 2.5
 
 
 def test_get_home_position_and_mavftp_refusal() -> None:
     h = Harness()
-    h.run(0.5)
+    h.run(2.5)
     assert h.command(M.MAV_CMD_GET_HOME_POSITION) == M.MAV_RESULT_FAILED  # no home yet
     h.ready()
     h.inbox.clear()

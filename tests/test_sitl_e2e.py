@@ -29,7 +29,7 @@ def wait_ready(c: Client) -> None:
     c.wait_for("EKF_STATUS_REPORT", 30, lambda m: m.flags & 16)
 
 
-def test_pymavlink_guided_drive_and_guid_timeout(tmp_path: Path) -> None:
+def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
     with run_sitl(tmp_path, speedup=10) as sitl:
         c = Client("tcp:" + sitl.tcp)
         wait_ready(c)
@@ -51,7 +51,7 @@ def test_pymavlink_guided_drive_and_guid_timeout(tmp_path: Path) -> None:
         text = c.wait_for("STATUSTEXT", 10, lambda m: "target not received" in m.text)
         assert text.text == "target not received last 3secs, stopping"
         stopped = c.latest["LOCAL_POSITION_NED"]
-        assert 2800 <= stopped.time_boot_ms - last.time_boot_ms <= 3300  # GUID_TIMEOUT after the last setpoint
+        assert 2800 <= stopped.time_boot_ms - last.time_boot_ms <= 3300  # Rover's fixed 3 s after the last setpoint
         c.pump(0.2)
         assert abs(c.latest["LOCAL_POSITION_NED"].vy) < 0.01
         c.close()
@@ -176,14 +176,14 @@ def test_params_persist_across_a_restart(tmp_path: Path) -> None:
     with run_sitl(tmp_path, "--eeprom", str(eeprom)) as sitl:
         c = Client("tcp:" + sitl.tcp)
         c.wait_for("HEARTBEAT")
-        c.conn.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 1.0, M.MAV_PARAM_TYPE_REAL32)
-        assert c.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "GUID_TIMEOUT").param_value == 1.0
+        c.conn.mav.param_set_send(1, 1, b"WP_RADIUS", 150.0, M.MAV_PARAM_TYPE_REAL32)   # out of range: kept
+        assert c.wait_for("PARAM_VALUE", 5, lambda m: m.param_id == "WP_RADIUS").param_value == 150.0
         c.close()
     with run_sitl(tmp_path, "--eeprom", str(eeprom)) as sitl:
         c = Client("tcp:" + sitl.tcp)
         c.wait_for("HEARTBEAT")
-        c.conn.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
-        assert c.wait_for("PARAM_VALUE", 5).param_value == 1.0
+        c.conn.mav.param_request_read_send(1, 1, b"WP_RADIUS", -1)
+        assert c.wait_for("PARAM_VALUE", 5).param_value == 150.0
         c.close()
 
 

@@ -224,4 +224,5 @@ def test_mavproxy_sees_no_fence_breach_and_gets_parameters(session: Session) -> 
     assert not [line for line in session.transcript if "fence breach" in line]
     # MAVFTP is refused with a NAK, so MAVProxy falls back to PARAM_REQUEST_LIST at once
     params = (session.workdir / "mav.parm").read_text().split()
-    assert "GUID_TIMEOUT" in params and "SYSID_THISMAV" in params
+    assert "MAV_SYSID" in params and "WP_SPEED" in params   # ArduPilot 4.7's names
+    assert "GUID_TIMEOUT" not in params and "SYSID_THISMAV" not in params   # not Rover's / renamed in 4.7
