@@ -29,7 +29,7 @@ from typing import Any
 from rover_iba.mavlink import dialect as d
 from rover_iba.mavlink.dialect import MAVMessage, RoverMode
 from rover_iba.mavlink.dialect import mavlink as M
-from sitl.rigs.fidelity_link import AUTOPILOT, Arrival, Channel, Wire
+from sitl.rigs.fidelity_link import AUTOPILOT, Arrival, Channel, Periodic, Wire
 
 COMPANION = (1, 191)
 LIDAR = (1, 158)
@@ -81,13 +81,10 @@ class Script:
         self.feed_stopped_s = math.inf
         self.setpoint: MAVMessage | None = None
         self.last_setpoint_s: float | None = None
-        wire.tasks.append(_task(1.0, self._companion_heartbeat))
-        self._gcs_beat = _task(1.0, self._gcs_heartbeat, enabled=False)
-        wire.tasks.append(self._gcs_beat)
-        self._feed = _task(1.0 / FEED_HZ, self._feed_sweep, enabled=False)
-        wire.tasks.append(self._feed)
-        self._stream = _task(1.0 / SETPOINT_HZ, self._send_setpoint, enabled=False)
-        wire.tasks.append(self._stream)
+        self._gcs_beat = Periodic(1.0, self._gcs_heartbeat, enabled=False)
+        self._feed = Periodic(1.0 / FEED_HZ, self._feed_sweep, enabled=False)
+        self._stream = Periodic(1.0 / SETPOINT_HZ, self._send_setpoint, enabled=False)
+        wire.tasks += [Periodic(1.0, self._companion_heartbeat), self._gcs_beat, self._feed, self._stream]
 
     # --- the parties' periodic messages ----------------------------------------------------------
 
@@ -618,11 +615,6 @@ class Script:
             "ekf_flag_changes": changes[:20],
             "statustexts": texts,
         }
-
-
-def _task(period_s: float, run: Any, enabled: bool = True) -> Any:
-    from sitl.rigs.fidelity_link import Periodic
-    return Periodic(period_s, run, enabled)
 
 
 def _wrap(a: float) -> float:
