@@ -58,6 +58,7 @@ M = mavlink
 SIMULATED_MODES = SIMULATED
 GUIDED_TIMEOUT_S = 3.0          # Rover/mode_guided.cpp: "target not received last 3secs, stopping"
 MAX_EARLY_MESSAGES = 2000       # held until "ArduPilot Ready", as ArduPilot's port buffers hold them
+BANNER = "ArduRover V4.7.0-dev (rover-iba-sitl)"   # AP_FWVersion fw_string: "ArduRover V4.7.0-dev (2598e9d4)"
 FORCE_ARM_MAGIC_ALT = 2989      # GCS_Common.cpp magic_force_arm_value (21196 also disarms by force)
 FTP_NAK = 129
 FTP_ERR_FILE_NOT_FOUND = 10
@@ -543,6 +544,12 @@ class Autopilot:
             self.send(link, m)
         return int(M.MAV_RESULT_ACCEPTED)
 
+    def _cmd_banner(self, link: int, msg: MAVMessage, p: tuple[float, ...]) -> int:
+        """MAV_CMD_DO_SEND_BANNER: the firmware string (ArduPilot's carries its git hash where
+        this one says what it is)."""
+        self.say(M.MAV_SEVERITY_INFO, BANNER)
+        return int(M.MAV_RESULT_ACCEPTED)
+
     def _cmd_capabilities(self, link: int, msg: MAVMessage, p: tuple[float, ...]) -> int:
         self.send(link, self.autopilot_version())
         return int(M.MAV_RESULT_ACCEPTED)
@@ -682,6 +689,7 @@ class Autopilot:
         M.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_interval,
         M.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
         M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_capabilities,
+        M.MAV_CMD_DO_SEND_BANNER: _cmd_banner,
         M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _cmd_reboot,
         M.MAV_CMD_DO_SET_MISSION_CURRENT: _cmd_mission_current,
         M.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,
@@ -690,6 +698,7 @@ class Autopilot:
     _command_params: ClassVar[dict[int, int]] = {M.MAV_CMD_DO_SET_MODE: 2, M.MAV_CMD_COMPONENT_ARM_DISARM: 2,
                        M.MAV_CMD_SET_MESSAGE_INTERVAL: 2, M.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
                        M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
+                       M.MAV_CMD_DO_SEND_BANNER: 0,
                        M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: 1, M.MAV_CMD_DO_SET_MISSION_CURRENT: 1,
                        M.MAV_CMD_GET_HOME_POSITION: 0}
     reboot_pending = False

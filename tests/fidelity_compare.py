@@ -12,7 +12,7 @@ this machine, six recordings at speedup 10 and 4):
 * ``T_BRAKE_S`` 0.4 s: the rover at rest after the last setpoint: 3 s plus braking, which is
   the vehicle's own (the genuine rover-skid model takes ~0.7 s from 0.4 m/s, 3.66-3.74 s in all;
   the bundled rover's 1 m/s^2 limit ~0.4 s).
-* ``T_TURN_S`` 0.6 s: turning round to a velocity-only course (2.30-2.74 s measured): the steering
+* ``T_TURN_S`` 0.6 s: turning round to a velocity-only course (2.20-2.74 s measured): the steering
   controller is the vehicle's own.
 * ``PRX_WINDOW_S`` 1.0-2.0 s: a proximity face is dropped once more than 1 s old, checked every
   0.75 s on a timer of its own; its last sweep is applied when the next one (0.1 s later) begins
@@ -152,6 +152,8 @@ def _commands(d: Diff, want: dict[str, Any], got: dict[str, Any]) -> None:
         for c, o in zip(tries, other, strict=False):
             if step in EXACT_TEXT_STEPS:
                 d.equal(f"{step}: texts", c["texts"], o["texts"])
+            elif step == "send banner":   # the firmware string, its git hash aside
+                d(any(t.startswith("ArduRover V4.7.0-dev (") for t in o["texts"]), f"{step}: {o['texts']}")
             elif c["result"] == 4 and c["command"] == 400:
                 arm = [t for t in o["texts"] if t.startswith("Arm: ")]
                 d(bool(arm), f"{step}: refused without an 'Arm: ' reason ({o['texts']})")

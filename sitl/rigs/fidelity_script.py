@@ -329,6 +329,7 @@ class Script:
                         "type": v & 0xFF, "capabilities": int(ver.capabilities),
                         "mavlink2": bool(ver.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)}
         self.rec["requested_messages_arrived"] = got
+        self.command("send banner", M.MAV_CMD_DO_SEND_BANNER)
 
     def _streams(self) -> None:
         """Default rates on B (nothing asked there), asked-for rates on A, over the same window."""

@@ -123,8 +123,10 @@ def record_genuine(binary: Path, defaults: list[Path], speedup: float = DEFAULT_
         finally:
             _end(proc)
             wire.close()
-    shown = [Path(cmd[0]).name, *cmd[1:]]
-    return {"header": _header("genuine ArduRover SITL", shown, speedup, body), **body}
+    shown = [Path(cmd[0]).name, *(c.replace(str(scratch), "<scratch>") for c in cmd[1:])]
+    header = _header("genuine ArduRover SITL", shown, speedup, body)
+    header["extra_defaults"] = EXTRA_PARAMS.strip()
+    return {"header": header, **body}
 
 
 def record_bundled(params: dict[str, float] | None = None) -> dict[str, Any]:
@@ -156,10 +158,12 @@ def record_bundled_process(speedup: float = 10.0) -> dict[str, Any]:
 
 def _header(what: str, command: list[str], speedup: float, body: dict[str, Any]) -> dict[str, Any]:
     banner = next((t["text"] for t in body.get("boot", {}).get("statustexts", [])
-                   if t["text"].startswith(("ArduRover", "rover-iba"))), None)
+                   if t["text"].startswith("ArduRover V")), None)
+    ver = body.get("autopilot_version", {})
+    kind = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc"}.get(ver.get("type", 255), "")
     return {
         "what": what,
-        "autopilot_version": body.get("autopilot_version", {}).get("flight_sw_version"),
+        "autopilot_version": f"{ver.get('flight_sw_version')}{kind} ({ver.get('flight_custom_version')})",
         "banner": banner,
         "recorded_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "command": command,
