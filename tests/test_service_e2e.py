@@ -228,12 +228,15 @@ def test_serve_holds_the_link_without_moving(tmp_path: Path) -> None:
     with run_sitl(tmp_path, "--tlog", str(tlog), world="empty", speedup=SPEEDUP) as sitl:
         svc = start_service(tmp_path, f"tcp:{sitl.tcp}", "--serve", speedup=SPEEDUP)
         gcs = Client("tcp:" + sitl.tcp)
+        # a ground station that has spoken: the SITL routes like ArduPilot, broadcasts only to links
+        # where a route was learned (MAVLink_routing.cpp), so a silent one would get none of them
+        gcs.heartbeat()
         try:
             deadline = time.monotonic() + 30
             while "serving: waiting for goals" not in svc.log() and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert "serving: waiting for goals" in svc.log()
-            # the ground station sees the companion's STATUSTEXT (the SITL routes like ArduPilot)
+            # the ground station sees the companion's STATUSTEXT
             gcs.wait_for("STATUSTEXT", 5, lambda m: m.text.startswith("rover-iba: serving"))
             svc.proc.send_signal(signal.SIGTERM)
             assert svc.wait(10) == 130
