@@ -83,8 +83,13 @@ class TcpLink(Link, asyncio.Protocol):
             self.transport.close()
 
 
-class UdpLink(Link, asyncio.DatagramProtocol):
-    """Sends to the --out address and to every address that has sent us something."""
+class UdpLink(Link):
+    """Sends to the --out address and to every address that has sent us something.
+
+    A plain non-blocking socket read with ``loop.add_reader``, every waiting datagram at each
+    wake-up: asyncio's datagram transport reads one datagram per event-loop turn, so a SITL that
+    was behind its schedule (stepping up to MAX_STEPS_PER_WAKE per turn) took one command per
+    two simulated seconds and left a client's commands unanswered."""
 
     datagram = True
 
@@ -92,30 +97,46 @@ class UdpLink(Link, asyncio.DatagramProtocol):
         Link.__init__(self, link_id, f"udp:{address[0]}:{address[1]}", system_id)
         self.peers: list[tuple[str, int]] = [address]
         self._receive = receive
-        self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.DatagramTransport, transport)
+    def open(self, loop: asyncio.AbstractEventLoop) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        sock.bind((self.peers[0][0], 0))
+        self.sock, self._loop = sock, loop
+        loop.add_reader(sock, self._readable)
 
-    def datagram_received(self, data: bytes, addr: tuple[str | int, ...]) -> None:
-        peer = (str(addr[0]), int(addr[1]))
-        if peer not in self.peers:
-            self.peers.append(peer)
-        self._receive(self, data)
-
-    def error_received(self, exc: Exception) -> None:
-        self.dropped_writes += 1  # e.g. ECONNREFUSED when nobody listens yet: keep going
+    def _readable(self) -> None:
+        while self.sock is not None:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.dropped_writes += 1   # e.g. ECONNREFUSED when nobody listens yet: keep going
+                continue
+            peer = (str(addr[0]), int(addr[1]))
+            if peer not in self.peers:
+                self.peers.append(peer)
+            self._receive(self, data)
 
     def write(self, data: bytes) -> None:
-        if self.transport is None or self.transport.is_closing():
+        if self.sock is None or self.closed:
             return
         for peer in self.peers:
-            self.transport.sendto(data, peer)
+            try:
+                self.sock.sendto(data, peer)
+            except OSError:
+                self.dropped_writes += 1   # a full buffer or nobody listening: the frame is lost
 
     def close(self) -> None:
         super().close()
-        if self.transport is not None:
-            self.transport.close()
+        if self.sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(self.sock)
+            self.sock.close()
+            self.sock = None
 
 
 class PtyLink(Link):

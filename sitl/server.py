@@ -30,7 +30,7 @@ from sitl.autopilot import Autopilot
 from sitl.links import Link, PtyLink, TcpLink, TlogLink, UdpLink
 from sitl.telemetry import SimEpoch, unix_usec
 
-MAX_STEPS_PER_WAKE = 100  # then let I/O run even when behind
+MAX_STEPS_PER_WAKE = 10   # then let I/O run even when behind (0.2 s simulated at 50 Hz)
 MAX_ROUTES = 20           # MAVLINK_MAX_ROUTES
 RADIO_IDS = (mavlink.MAVLINK_MSG_ID_RADIO, mavlink.MAVLINK_MSG_ID_RADIO_STATUS)
 UNSIGNED_OK = frozenset(RADIO_IDS)                      # GCS_Signing.cpp accept_list
@@ -224,7 +224,7 @@ class Server:
         for address in outs:
             link_id = self._new_id()
             link = UdpLink(link_id, self.ap.system_id, address, self.receive)
-            await loop.create_datagram_endpoint(lambda link=link: link, local_addr=(address[0], 0))  # type: ignore[misc]
+            link.open(loop)
             self._opened(link)
         if pty:
             terminal = PtyLink(self._new_id(), self.ap.system_id, self.receive, loop)
