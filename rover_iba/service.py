@@ -64,6 +64,7 @@ from rover_iba.vanish import VanishGuard
 log = logging.getLogger("rover_iba.service")
 M = mavlink
 STOP = VelocityCommand(0.0, 0.0)
+STREAM_CHECK_S = 2.0
 DISCOVERY_S = 3.0   # with autopilot_system auto: how long to listen for other autopilots
 LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
 T = TypeVar("T")
@@ -175,6 +176,7 @@ class Service:
         self.goal_version = 0            # the orders' version of the goal being driven to
         self.planner_mode = "idle"
         self.stop_reason = ""            # why the gates hold the rover still right now ("" = they don't)
+        self._stream_check = (0, -math.inf)   # (poses heard, when) at the last stream check
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -248,12 +250,12 @@ class Service:
         assert self.vehicle.target is not None
         sysid, compid = self.vehicle.target
         log.info("autopilot %d/%d on %s", sysid, compid, self.vehicle.transport.name)
-        rate = svc.stream_rate_hz
+        # ArduPilot sends HEARTBEATs (mode INITIALISING) before its main loop runs and answers
+        # commands only from "ArduPilot Ready" on (~2.4 s after power-up, recorded)
+        await self._wait("the autopilot to finish initialising", lambda: self.vehicle.mode != RoverMode.INITIALISING,
+                         svc.ready_timeout_s)
         try:
-            ok = await self.vehicle.request_streams({M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: rate,
-                                                     M.MAVLINK_MSG_ID_ATTITUDE: rate,
-                                                     M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rate,
-                                                     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0})
+            ok = await self.vehicle.request_streams(self.stream_rates())
         except LinkError as exc:
             raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
         if not ok:
@@ -271,6 +273,28 @@ class Service:
         # any other must earn its place (rover_iba/range_picture.py)
         await self.clock.sleep(svc.stale_s)
         self.vehicle.ranges.seal()
+
+    def stream_rates(self) -> dict[int, float]:
+        rate = self.config.service.stream_rate_hz
+        return {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: rate, M.MAVLINK_MSG_ID_ATTITUDE: rate,
+                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rate, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0}
+
+    def keep_streams(self, now: float) -> None:
+        """A ground station's REQUEST_DATA_STREAM on a shared channel (mavlink-router) resets the
+        intervals the service asked for (recorded on ArduPilot 4.7: 20 Hz down to 2 Hz). Every
+        STREAM_CHECK_S: if the pose arrives at less than half the rate asked, ask again."""
+        count, since = self._stream_check
+        if now - since < STREAM_CHECK_S:
+            return
+        heard = self.vehicle.poses_heard
+        self._stream_check = (heard, now)
+        rate = (heard - count) / (now - since)
+        if count and rate < 0.5 * self.config.service.stream_rate_hz and not self.vehicle.closed:
+            self.event(f"pose arriving at {rate:.1f} Hz, asked {self.config.service.stream_rate_hz:g}: asking again "
+                       "(a ground station's stream request? ArduPilot's MAVn_OPTIONS bit 2 ignores them)",
+                       M.MAV_SEVERITY_WARNING, once="streams")
+            task = asyncio.create_task(self.vehicle.request_streams(self.stream_rates()), name="streams again")
+            task.add_done_callback(lambda t: None if t.cancelled() else t.exception())   # a lost link says so elsewhere
 
     async def resolve_goals(self, spec: GoalSpec) -> list[Point2D]:
         if spec.north_m is not None and spec.east_m is not None:
@@ -319,10 +343,12 @@ class Service:
         while self.arm and not v.armed:
             try:
                 await v.arm()
+                await v.fresh_heartbeat()   # ArduPilot sends no HEARTBEAT of its own on arming
                 break
             except CommandRejectedError as exc:
                 if self.clock.now() > deadline:
-                    raise RunEnded(Outcome.NOT_READY, f"{exc} (see the autopilot's PreArm messages above)") from None
+                    raise RunEnded(Outcome.NOT_READY, f"{exc} (see the autopilot's 'Arm:' and 'PreArm:' "
+                                   "messages above)") from None
                 log.info("arming refused (%s); trying again in 2 s", exc)
                 await self.clock.sleep(2.0)
             except LinkError as exc:
@@ -398,6 +424,7 @@ class Service:
                 self.stats.ticks += 1
                 if self.stop.is_set():
                     return Outcome.INTERRUPTED
+                self.keep_streams(now)
                 tick = self._tick(now, late_s, commanded_mps)
                 verdict = pipeline.run(tick)
                 new_goal = pipeline.take_goal()

@@ -33,6 +33,7 @@ class ScriptedAutopilot:
         self.accept_intervals = accept_intervals
         self.mode, self.armed = d.RoverMode.HOLD, True
         self.ranges_on = True
+        self.pose_every = 1   # send the pose every Nth 20 Hz cycle (a ground station's stream request)
         self.x_m = 0.0
         self.setpoints: list[tuple[float, Any]] = []
         self.received: list[Any] = []
@@ -55,8 +56,9 @@ class ScriptedAutopilot:
                     self.send(M.MAVLink_ekf_status_report_message(0x33F, 0, 0, 0, 0, 0))
                 if self.setpoints and self.mode == d.RoverMode.GUIDED:  # it drives (north) as told
                     self.x_m += float(self.setpoints[-1][1].vx) * 0.05
-                self.send(local_position_ned_message(k * 50, Pose2D(self.x_m, 0.0, 0.0), 0.0))
-                self.send(M.MAVLink_attitude_message(k * 50, 0, 0, 0.0, 0, 0, 0))
+                if k % self.pose_every == 0:
+                    self.send(local_position_ned_message(k * 50, Pose2D(self.x_m, 0.0, 0.0), 0.0))
+                    self.send(M.MAVLink_attitude_message(k * 50, 0, 0, 0.0, 0, 0, 0))
                 if self.ranges_on:
                     for s in range(8):
                         self.send(distance_sensor_message(k * 50, 10 + s, s, math.inf, 0.2, 8.0, math.radians(45)))
@@ -212,5 +214,25 @@ def test_auto_discovery_refuses_to_guess_between_two_autopilots() -> None:
         assert not ap.setpoints and ap.mode == d.RoverMode.HOLD     # nothing was commanded
         await vehicle.close()
         fake.cancel()
+        task.cancel()
+    asyncio.run(go())
+
+
+def test_a_stream_rate_reset_by_a_ground_station_is_asked_for_again() -> None:
+    async def go() -> None:
+        service, ap, task = await _start()
+        run = asyncio.create_task(service.run(GoalSpec(north_m=50.0, east_m=0.0)))
+        while not [s for s in ap.setpoints if s[1].vx > 0.05]:
+            await asyncio.sleep(0.05)
+        asked = sum(1 for m in ap.received if m.get_type() == "COMMAND_LONG"
+                    and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == 32)
+        ap.pose_every = 10          # 2 Hz instead of 20: what REQUEST_DATA_STREAM(POSITION, 2) did
+        await asyncio.sleep(5.0)
+        again = sum(1 for m in ap.received if m.get_type() == "COMMAND_LONG"
+                    and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == 32)
+        service.stop.set()
+        await run
+        assert asked >= 1 and again > asked
+        await service.vehicle.close()
         task.cancel()
     asyncio.run(go())

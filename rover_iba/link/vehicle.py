@@ -73,6 +73,7 @@ class Vehicle:
         self._local: MAVMessage | None = None
         self._local_t_s = -math.inf
         self.pose_boot_ms: int | None = None   # the autopilot's time_boot_ms of the latest pose
+        self.poses_heard = 0
         self.latest_boot_ms = 0                # the newest autopilot time seen in pose or attitude
         self.last_heard_t_s = -math.inf
         self.dropped: Counter[str] = Counter()
@@ -196,6 +197,7 @@ class Vehicle:
             self.dropped["local_position_ned: non-finite"] += 1
             return
         self._local, self._local_t_s = msg, now
+        self.poses_heard += 1
         self.pose_boot_ms = int(msg.time_boot_ms)
         self._note_boot_ms(self.pose_boot_ms)
 
