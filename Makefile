@@ -2,7 +2,7 @@
 # else is installed into .venv from the package index.
 #
 #   make demo        the SITL on the paper's scene with rover-iba driving it over UDP, then the
-#                    same scene offline with all six algorithms -> out/demo/
+#                    same scene offline with all seven planners -> out/demo/
 #   make fleet-demo  an MQTT broker, three SITL rovers and three services; goals sent through
 #                    the broker with rover-iba-fleet, the fleet table until all arrive
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
@@ -20,7 +20,7 @@ BIN := $(VENV)/bin
 PY := $(BIN)/python
 BENCH := $(BIN)/rover-iba-bench
 STAMP := $(VENV)/.installed-stamp
-ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper
+ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper,distbug-paper
 LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
@@ -45,7 +45,7 @@ $(STAMP): pyproject.toml
 demo: venv
 	$(PY) -m sitl.rigs.demo --world configs/worlds/paper.toml --speedup 10 --out out/demo
 	@echo
-	@echo "The same scene offline, all six planners:"
+	@echo "The same scene offline, all seven planners:"
 	$(BENCH) run --worlds configs/worlds/paper.toml --algorithms $(ALGORITHMS) \
 	  --vehicle configs/rover.toml --sensors configs/sensors/lidar72.toml $(JOBS_ARG) \
 	  --json out/demo/results.json --trajectories out/demo/traj --plots out/demo/plots \

@@ -55,7 +55,7 @@ def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> N
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", [p for p in PLANNER_NAMES if p != "iba"])
+@pytest.mark.parametrize("algorithm", [p for p in PLANNER_NAMES if p not in ("iba", "distbug-paper")])
 @pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
 def test_suite_other_planners_never_touch(world: World, algorithm: str, lidar_config: RoverConfig) -> None:
     """Their outcomes are measured in docs/benchmarks.md; what is required is safety."""

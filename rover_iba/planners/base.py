@@ -66,6 +66,8 @@ _REGISTRY: dict[str, tuple[str, str, dict[str, bool]]] = {
     "tangentbug": ("rover_iba.planners.tangent_bug", "TangentBug", {}),
     "iba": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False}),
     "iba-paper": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": True}),
+    # Last, so that the earlier planners keep their places (and figure colours).
+    "distbug-paper": ("rover_iba.planners.distbug", "DistBug", {"paper_rule": True}),
 }
 PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
