@@ -11,6 +11,8 @@
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
 #   make bench-timing IBA alone on the suite, one process, for step times -> out/bench-timing/
 #   make bench-sitl  SITL CPU and clock drift; service latency, CPU, memory -> out/bench-sitl/
+#   make bench-scale --cluster local:2 against --jobs 2 on 100 generated worlds, the runner's
+#                    speed on one core (BEFORE=REV: against that commit) -> out/bench-scale/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -24,8 +26,9 @@ ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper,distbug-paper
 LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
+BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-scale bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -39,7 +42,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,cluster]'
 	@touch $@
 
 demo: venv
@@ -97,17 +100,22 @@ bench-timing: venv
 bench-sitl: venv
 	$(PY) -m sitl.rigs.benchmark --out out/bench-sitl --seconds 30
 
+# Both modes on the same fresh worlds, alternating; the machine's load is written down with them.
+bench-scale: venv
+	$(PY) -m sitl.rigs.bench_scale --out out/bench-scale $(if $(BEFORE),--before $(BEFORE))
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
 	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
 	@test -f out/bench-noise/results.json || $(MAKE) --no-print-directory bench-noise
 	@test -f out/bench-timing/results.json || $(MAKE) --no-print-directory bench-timing
 	@test -f out/bench-sitl/sitl.md || $(MAKE) --no-print-directory bench-sitl
+	@test -f out/bench-scale/scale.md || $(MAKE) --no-print-directory bench-scale
 	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
 	  --extra "200 generated worlds (seed 1)=out/bench-gen/results.json" \
 	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
 	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
-	  --section out/bench-sitl/sitl.md \
+	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

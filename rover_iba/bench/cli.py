@@ -2,8 +2,9 @@
 
 Subcommands::
 
-    run       every (world × algorithm × sensor layout) episode in a process pool, written as
-              results.json (+ trajectory CSVs, figures and a markdown summary on request)
+    run       every (world × algorithm × sensor layout × parameter point) episode in a process
+              pool (--jobs) or on a Dask cluster (--cluster), written as results.json (+ a runs
+              CSV, trajectory CSVs, figures and a markdown summary on request)
     plot      redraw the figures from a saved results.json and its trajectory CSVs
     report    regenerate docs/benchmarks.md from a results.json (rover_iba.bench.report)
     generate  write random world files (rover_iba.bench.generate)
@@ -44,8 +45,11 @@ from rover_iba.bench.suite import (
     read_trajectory,
     summarise,
     trajectory_name,
+    variant_name,
+    write_runs_csv,
     write_trajectory,
 )
+from rover_iba.bench.sweep import ParamPoint, param_grid, param_types
 from rover_iba.config import RoverConfig, SensorLayout, load_rover_config, load_sensor_layout
 from rover_iba.errors import ConfigError, WorldError
 from rover_iba.planners.base import PLANNER_NAMES
@@ -143,11 +147,19 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dropout", type=_fraction(0.0, 0.9), metavar="PROB",
                      help="probability that a reading is missing (default: the layout's)")
     run.add_argument("--seed", type=int, default=0, help="seed of every run's sensor noise")
-    run.add_argument("--jobs", type=_positive_int, default=None,
-                     help="worker processes (default: the number of CPUs)")
+    where = run.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=_positive_int, default=None,
+                       help="worker processes on this machine (default: the number of CPUs)")
+    where.add_argument("--cluster", metavar="URL",
+                       help="run on Dask distributed instead: a scheduler tcp://HOST:PORT, or"
+                       " local:N for N local single-threaded workers (the 'cluster' extra)")
+    run.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2,...",
+                     help="sweep a planner parameter over these values (repeatable: the grid is"
+                     f" the product); NAME from {', '.join(sorted(param_types()))}")
     run.add_argument("--time-limit", type=_positive_float, metavar="S",
                      help="simulated seconds per run (default: scaled with the world)")
     run.add_argument("--json", type=Path, required=True, help="results file to write")
+    run.add_argument("--csv", type=Path, metavar="FILE", help="the runs again, one CSV row each")
     run.add_argument("--trajectories", type=Path, metavar="DIR", help="one CSV per run")
     run.add_argument("--plots", type=Path, metavar="DIR", help="figures per world and layout")
     run.add_argument("--summary", metavar="FILE", help="markdown summary ('-' for stdout)")
@@ -231,12 +243,12 @@ def _vehicle_meta(config: RoverConfig) -> dict[str, Any]:
 class _Collector:
     """Parent-side bookkeeping while the pool works: files, figures and progress."""
 
-    def __init__(self, args: argparse.Namespace, algorithms: Sequence[str],
+    def __init__(self, args: argparse.Namespace, variants: Sequence[str],
                  progress: Progress) -> None:
         self.json_dir = Path(args.json).parent
         self.traj_dir: Path | None = args.trajectories
         self.plots_dir: Path | None = args.plots
-        self.algorithms = list(algorithms)
+        self.variants = list(variants)   # algorithm and sweep point, in the order of the specs
         self.progress = progress
         self.optimal: dict[str, OptimalPath] = {}
         self.outputs: dict[int, RunOutput] = {}
@@ -257,16 +269,17 @@ class _Collector:
         self.outputs[spec.index] = out
         res = out.result
         world, sensors = spec.world.name, spec.config.sensors.name
+        variant = variant_name(spec.algorithm, spec.params)
         if res is not None and self.traj_dir is not None:
-            path = self.traj_dir / trajectory_name(world, spec.algorithm, sensors)
+            path = self.traj_dir / trajectory_name(world, spec.algorithm, sensors, spec.params)
             write_trajectory(path, res.trajectory)
             self.traj_files[spec.index] = Path(os.path.relpath(path, self.json_dir)).as_posix()
         if res is not None and self.plots_dir is None:
             self.outputs[spec.index] = replace(out, result=replace(res, trajectory=()))
         if res is None:
-            line = f"{world} {spec.algorithm} {sensors}: error: {out.error}"
+            line = f"{world} {variant} {sensors}: error: {out.error}"
         else:
-            line = (f"{world} {spec.algorithm} {sensors}: {res.outcome} after {res.time_s:.1f} s,"
+            line = (f"{world} {variant} {sensors}: {res.outcome} after {res.time_s:.1f} s,"
                     f" {res.path_length_m:.1f} m ({res.wall_time_s:.1f} s wall)")
         self.progress.advance(line)
         key = (world, sensors)
@@ -278,16 +291,17 @@ class _Collector:
         world, sensors = key
         specs = self.finished[key]
         if (self.plots_dir is None or key in self.plotted or world not in self.optimal
-                or len(specs) < len(self.algorithms)):
+                or len(specs) < len(self.variants)):
             return
         from rover_iba.bench.plots import Track
 
-        order = {a: i for i, a in enumerate(self.algorithms)}
+        order = {v: i for i, v in enumerate(self.variants)}
         tracks = []
-        for spec in sorted(specs, key=lambda s: order[s.algorithm]):
+        for spec in sorted(specs, key=lambda s: order[variant_name(s.algorithm, s.params)]):
             res = self.outputs[spec.index].result
             if res is not None:
-                tracks.append(Track.from_rows(spec.algorithm, res.outcome, res.path_length_m,
+                tracks.append(Track.from_rows(variant_name(spec.algorithm, spec.params),
+                                              res.outcome, res.path_length_m,
                                               res.time_s, res.trajectory))
         _draw(self.plots_dir, self.worlds[world], sensors, tracks, self.optimal[world])
         self.plotted.add(key)
@@ -321,21 +335,37 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from rover_iba.bench.plots import require_matplotlib
 
         require_matplotlib()
+    grid: list[ParamPoint] = param_grid(args.param)
+    cluster = None
+    if args.cluster is not None:
+        from rover_iba.bench.cluster import parse_cluster
+
+        cluster = parse_cluster(args.cluster)
     record = args.trajectories is not None or args.plots is not None
     specs: list[RunSpec] = []
     for world in worlds:
         for layout in layouts:
             run_config = replace(config, sensors=layout)
             for algorithm in algorithms:
-                specs.append(RunSpec(len(specs), world, algorithm, run_config, args.seed,
-                                     args.time_limit, record))
+                for point in grid:
+                    specs.append(RunSpec(len(specs), world, algorithm, run_config, args.seed,
+                                         args.time_limit, record, dict(point)))
     jobs = min(args.jobs or os.cpu_count() or 1, len(specs) + len(worlds))
     progress = Progress(len(specs) + len(worlds), sys.stderr, args.verbose)
-    collector = _Collector(args, algorithms, progress)
+    variants = [variant_name(a, p) for a in algorithms for p in grid]
+    collector = _Collector(args, variants, progress)
+
+    def cluster_ready(threads: int, warning: str) -> None:
+        nonlocal jobs
+        jobs = threads
+        if warning:
+            print(f"{PROG}: warning: {warning}", file=sys.stderr)
+        progress.start = time.monotonic()  # the bar's estimate should not count the start-up
+
     started = time.monotonic()
     try:
         execute(specs, worlds, config.vehicle.radius_m, jobs, collector.on_optimal,
-                collector.on_run)
+                collector.on_run, cluster, cluster_ready)
     finally:
         progress.close()
     elapsed = time.monotonic() - started
@@ -354,7 +384,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                 "noise_sigma_frac": lay.noise_sigma_frac,
                                 "dropout_prob": lay.dropout_prob} for lay in layouts],
             "algorithms": algorithms, "seed": args.seed, "time_limit_s": args.time_limit,
-            "jobs": jobs, "elapsed_s": elapsed,
+            "params": grid, "jobs": jobs, "cluster": args.cluster, "elapsed_s": elapsed,
         },
         "worlds": [{"name": w.name, "source": w.source,
                     "reachable": (w.reachable if w.reachable is not None
@@ -372,6 +402,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(clean_json(doc), indent=1, allow_nan=False) + "\n",
                          encoding="utf-8")
+    if args.csv is not None:
+        write_runs_csv(args.csv, records)
     if args.summary:
         text = summary_markdown(records, groups)
         if args.summary == "-":
@@ -389,10 +421,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     counts = ", ".join(f"{o} {n}" for o in ("reached", "unreachable", "collision", "timeout",
                                              "error")
                        if (n := sum(1 for r in records if r.outcome == o)))
-    print(f"{PROG}: {len(records)} runs in {elapsed:.1f} s with {jobs} jobs ({counts});"
+    where = f"{jobs} jobs" if cluster is None else f"{jobs} worker threads on {args.cluster}"
+    print(f"{PROG}: {len(records)} runs in {elapsed:.1f} s with {where} ({counts});"
           f" wrote {args.json}", file=sys.stderr)
     for r in errors:
-        print(f"{PROG}: {r.world} {r.algorithm} {r.sensors}: {r.note}", file=sys.stderr)
+        print(f"{PROG}: {r.world} {r.variant} {r.sensors}: {r.note}", file=sys.stderr)
     return 1 if errors else 0
 
 
@@ -428,7 +461,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
                 rows = read_trajectory(args.json.parent / r.trajectory_file)
             except ValueError as exc:
                 raise ConfigError(r.trajectory_file, "<csv>", str(exc)) from exc
-            tracks.append(Track.from_rows(r.algorithm, r.outcome, r.path_length_m, r.time_s, rows))
+            tracks.append(Track.from_rows(r.variant, r.outcome, r.path_length_m, r.time_s, rows))
         opt = optimal.get(world, OptimalPath(world, rs[0].optimal_length_m, ()))
         _draw(args.plots, worlds[world], sensors, tracks, opt)
         drawn += 1

@@ -12,6 +12,7 @@ drawn, through :func:`require_matplotlib`, and always with the non-interactive A
 from __future__ import annotations
 
 import importlib.util
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,7 @@ _COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
 # Dashes for the later algorithm of each pair that often drives the same path, so that both
 # stay visible when one is drawn over the other.
 _DASHES: dict[str, tuple[float, tuple[float, float]]] = {"tangentbug": (0.0, (5.0, 2.5)),
+                                                         "distbug-paper": (0.0, (6.0, 2.0)),
                                                          "iba-paper": (0.0, (2.0, 2.0))}
 _MIN_ASPECT = 0.4
 
@@ -65,7 +67,9 @@ def require_matplotlib() -> None:
 
 
 def colour_for(algorithm: str) -> str:
-    index = PLANNER_NAMES.index(algorithm) if algorithm in PLANNER_NAMES else len(PLANNER_NAMES)
+    """A planner's own colour; a sweep variant (``iba[...]``) one picked by a stable hash."""
+    index = (PLANNER_NAMES.index(algorithm) if algorithm in PLANNER_NAMES
+             else zlib.crc32(algorithm.encode()))
     return _COLOURS[index % len(_COLOURS)]
 
 

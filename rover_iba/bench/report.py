@@ -22,11 +22,16 @@ from typing import Any
 
 from rover_iba.bench.plots import distance_figure_name, paths_figure_name
 from rover_iba.bench.suite import GroupSummary, RunRecord
+from rover_iba.bench.sweep import format_value
 
 # The IBA paper's scene (Sec. 4 and Fig. 4): quoted, not measured here.
 PAPER_STRAIGHT_LINE_M = 52.4
 PAPER_TIMES_S = (("no obstacle", 120.0), ("DistBug", 179.0), ("IBA", 162.0))
 PAPER_WORLD = "paper"
+PAPER_IBA_OVER_DISTBUG = 162.0 / 179.0
+# A ratio within this of the paper's counts as reproduced: its times are whole seconds, and
+# 0.03 of 179 s is about 5 s.
+RATIO_TOLERANCE = 0.03
 
 
 def _num(value: float | None, spec: str = ".2f", suffix: str = "") -> str:
@@ -62,25 +67,44 @@ def run_cell(r: RunRecord) -> str:
     return f"{r.outcome} ({_num(r.time_s, '.0f')} s)"
 
 
+CLEARANCE_HEADER = ("clearance min (m)", "p5 (m)", "median (m)")
+
+
+def clearance_cells(g: GroupSummary) -> list[str]:
+    return [_num(g.clearance_min_m), _num(g.clearance_p5_m), _num(g.clearance_median_m)]
+
+
+def swept_names(groups: Iterable[GroupSummary]) -> list[str]:
+    """The parameters some group was run with, in the order they first appear."""
+    return _in_order(k for g in groups for k in g.params)
+
+
+def _param_cells(g: GroupSummary, names: Sequence[str]) -> list[str]:
+    return [format_value(g.params[n]) if n in g.params else "default" for n in names]
+
+
 def summary_markdown(records: Sequence[RunRecord], groups: Sequence[GroupSummary],
                      heading_level: int = 2) -> str:
-    """Per sensor layout: the algorithm table, then time and path ratio per world."""
+    """Per sensor layout: the algorithm table (a row per sweep point, if any), then time and
+    path ratio per world."""
     h = "#" * heading_level
     lines: list[str] = []
+    swept = swept_names(groups)
     for sensors in _in_order(g.sensors for g in groups):
         lines += [f"{h} Sensors: {sensors}", ""]
-        rows = [[g.algorithm, _fraction(g.reached, g.reachable_runs),
+        rows = [[g.algorithm, *_param_cells(g, swept), _fraction(g.reached, g.reachable_runs),
                  _fraction(g.unreachable_correct, g.unreachable_runs), str(g.collision),
                  str(g.timeout) + (f" (+{g.error} errors)" if g.error else ""),
                  _num(g.ratio_mean), _num(g.ratio_median), _num(g.time_mean_s, ".1f"),
-                 _num(g.planner_step_ms_p99, ".3f")]
+                 *clearance_cells(g), _num(g.planner_step_ms_p99, ".3f")]
                 for g in groups if g.sensors == sensors]
-        lines += _table(["algorithm", "reached", "unreachable ok", "collisions", "timeouts",
-                         "mean ratio", "median ratio", "mean time (s)", "p99 step (ms)"], rows)
+        lines += _table(["algorithm", *swept, "reached", "unreachable ok", "collisions",
+                         "timeouts", "mean ratio", "median ratio", "mean time (s)",
+                         *CLEARANCE_HEADER, "p99 step (ms)"], rows)
         lines += ["", f"{h}# Per world ({sensors}): time · path ratio", ""]
         mine = [r for r in records if r.sensors == sensors]
-        algorithms = _in_order(r.algorithm for r in mine)
-        cells = {(r.world, r.algorithm): r for r in mine}
+        algorithms = _in_order(r.variant for r in mine)
+        cells = {(r.world, r.variant): r for r in mine}
         world_rows = []
         for world in _in_order(r.world for r in mine):
             first = next(r for r in mine if r.world == world)
@@ -92,8 +116,10 @@ def summary_markdown(records: Sequence[RunRecord], groups: Sequence[GroupSummary
         lines.append("")
     lines += ["reached: reached / runs on reachable worlds; unreachable ok: reported unreachable"
               " / runs on unreachable worlds; ratio: path length / shortest path, over reached"
-              " runs; mean time: over reached runs; p99 step: the worst run's 99th percentile"
-              " of planner step time.", ""]
+              " runs; mean time: over reached runs; clearance: body to the nearest solid,"
+              " sampled every control step, the smallest of any run, then the median over runs"
+              " of each run's 5th percentile and of its median; p99 step: the worst run's 99th"
+              " percentile of planner step time.", ""]
     return "\n".join(lines)
 
 
@@ -143,7 +169,7 @@ def _paper_section(records: Sequence[RunRecord], max_speed_mps: float | None,
     for r in ours:
         factor = (r.time_s / free_s) if (free_s and r.time_s is not None
                                          and r.outcome == "reached") else None
-        rows.append([r.sensors, r.algorithm, r.outcome, _num(r.time_s, ".1f"), _num(factor),
+        rows.append([r.sensors, r.variant, r.outcome, _num(r.time_s, ".1f"), _num(factor),
                      _num(r.path_length_m, ".1f"), _num(r.path_ratio)])
     lines += _table(["sensors", "algorithm", "outcome", "time (s)", "× obstacle-free time",
                      "path (m)", "path ratio"], rows)
@@ -152,6 +178,64 @@ def _paper_section(records: Sequence[RunRecord], max_speed_mps: float | None,
         if world == PAPER_WORLD:
             lines += _figure_lines(world, sensors, paths_img, dist_img)
     return lines
+
+
+# (label, planner here, the paper's time or None); the paper's DistBug is distbug-paper.
+_PAPER_ROWS: tuple[tuple[str, str, float | None], ...] = (
+    ("DistBug, the paper's rule", "distbug-paper", 179.0),
+    ("IBA", "iba", 162.0),
+    ("IBA, the paper's bare rules", "iba-paper", None),
+    ("DistBug, Kamon & Rivlin's (the baseline elsewhere)", "distbug", None),
+)
+
+
+def paper_comparison_section(records: Sequence[RunRecord], max_speed_mps: float | None) -> list[str]:
+    """IBA against the paper's own DistBug on the paper's scene, in the paper's terms."""
+    ours = {(r.sensors, r.variant): r for r in records if r.world == PAPER_WORLD}
+    if not any(v == "distbug-paper" for _, v in ours):
+        return []
+    free_paper = PAPER_TIMES_S[0][1]
+    lines = ["## The paper's comparison: IBA against its DistBug", "",
+             "The DistBug the paper measures IBA against leaves the edge where \"the distance of"
+             " destination from its next position is greater than the corresponding distance"
+             " from its current position\" (its section 2.3): at the first local minimum of the"
+             " goal distance along the edge. That is `distbug-paper` here"
+             " (rover_iba/planners/distbug.py); `distbug`, Kamon & Rivlin's rule, leaves as soon"
+             " as the free range toward the goal promises progress and stays the baseline"
+             " everywhere else on this page. × obstacle-free time: time to goal over the"
+             " obstacle-free time (the paper's 120 s; here the straight line at full speed).", ""]
+    rows = []
+    verdicts = []
+    for sensors in _in_order(s for s, _ in ours):
+        any_run = next(r for (s, _), r in ours.items() if s == sensors)
+        free_s = any_run.straight_line_m / max_speed_mps if max_speed_mps else None
+        rows.append([sensors, "no obstacle", f"{free_paper:.0f}", _num(free_s, ".1f"), "1.00",
+                     "1.00" if free_s else "–"])
+        times: dict[str, float] = {}
+        for label, planner, paper_s in _PAPER_ROWS:
+            run = ours.get((sensors, planner))
+            if run is None:
+                continue
+            reached = run.outcome == "reached" and run.time_s is not None
+            if reached and run.time_s is not None:
+                times[planner] = run.time_s
+            here = _num(run.time_s, ".1f") if reached else f"{run.outcome}"
+            factor = (_num(run.time_s / free_s) if reached and free_s and run.time_s is not None
+                      else "–")
+            rows.append([sensors, f"{label} (`{planner}`)", _num(paper_s, ".0f"), here,
+                         _num(paper_s / free_paper if paper_s else None), factor])
+        if "iba" in times and "distbug-paper" in times:
+            ratio = times["iba"] / times["distbug-paper"]
+            close = abs(ratio - PAPER_IBA_OVER_DISTBUG) <= RATIO_TOLERANCE
+            kamon = (f"; against `distbug` it is {times['iba'] / times['distbug']:.3f}"
+                     if "distbug" in times else "")
+            verdicts.append(
+                f"- {sensors}: IBA / the paper's DistBug = {ratio:.3f} against the paper's"
+                f" {PAPER_IBA_OVER_DISTBUG:.3f}: {'reproduced' if close else 'not reproduced'}"
+                f" (within ±{RATIO_TOLERANCE} counts){kamon}.")
+    lines += _table(["sensors", "run", "paper (s)", "here (s)", "paper × obstacle-free",
+                     "here × obstacle-free"], rows)
+    return [*lines, "", *verdicts, ""]
 
 
 def _figure_lines(world: str, sensors: str, paths_img: str | None,
@@ -170,7 +254,7 @@ def _figure_lines(world: str, sensors: str, paths_img: str | None,
 def _iba_vs(records: Sequence[RunRecord], sensors: str) -> tuple[str, str]:
     """(IBA reached/reachable with collisions and timeouts, IBA and DistBug mean ratios)."""
     mine = [r for r in records if r.sensors == sensors]
-    iba = [r for r in mine if r.algorithm == "iba"]
+    iba = [r for r in mine if r.variant == "iba"]
     reach = [r for r in iba if r.reachable]
     unreach = [r for r in iba if not r.reachable]
     outcome = (f"reached {sum(r.outcome == 'reached' for r in reach)}/{len(reach)},"
@@ -178,7 +262,7 @@ def _iba_vs(records: Sequence[RunRecord], sensors: str) -> tuple[str, str]:
                f" collisions {sum(r.outcome == 'collision' for r in iba)},"
                f" timeouts {sum(r.outcome == 'timeout' for r in iba)}")
 
-    ratio = {(r.world, r.algorithm): r.path_ratio for r in mine
+    ratio = {(r.world, r.variant): r.path_ratio for r in mine
              if r.outcome == "reached" and r.path_ratio is not None}
     iba_worlds = {w for (w, a) in ratio if a == "iba"}
     dist_worlds = {w for (w, a) in ratio if a == "distbug"}
@@ -209,7 +293,7 @@ def targets_section(records: Sequence[RunRecord],
              " reported (never a timeout), with both layouts, also with 2 % noise and dropouts;"
              " mean path ratio ≤ 1.25 and below DistBug's.", ""]
     lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio (reached worlds)"], rows)
-    paper = {(r.sensors, r.algorithm): r for r in records if r.world == PAPER_WORLD}
+    paper = {(r.sensors, r.variant): r for r in records if r.world == PAPER_WORLD}
     for sensors in _in_order(r.sensors for r in records):
         times: dict[str, float] = {}
         for a in ("iba", "distbug", "bug2", "bug1"):
@@ -227,16 +311,18 @@ def targets_section(records: Sequence[RunRecord],
 def extra_section(title: str, doc: Mapping[str, Any]) -> list[str]:
     """An extra results file (generated worlds, noise, timing): its algorithm tables only."""
     groups = groups_of(doc)
+    swept = swept_names(groups)
     lines = [f"## {title}", ""]
     for sensors in _in_order(g.sensors for g in groups):
-        rows = [[g.algorithm, _fraction(g.reached, g.reachable_runs),
+        rows = [[g.algorithm, *_param_cells(g, swept), _fraction(g.reached, g.reachable_runs),
                  _fraction(g.unreachable_correct, g.unreachable_runs), str(g.collision),
-                 str(g.timeout), _num(g.ratio_mean), _num(g.ratio_median),
+                 str(g.timeout), _num(g.ratio_mean), _num(g.ratio_median), *clearance_cells(g),
                  _num(g.planner_step_ms_p99, ".3f"), _num(g.speed_factor, ".0f")]
                 for g in groups if g.sensors == sensors]
         lines += [f"### {sensors}", ""]
-        lines += _table(["algorithm", "reached", "unreachable ok", "collisions", "timeouts",
-                         "mean ratio", "median ratio", "p99 step (ms)", "× real time"], rows)
+        lines += _table(["algorithm", *swept, "reached", "unreachable ok", "collisions",
+                         "timeouts", "mean ratio", "median ratio", *CLEARANCE_HEADER,
+                         "p99 step (ms)", "× real time"], rows)
         lines.append("")
     return lines
 
@@ -272,6 +358,36 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
         "make bench        # every world, algorithm and sensor layout -> out/bench/",
         "make bench-docs   # this page and its figures in docs/img/",
         "```", "",
+        "## Sweeps and clusters", "",
+        "`--param NAME=V1,V2,...` (repeatable) runs every world and algorithm at every point of"
+        " the grid the options span; NAME is a field of `PlannerParams`"
+        " (rover_iba/planners/base.py) and a bad name or value is refused before anything runs."
+        " Each run records its point (`params`), the tables have a row per point, and a run is"
+        " the same whether it is alone or in a grid, on one machine or on many:"
+        " each episode is fixed by its world, planner, layout, seed and point.", "",
+        "```sh",
+        "rover-iba-bench generate --count 1000 --seed 7 --out out/gen-1000",
+        "rover-iba-bench run --worlds out/gen-1000 --algorithms iba,distbug \\",
+        "  --param follow_margin_m=0.3,0.45,0.6 --param leave_confirm_steps=1,2 \\",
+        "  --json out/sweep/results.json --csv out/sweep/runs.csv --summary out/sweep/summary.md",
+        "```", "",
+        "`--jobs N` runs it on N processes of this machine. `--cluster URL` sends the same tasks"
+        " to Dask distributed (`pip install 'rover-iba[cluster]'`): `tcp://HOST:PORT` is a"
+        " running scheduler, `local:N` a LocalCluster of N single-threaded worker processes on"
+        " 127.0.0.1 (to try a sweep before sending it out). Worlds and configs travel with the"
+        " tasks, so the workers need rover-iba installed (the same version: it is checked) but"
+        " none of the files. Start the workers with one thread each, and without the"
+        " allocator setting Dask's nanny gives them, which halves the episodes' speed (see"
+        " rover_iba/bench/cluster.py):", "",
+        "```sh",
+        "dask scheduler                                       # on the head node: tcp://head:8786",
+        "DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None \\",
+        "  dask worker tcp://head:8786 --nworkers 8 --nthreads 1   # on each machine",
+        "rover-iba-bench run --worlds out/gen-1000 --algorithms iba --cluster tcp://head:8786 \\",
+        "  --param follow_margin_m=0.3,0.45,0.6 --json out/sweep/results.json",
+        "```", "",
+        "Results match `--jobs` on workers with the same rover-iba, numpy and CPU"
+        " architecture. The progress bar advances as futures complete.", "",
         "## Set-up", "",
         "Each run is one simulated episode (rover_iba/bench/runner.py): the planner and a disc"
         " rover with unicycle kinematics in lockstep at the control rate, ranges ray-cast from"
@@ -287,12 +403,18 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
               "- **reached**: reached / runs on worlds whose goal is reachable;"
               " **unreachable ok**: reported unreachable / runs on worlds whose goal is not.",
               "- **mean time**: simulated seconds, reached runs only.",
+              "- **clearance**: the gap between the body and the nearest solid (centre distance"
+              " minus the rover's radius), sampled once per control step (so weighted by time)."
+              " Per run its minimum, 5th percentile and median; per algorithm the smallest"
+              " minimum of any run, then the median over runs of each run's 5th percentile and"
+              " of its median. Percentiles are sample values, not interpolated.",
               "- **p99 step**: the worst run's 99th percentile of one planner step, in"
               " milliseconds of this machine's wall clock. Runs made with as many processes as"
               " cores include the scheduler's preemptions (a few ms); the timing section, when"
               " present, is one process on an otherwise idle machine.", ""]
     lines += targets_section(records, [(t, records_of(d)) for t, d in extras])
     lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
+    lines += paper_comparison_section(records, vehicle.get("max_speed_mps"))
     lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]
     for title, extra in extras:
         lines += extra_section(title, extra)

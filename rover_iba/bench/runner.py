@@ -4,16 +4,24 @@ The loop is the same one the service runs, minus MAVLink: sense (ray cast), plan
 ``step``), act (one kinematics step of 1/control_rate_hz). Outcome is ``reached`` or
 ``unreachable`` when the planner says so, ``collision`` when the body touches a solid, and
 ``timeout`` when the time limit passes first.
+
+Clearance is the gap between the body and the nearest solid (centre distance minus the rover's
+radius), sampled once per control step at the pose the planner saw, so its distribution is
+weighted by time: a rover that waits beside a wall counts there for as long as it waits. The
+samples cost nothing extra to take: the kinematics measures the clearance of every pose it
+reaches (it has to, to detect contact), and the runner only keeps the last one of each step.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from rover_iba.bench.sweep import ParamValue, planner_params
 from rover_iba.config import RoverConfig
 from rover_iba.kinematics import VehicleState, step_vehicle
 from rover_iba.planners import make_planner
@@ -21,7 +29,8 @@ from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Observation, PlanStatus
 from rover_iba.world import World
 
-TRAJECTORY_HEADER = ("t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "mode", "dist_to_goal_m")
+TRAJECTORY_HEADER = ("t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "mode", "dist_to_goal_m",
+                     "clearance_m")
 
 
 @dataclass(frozen=True)
@@ -33,6 +42,7 @@ class TrajectoryRow:
     speed_mps: float
     mode: str
     dist_to_goal_m: float
+    clearance_m: float = math.nan   # body to the nearest solid; NaN in files written before it
 
 
 @dataclass(frozen=True)
@@ -44,7 +54,9 @@ class EpisodeResult:
     path_length_m: float
     time_s: float
     straight_line_m: float
-    min_clearance_m: float       # smallest gap between body and any solid
+    min_clearance_m: float       # smallest gap between body and any solid, over the steps
+    clearance_p5_m: float        # 5th percentile of that gap over the steps
+    clearance_median_m: float    # its median
     steps: int
     planner_step_ms_p50: float
     planner_step_ms_p99: float
@@ -59,20 +71,23 @@ def default_time_limit_s(world: World, config: RoverConfig) -> float:
 
 
 def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0,
-                time_limit_s: float | None = None, record: bool = True) -> EpisodeResult:
+                time_limit_s: float | None = None, record: bool = True,
+                params: Mapping[str, ParamValue] | None = None) -> EpisodeResult:
+    """One episode; ``params`` overrides planner parameters (a sweep point, rover_iba.bench.sweep)."""
     limits = config.vehicle
     dt = 1.0 / config.planner.control_rate_hz
     limit_s = time_limit_s if time_limit_s is not None else default_time_limit_s(world, config)
     rng = np.random.default_rng(seed)
     sensors = RangeSimulator(config.sensors)
     solids = world.solids
-    planner = make_planner(algorithm, limits, config.planner)
+    planner = make_planner(algorithm, params=planner_params(config, params or {}))
     planner.reset(world.start, world.goal)
     state = VehicleState(world.start, clearance_m=solids.clearance(world.start.x_m, world.start.y_m))
     t = 0.0
     path = 0.0
     assert state.clearance_m is not None
-    min_clear = state.clearance_m - limits.radius_m
+    clear = state.clearance_m - limits.radius_m
+    clearances = [clear]  # one per step, for the percentiles
     rows: list[TrajectoryRow] = []
     step_ns: list[int] = []
     outcome = "timeout"
@@ -87,7 +102,8 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
         mode = cmd.mode
         if record:
             rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,
-                                      state.speed_mps, mode, state.pose.point.distance_to(world.goal)))
+                                      state.speed_mps, mode, state.pose.point.distance_to(world.goal),
+                                      clear))
         if cmd.status is PlanStatus.REACHED:
             outcome, note = "reached", cmd.note
             break
@@ -102,17 +118,24 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
         t += dt
         if state.collided:
             outcome, note = "collision", f"body touched a solid at ({state.pose.x_m:.2f}, {state.pose.y_m:.2f})"
-            min_clear = 0.0
+            clearances.append(0.0)
             if record:
                 rows.append(TrajectoryRow(t, state.pose.x_m, state.pose.y_m, state.pose.yaw_rad,
-                                          0.0, "collision", state.pose.point.distance_to(world.goal)))
+                                          0.0, "collision", state.pose.point.distance_to(world.goal),
+                                          0.0))
             break
         if state.clearance_m is not None:  # the kinematics measured it on the way (no second query)
-            min_clear = min(min_clear, state.clearance_m - limits.radius_m)
+            clear = state.clearance_m - limits.radius_m
+        clearances.append(clear)
     ms = np.array(step_ns, dtype=np.float64) / 1e6
+    gaps = np.maximum(np.array(clearances, dtype=np.float64), 0.0)
+    # Sample values, never interpolated: a world with nothing in it has infinite clearance,
+    # and inf - inf has no value.
+    p5, median = np.percentile(gaps, (5.0, 50.0), method="lower")
     return EpisodeResult(
         world=world.name, algorithm=algorithm, sensors=config.sensors.name, outcome=outcome,
         path_length_m=path, time_s=t, straight_line_m=world.straight_line_m,
-        min_clearance_m=max(0.0, min_clear), steps=len(step_ns),
+        min_clearance_m=float(gaps.min()), clearance_p5_m=float(p5),
+        clearance_median_m=float(median), steps=len(step_ns),
         planner_step_ms_p50=float(np.percentile(ms, 50)), planner_step_ms_p99=float(np.percentile(ms, 99)),
         wall_time_s=time.perf_counter() - wall0, note=note, trajectory=tuple(rows))

@@ -15,6 +15,15 @@ Metric definitions (also stated in docs/benchmarks.md):
 * *correct-unreachable rate* — runs that reported ``unreachable`` over runs on worlds whose goal
   is unreachable.
 * *speed factor* — simulated seconds per wall-clock second of one core (each run uses one core).
+* *clearance* — body to the nearest solid, sampled once per control step
+  (:mod:`rover_iba.bench.runner`): per run its minimum, 5th percentile and median over the steps;
+  per group the smallest minimum of any run and the medians over runs of the runs' 5th
+  percentiles and medians (the typical run's, not a pool of every step of every run, in which
+  the longest runs would outweigh the rest).
+
+A run may carry a sweep point (``params``, :mod:`rover_iba.bench.sweep`): the planner
+parameters it overrides. Groups are (algorithm, sensors, sweep point); ``variant`` names an
+algorithm and its point together, ``iba[follow_margin_m=0.3]``, and is plain ``iba`` without one.
 """
 
 from __future__ import annotations
@@ -25,18 +34,25 @@ import statistics
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 from rover_iba.bench.runner import TRAJECTORY_HEADER, EpisodeResult, TrajectoryRow, run_episode
+from rover_iba.bench.sweep import ParamPoint, point_label, point_slug
 from rover_iba.config import RoverConfig
 from rover_iba.world import World
+
+if TYPE_CHECKING:
+    from rover_iba.bench.cluster import ClusterAddress
 
 OUTCOMES: tuple[str, ...] = ("reached", "unreachable", "collision", "timeout", "error")
 """``error`` marks a run whose planner raised; its note carries the exception."""
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2 added the clearance percentiles and sweep points (``params``); files of version 1 still load."""
+
+_OLD_TRAJECTORY_HEADER = TRAJECTORY_HEADER[:-1]  # before the clearance column
 
 
 # ---------------------------------------------------------------------------- tasks
@@ -52,6 +68,7 @@ class RunSpec:
     seed: int
     time_limit_s: float | None
     record: bool
+    params: ParamPoint = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -76,7 +93,8 @@ def execute_run(spec: RunSpec) -> RunOutput:
     """Worker entry point: one episode; a planner exception becomes an ``error`` output."""
     try:
         result = run_episode(spec.world, spec.algorithm, spec.config, seed=spec.seed,
-                             time_limit_s=spec.time_limit_s, record=spec.record)
+                             time_limit_s=spec.time_limit_s, record=spec.record,
+                             params=spec.params)
     except Exception as exc:  # a broken planner must not take the whole suite down with it
         last = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return RunOutput(spec.index, None, last)
@@ -104,11 +122,13 @@ class _JsonRecord:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Self:
-        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-        missing = [n for n in names if n not in data]
+        """Fields with a default were added later: a file written before them still loads."""
+        known = fields(cls)  # type: ignore[arg-type]
+        missing = [f.name for f in known if f.name not in data
+                   and f.default is MISSING and f.default_factory is MISSING]
         if missing:
             raise ValueError(f"{cls.__name__} lacks {', '.join(missing)}")
-        return cls(**{n: data[n] for n in names})
+        return cls(**{f.name: data[f.name] for f in known if f.name in data})
 
 
 @dataclass(frozen=True)
@@ -135,7 +155,19 @@ class RunRecord(_JsonRecord):
     wall_time_s: float | None
     note: str
     path_ratio: float | None
+    clearance_p5_m: float | None = None
+    clearance_median_m: float | None = None
+    params: ParamPoint = field(default_factory=dict)
 
+    @property
+    def variant(self) -> str:
+        return variant_name(self.algorithm, self.params)
+
+
+def variant_name(algorithm: str, params: Mapping[str, Any]) -> str:
+    """``iba`` without a sweep point, ``iba[follow_margin_m=0.3]`` with one."""
+    label = point_label(params)
+    return f"{algorithm}[{label}]" if label else algorithm
 
 
 def path_ratio(outcome: str, path_length_m: float | None, optimal_m: float | None) -> float | None:
@@ -156,11 +188,13 @@ def make_record(spec: RunSpec, output: RunOutput, optimal: OptimalPath,
         planner_step_ms_p50=None, planner_step_ms_p99=None, trajectory_file=None,
         reachable=reachable, noise_sigma_frac=layout.noise_sigma_frac,
         dropout_prob=layout.dropout_prob, seed=spec.seed, wall_time_s=None, note=output.error,
-        path_ratio=None)
+        path_ratio=None, params=dict(spec.params))
     if res is None:
         return record
     return replace(record, outcome=res.outcome, path_length_m=res.path_length_m,
-                   time_s=res.time_s, min_clearance_m=res.min_clearance_m, steps=res.steps,
+                   time_s=res.time_s, min_clearance_m=res.min_clearance_m,
+                   clearance_p5_m=res.clearance_p5_m, clearance_median_m=res.clearance_median_m,
+                   steps=res.steps,
                    planner_step_ms_p50=res.planner_step_ms_p50,
                    planner_step_ms_p99=res.planner_step_ms_p99,
                    trajectory_file=trajectory_file, wall_time_s=res.wall_time_s, note=res.note,
@@ -187,7 +221,7 @@ def clean_json(value: Any) -> Any:
 
 @dataclass(frozen=True)
 class GroupSummary(_JsonRecord):
-    """Aggregates of every run of one algorithm with one sensor layout."""
+    """Aggregates of every run of one algorithm with one sensor layout (and one sweep point)."""
 
     algorithm: str
     sensors: str
@@ -209,15 +243,27 @@ class GroupSummary(_JsonRecord):
     sim_time_s: float
     wall_time_s: float
     speed_factor: float | None
+    clearance_min_m: float | None = None     # the smallest of any run
+    clearance_p5_m: float | None = None      # median over runs of each run's 5th percentile
+    clearance_median_m: float | None = None  # median over runs of each run's median
+    params: ParamPoint = field(default_factory=dict)
 
+    @property
+    def variant(self) -> str:
+        return variant_name(self.algorithm, self.params)
 
 
 def summarise(records: Iterable[RunRecord]) -> list[GroupSummary]:
-    """One summary per (algorithm, sensors), in order of first appearance."""
-    groups: dict[tuple[str, str], list[RunRecord]] = {}
+    """One summary per (algorithm, sensors, sweep point), in order of first appearance."""
+    groups: dict[tuple[str, str, str], list[RunRecord]] = {}
     for r in records:
-        groups.setdefault((r.algorithm, r.sensors), []).append(r)
-    return [_summarise_group(alg, sensors, rs) for (alg, sensors), rs in groups.items()]
+        groups.setdefault((r.algorithm, r.sensors, point_label(r.params)), []).append(r)
+    return [_summarise_group(alg, sensors, rs) for (alg, sensors, _), rs in groups.items()]
+
+
+def _median_of(values: Iterable[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return statistics.median(present) if present else None
 
 
 def _summarise_group(algorithm: str, sensors: str, rs: list[RunRecord]) -> GroupSummary:
@@ -246,6 +292,11 @@ def _summarise_group(algorithm: str, sensors: str, rs: list[RunRecord]) -> Group
         time_mean_s=statistics.fmean(times) if times else None,
         planner_step_ms_p99=max(p99s) if p99s else None,
         sim_time_s=sim, wall_time_s=wall, speed_factor=sim / wall if wall > 0.0 else None,
+        clearance_min_m=min((r.min_clearance_m for r in rs if r.min_clearance_m is not None),
+                            default=None),
+        clearance_p5_m=_median_of(r.clearance_p5_m for r in rs),
+        clearance_median_m=_median_of(r.clearance_median_m for r in rs),
+        params=dict(rs[0].params),
     )
 
 
@@ -255,8 +306,10 @@ def _rate(numerator: int, denominator: int) -> float | None:
 
 # ---------------------------------------------------------------------------- files
 
-def trajectory_name(world: str, algorithm: str, sensors: str) -> str:
-    return f"{world}__{algorithm}__{sensors}.csv"
+def trajectory_name(world: str, algorithm: str, sensors: str,
+                    params: Mapping[str, Any] | None = None) -> str:
+    slug = point_slug(params or {})
+    return f"{world}__{algorithm}{'__' + slug if slug else ''}__{sensors}.csv"
 
 
 def write_trajectory(path: Path, rows: Iterable[TrajectoryRow]) -> None:
@@ -267,30 +320,64 @@ def write_trajectory(path: Path, rows: Iterable[TrajectoryRow]) -> None:
         out.writerow(TRAJECTORY_HEADER)
         for r in rows:
             out.writerow([f"{r.t_s:.3f}", f"{r.x_m:.4f}", f"{r.y_m:.4f}", f"{r.yaw_rad:.5f}",
-                          f"{r.speed_mps:.4f}", r.mode, f"{r.dist_to_goal_m:.4f}"])
+                          f"{r.speed_mps:.4f}", r.mode, f"{r.dist_to_goal_m:.4f}",
+                          f"{r.clearance_m:.4f}"])
 
 
 def read_trajectory(path: Path) -> list[TrajectoryRow]:
+    """Rows of a trajectory CSV; one written before the clearance column has NaN there."""
     with path.open(newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
         header = next(reader, None)
-        if header is None or tuple(header) != TRAJECTORY_HEADER:
+        if header is None or tuple(header) not in (TRAJECTORY_HEADER, _OLD_TRAJECTORY_HEADER):
             raise ValueError(f"{path}: expected the header {','.join(TRAJECTORY_HEADER)}")
-        return [TrajectoryRow(float(t), float(x), float(y), float(yaw), float(v), mode, float(d))
-                for t, x, y, yaw, v, mode, d in reader]
+        rows = []
+        for t, x, y, yaw, v, mode, d, *clearance in reader:
+            rows.append(TrajectoryRow(float(t), float(x), float(y), float(yaw), float(v), mode,
+                                      float(d), float(clearance[0]) if clearance else math.nan))
+        return rows
+
+
+def runs_csv_header(records: Sequence[RunRecord]) -> list[str]:
+    """The run record's fields, with one ``param.NAME`` column per swept parameter."""
+    names = [f.name for f in fields(RunRecord) if f.name != "params"]
+    swept = list(dict.fromkeys(k for r in records for k in r.params))
+    return ["variant", *names, *(f"param.{k}" for k in swept)]
+
+
+def write_runs_csv(path: Path, records: Sequence[RunRecord]) -> None:
+    """One row per run (the runs of results.json, flat); empty cells where a value is None."""
+    header = runs_csv_header(records)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        out = csv.writer(f, lineterminator="\n")
+        out.writerow(header)
+        for r in records:
+            doc = r.to_json()
+            row = {**doc, "variant": r.variant, **{f"param.{k}": v for k, v in r.params.items()}}
+            out.writerow(["" if row.get(h) is None else row[h] for h in header])
 
 
 # ---------------------------------------------------------------------------- execution
 
 def execute(specs: Sequence[RunSpec], worlds: Sequence[World], radius_m: float, jobs: int,
             on_optimal: Callable[[OptimalPath], None],
-            on_run: Callable[[RunSpec, RunOutput], None]) -> None:
+            on_run: Callable[[RunSpec, RunOutput], None],
+            cluster: ClusterAddress | None = None,
+            on_cluster_ready: Callable[[int, str], None] | None = None) -> None:
     """Compute every world's reference path and run every spec, reporting each as it finishes.
 
-    With ``jobs == 1`` everything runs in this process, in order (easiest to debug); otherwise
-    the reference paths and the episodes share one pool of ``jobs`` processes. Callbacks run
-    in this process. Results do not depend on ``jobs``: every episode is seeded by its spec.
+    With ``cluster`` the tasks go to Dask (:mod:`rover_iba.bench.cluster`) and ``jobs`` is not
+    used. Otherwise, with ``jobs == 1`` everything runs in this process, in order (easiest to
+    debug), and with more the reference paths and the episodes share one pool of ``jobs``
+    processes. Callbacks run in this process. Results depend on none of this: every episode is
+    seeded by its spec.
     """
+    if cluster is not None:
+        from rover_iba.bench.cluster import execute_on_cluster
+
+        execute_on_cluster(cluster, specs, worlds, radius_m, on_optimal, on_run, on_cluster_ready)
+        return
     if jobs <= 1:
         done: set[str] = set()
         for spec in specs:
