@@ -103,6 +103,11 @@ def test_every_world_and_algorithm_has_one_complete_run(results: dict[str, Any])
         assert g["runs"] == 2
 
 
+def test_the_machine_s_load_is_recorded_beside_the_timings(results: dict[str, Any]) -> None:
+    load = results["meta"]["load_average_1min"]
+    assert set(load) == {"start", "end"} and all(v >= 0.0 for v in load.values())
+
+
 def test_the_empty_world_is_reached_along_the_straight_line(results: dict[str, Any]) -> None:
     for r in (r for r in results["runs"] if r["world"] == "empty"):
         assert r["outcome"] == "reached", r

@@ -20,7 +20,7 @@ LIDAR = ROOT / "configs" / "sensors" / "lidar72.toml"
 
 # Timing depends on the machine, its load and the executor; everything else must be identical.
 TIMING = {"wall_time_s", "planner_step_ms_p50", "planner_step_ms_p99", "speed_factor",
-          "elapsed_s", "created_utc", "jobs", "cluster"}
+          "elapsed_s", "created_utc", "jobs", "cluster", "load_average_1min"}
 
 
 def test_address_forms() -> None:

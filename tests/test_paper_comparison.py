@@ -24,6 +24,7 @@ def test_the_section_gives_times_factors_and_the_ratio_against_the_paper_s() -> 
     assert "| lidar72 | DistBug, the paper's rule (`distbug-paper`) | 179 | 180.0 | 1.49 | 1.50 |" in text
     assert "| lidar72 | IBA (`iba`) | 162 | 150.0 | 1.35 | 1.25 |" in text
     assert f"= {150 / 180:.3f} against the paper's {PAPER_IBA_OVER_DISTBUG:.3f}: not reproduced" in text
+    assert "DistBug here is +1% off the paper's, IBA -7%." in text
     assert f"against `distbug` it is {150 / 140:.3f}" in text
 
 

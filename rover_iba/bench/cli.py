@@ -362,6 +362,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"{PROG}: warning: {warning}", file=sys.stderr)
         progress.start = time.monotonic()  # the bar's estimate should not count the start-up
 
+    load_start = os.getloadavg()[0]
     started = time.monotonic()
     try:
         execute(specs, worlds, config.vehicle.radius_m, jobs, collector.on_optimal,
@@ -385,6 +386,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                 "dropout_prob": lay.dropout_prob} for lay in layouts],
             "algorithms": algorithms, "seed": args.seed, "time_limit_s": args.time_limit,
             "params": grid, "jobs": jobs, "cluster": args.cluster, "elapsed_s": elapsed,
+            # Other work on the machine slows every timing figure: say how much there was.
+            "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         },
         "worlds": [{"name": w.name, "source": w.source,
                     "reachable": (w.reachable if w.reachable is not None

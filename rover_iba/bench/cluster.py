@@ -51,11 +51,19 @@ _LOCAL = re.compile(r"^local:(?P<n>\d+)$")
 # its episodes ran at about half speed (measured on this machine). None unsets it (Dask's
 # documented way); the other variables the nanny sets are kept. The statistical profiler (a
 # stack sample of the task thread every 10 ms) feeds only the dashboard, which a local cluster
-# does not serve, so it is off as well.
+# does not serve, so it is off as well. So is most of the timer traffic: the event-loop tick
+# (every 20 ms, only to warn of a blocked loop), the system monitor (every 0.5 s, for the
+# dashboard) and the memory monitor (every 0.1 s, for memory limits these workers never near)
+# wake each process and take the interpreter lock from the task thread. Slower, they cut the
+# CPU time of a 5-world local:2 sweep from 31 s to 24 s (the same sweep with --jobs 2: 18 s;
+# measured on this machine, two runs each).
 MALLOC_TRIM = "MALLOC_TRIM_THRESHOLD_"
 LOCAL_WORKER_CONFIG: dict[str, Any] = {
     f"distributed.nanny.pre-spawn-environ.{MALLOC_TRIM}": None,
     "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
 }
 REMOTE_WORKER_ADVICE = (f"start the workers with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__{MALLOC_TRIM}=None"
                         " (see docs/benchmarks.md)")

@@ -229,10 +229,17 @@ def paper_comparison_section(records: Sequence[RunRecord], max_speed_mps: float 
             close = abs(ratio - PAPER_IBA_OVER_DISTBUG) <= RATIO_TOLERANCE
             kamon = (f"; against `distbug` it is {times['iba'] / times['distbug']:.3f}"
                      if "distbug" in times else "")
+            # Which side of the ratio departs from the paper: both as × obstacle-free time.
+            sides = ""
+            if free_s:
+                d_rel = (times["distbug-paper"] / free_s) / (179.0 / free_paper) - 1.0
+                i_rel = (times["iba"] / free_s) / (162.0 / free_paper) - 1.0
+                sides = (f" In × obstacle-free time the paper's DistBug here is {d_rel:+.0%} off"
+                         f" the paper's, IBA {i_rel:+.0%}.")
             verdicts.append(
                 f"- {sensors}: IBA / the paper's DistBug = {ratio:.3f} against the paper's"
                 f" {PAPER_IBA_OVER_DISTBUG:.3f}: {'reproduced' if close else 'not reproduced'}"
-                f" (within ±{RATIO_TOLERANCE} counts){kamon}.")
+                f" (within ±{RATIO_TOLERANCE} would count){kamon}.{sides}")
     lines += _table(["sensors", "run", "paper (s)", "here (s)", "paper × obstacle-free",
                      "here × obstacle-free"], rows)
     return [*lines, "", *verdicts, ""]
@@ -308,11 +315,23 @@ def targets_section(records: Sequence[RunRecord],
     return [*lines, ""]
 
 
+def load_note(doc: Mapping[str, Any]) -> str:
+    """The machine's load average while a results file was made, when it was recorded."""
+    load = doc.get("meta", {}).get("load_average_1min")
+    if not isinstance(load, Mapping):
+        return ""
+    return (f"Load average (1 min) on this machine at the start and end of the run:"
+            f" {load.get('start', 0.0):.2f} / {load.get('end', 0.0):.2f} on"
+            f" {doc.get('meta', {}).get('jobs', '?')} worker(s); timing figures slow with it.")
+
+
 def extra_section(title: str, doc: Mapping[str, Any]) -> list[str]:
     """An extra results file (generated worlds, noise, timing): its algorithm tables only."""
     groups = groups_of(doc)
     swept = swept_names(groups)
     lines = [f"## {title}", ""]
+    if load_note(doc):
+        lines += [load_note(doc), ""]
     for sensors in _in_order(g.sensors for g in groups):
         rows = [[g.algorithm, *_param_cells(g, swept), _fraction(g.reached, g.reachable_runs),
                  _fraction(g.unreachable_correct, g.unreachable_runs), str(g.collision),
@@ -352,7 +371,7 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
         f" {_count(len(layouts), 'sensor layout')} ({', '.join(layouts)}),"
         f" sensor noise {'; '.join(noise) or '–'}, seed {meta.get('seed', '–')}."
         f" Results of rover-iba {meta.get('rover_iba_version', '?')}, created"
-        f" {meta.get('created_utc', '?')}.", "",
+        f" {meta.get('created_utc', '?')}. {load_note(doc)}".rstrip(), "",
         "## Reproduce", "",
         "```sh",
         "make bench        # every world, algorithm and sensor layout -> out/bench/",
@@ -411,7 +430,9 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
               "- **p99 step**: the worst run's 99th percentile of one planner step, in"
               " milliseconds of this machine's wall clock. Runs made with as many processes as"
               " cores include the scheduler's preemptions (a few ms); the timing section, when"
-              " present, is one process on an otherwise idle machine.", ""]
+              " present, is one process, meant for an otherwise idle machine; when other"
+              " sessions share it, their load slows it too (the scale section, when present,"
+              " gives the load average of its own runs).", ""]
     lines += targets_section(records, [(t, records_of(d)) for t, d in extras])
     lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
     lines += paper_comparison_section(records, vehicle.get("max_speed_mps"))

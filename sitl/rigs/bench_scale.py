@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -42,7 +43,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 SPEED_WORLDS = 20
 TIMING_KEYS = {"wall_time_s", "planner_step_ms_p50", "planner_step_ms_p99", "speed_factor",
-               "elapsed_s", "created_utc", "jobs", "cluster"}
+               "elapsed_s", "created_utc", "jobs", "cluster", "load_average_1min"}
 
 
 def _strip_timing(value: Any) -> Any:
@@ -53,15 +54,19 @@ def _strip_timing(value: Any) -> Any:
     return value
 
 
-def _bench(args: list[str], pythonpath: Path | None = None) -> float:
-    """Run ``rover-iba-bench`` with these arguments; its wall time from outside."""
+def _bench(args: list[str], pythonpath: Path | None = None) -> tuple[float, float]:
+    """Run ``rover-iba-bench`` with these arguments: its wall time from outside, and the CPU
+    time (user + system) of it and every process under it (workers, nanny, scheduler)."""
     env = dict(os.environ)
     if pythonpath is not None:
         env["PYTHONPATH"] = str(pythonpath)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "rover_iba.bench.cli", *args], check=True, env=env,
                    cwd=pythonpath or ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - started
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def _load() -> str:
@@ -74,13 +79,16 @@ def cluster_against_pool(worlds: Path, out: Path, jobs: int, repeats: int) -> di
             str(ROOT / "configs/rover.toml"), "--sensors", str(ROOT / "configs/sensors/lidar72.toml")]
     modes = {"jobs": ["--jobs", str(jobs)], "cluster": ["--cluster", f"local:{jobs}"]}
     walls: dict[str, list[float]] = {m: [] for m in modes}
+    cpu: dict[str, list[float]] = {m: [] for m in modes}
     work: dict[str, list[float]] = {m: [] for m in modes}   # the episodes' own wall time, summed
     reference: Any = None
     for rep in range(repeats):
         order = list(modes) if rep % 2 == 0 else list(reversed(modes))
         for mode in order:
             result = out / f"{mode}-{rep}.json"
-            walls[mode].append(_bench([*base, *modes[mode], "--json", str(result)]))
+            wall, used = _bench([*base, *modes[mode], "--json", str(result)])
+            walls[mode].append(wall)
+            cpu[mode].append(used)
             full = json.loads(result.read_text(encoding="utf-8"))
             work[mode].append(sum(r["wall_time_s"] for r in full["runs"]))
             doc = _strip_timing(full)
@@ -88,9 +96,9 @@ def cluster_against_pool(worlds: Path, out: Path, jobs: int, repeats: int) -> di
                 reference = doc
             elif doc != reference:
                 raise SystemExit(f"bench_scale: {result} differs from the first run's results")
-            print(f"{mode} #{rep}: {walls[mode][-1]:.1f} s", file=sys.stderr)
+            print(f"{mode} #{rep}: {wall:.1f} s wall, {used:.1f} s CPU", file=sys.stderr)
     runs = len(reference["runs"])
-    return {"jobs": jobs, "repeats": repeats, "runs": runs, "wall_s": walls,
+    return {"jobs": jobs, "repeats": repeats, "runs": runs, "wall_s": walls, "cpu_s": cpu,
             "episode_s": work, "identical_results": True}
 
 
@@ -104,15 +112,18 @@ def runner_speed(worlds: Path, out: Path, before: str | None, repeats: int) -> d
         subprocess.run(["tar", "-x", "-C", tmp.name], input=archive, check=True)
         trees = {f"commit {before}": Path(tmp.name), "this tree": None}
     speeds: dict[str, list[float]] = {name: [] for name in trees}
+    cpus: dict[str, list[float]] = {name: [] for name in trees}
     try:
         for rep in range(repeats):
             names = list(trees) if rep % 2 == 0 else list(reversed(trees))
             for name in names:
                 result = out / f"speed-{len(speeds[name])}-{name.replace(' ', '_')}.json"
                 tree = trees[name]
-                _bench(["run", "--worlds", str(worlds), "--algorithms", "iba", "--jobs", "1",
-                        "--vehicle", str(ROOT / "configs/rover.toml"), "--sensors",
-                        str(ROOT / "configs/sensors/lidar72.toml"), "--json", str(result)], tree)
+                _, used = _bench(["run", "--worlds", str(worlds), "--algorithms", "iba", "--jobs", "1",
+                                  "--vehicle", str(ROOT / "configs/rover.toml"), "--sensors",
+                                  str(ROOT / "configs/sensors/lidar72.toml"), "--json", str(result)],
+                                 tree)
+                cpus[name].append(used)
                 doc = json.loads(result.read_text(encoding="utf-8"))
                 (group,) = doc["summary"]["groups"]
                 speeds[name].append(group["sim_time_s"] / group["wall_time_s"])
@@ -120,7 +131,7 @@ def runner_speed(worlds: Path, out: Path, before: str | None, repeats: int) -> d
     finally:
         if tmp is not None:
             tmp.cleanup()
-    return {"worlds": len(list(worlds.glob("*.toml"))), "speed_x_real_time": speeds}
+    return {"worlds": len(list(worlds.glob("*.toml"))), "speed_x_real_time": speeds, "cpu_s": cpus}
 
 
 def clearance_cost(step_ms: float, steps: int = 5000) -> dict[str, float]:
@@ -167,6 +178,16 @@ def markdown(scale: dict[str, Any], speed: dict[str, Any], cost: dict[str, float
     lines += ["", f"Target: `--cluster local:{jobs}` within 10 % of `--jobs {jobs}`: {verdict}"
               f" ({over:+.1%}). The results of every run were identical apart from the timing"
               " fields.", ""]
+    cpu = scale.get("cpu_s")
+    if cpu:
+        mean_cpu = {m: float(np.mean(cpu[m])) for m in ("jobs", "cluster")}
+        lines += [f"CPU time of each command and every process under it (user + system): `--jobs`"
+                  f" {', '.join(f'{c:.0f}' for c in cpu['jobs'])} s, `--cluster`"
+                  f" {', '.join(f'{c:.0f}' for c in cpu['cluster'])} s, mean"
+                  f" {mean_cpu['cluster'] / mean_cpu['jobs'] - 1.0:+.1%} for the cluster. Other"
+                  " sessions' load changes wall time from run to run far more than it changes CPU"
+                  " time, so this is the steadier comparison on a shared machine: on an idle one,"
+                  f" wall time is about the CPU time over {jobs} plus the start-up.", ""]
     episode = scale.get("episode_s")
     if episode:
         # The load other work puts on the machine changes from run to run; how much of the
@@ -185,14 +206,21 @@ def markdown(scale: dict[str, Any], speed: dict[str, Any], cost: dict[str, float
               f"The first {speed['worlds']} of those worlds, IBA, lidar72, `--jobs 1`: simulated"
               " seconds per wall-clock second of one core, each measurement a separate command,"
               " alternating. Target: at least 200× real time per core.", ""]
-    lines += ["| tree | × real time, each run | mean |", "|---|---|---|"]
-    means = {}
+    lines += ["| tree | × real time, each run | mean | CPU s of the command, each run | mean |",
+              "|---|---|---|---|---|"]
+    means, cpu_means = {}, {}
     for name, values in speed["speed_x_real_time"].items():
         means[name] = float(np.mean(values))
-        lines.append(f"| {name} | {', '.join(f'{v:.0f}' for v in values)} | {means[name]:.0f} |")
+        used = speed.get("cpu_s", {}).get(name, [])
+        cpu_means[name] = float(np.mean(used)) if used else float("nan")
+        lines.append(f"| {name} | {', '.join(f'{v:.0f}' for v in values)} | {means[name]:.0f} |"
+                     f" {', '.join(f'{c:.1f}' for c in used)} | {cpu_means[name]:.1f} |")
     if len(means) == 2:
         (before_name, before), (_, after) = sorted(means.items(), key=lambda kv: kv[0] == "this tree")
-        lines += ["", f"This tree against {before_name}: {after / before - 1.0:+.1%}."]
+        (_, cpu_before), (_, cpu_after) = sorted(cpu_means.items(), key=lambda kv: kv[0] == "this tree")
+        lines += ["", f"This tree against {before_name}: speed {after / before - 1.0:+.1%}, CPU time"
+                  f" {cpu_after / cpu_before - 1.0:+.1%} (the command's CPU time includes start-up and"
+                  " the shortest-path references, the same work in both)."]
     lines += ["", "### Clearance bookkeeping", "",
               f"Keeping one clearance sample per step and taking its percentiles at the end costs"
               f" {cost['per_step_us']:.2f} µs per step (timed alone), against a measured planner"
@@ -225,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     worlds, speed_worlds = out / "worlds", out / "speed-worlds"
     load_before = _load()
-    _bench(["generate", "--count", str(args.worlds), "--seed", str(args.seed), "--out", str(worlds)])
+    _ = _bench(["generate", "--count", str(args.worlds), "--seed", str(args.seed), "--out", str(worlds)])
     speed_worlds.mkdir(exist_ok=True)
     for path in sorted(worlds.glob("*.toml"), key=lambda p: int(p.stem.rsplit("-", 1)[-1]))[:SPEED_WORLDS]:
         (speed_worlds / path.name).write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
