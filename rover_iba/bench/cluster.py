@@ -65,8 +65,12 @@ LOCAL_WORKER_CONFIG: dict[str, Any] = {
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "1s",
 }
-REMOTE_WORKER_ADVICE = (f"start the workers with DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__{MALLOC_TRIM}=None"
-                        " (see docs/benchmarks.md)")
+# An environment variable cannot unset it (Dask lower-cases the keys of DASK_* variables, so
+# it would add a second key); a YAML file in the workers' Dask config can (tried with a
+# scheduler and a worker on 127.0.0.1).
+REMOTE_WORKER_ADVICE = (f"give the workers a Dask config file (e.g. ~/.config/dask/rover-iba.yaml) with"
+                        f" distributed: nanny: pre-spawn-environ: {MALLOC_TRIM}: null"
+                        " (docs/benchmarks.md, Sweeps and clusters)")
 
 
 @dataclass(frozen=True)

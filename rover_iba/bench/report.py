@@ -375,6 +375,7 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
         "## Reproduce", "",
         "```sh",
         "make bench        # every world, algorithm and sensor layout -> out/bench/",
+        "make bench-scale  # --cluster local:2 against --jobs 2, runner speed -> out/bench-scale/",
         "make bench-docs   # this page and its figures in docs/img/",
         "```", "",
         "## Sweeps and clusters", "",
@@ -396,12 +397,19 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
         " 127.0.0.1 (to try a sweep before sending it out). Worlds and configs travel with the"
         " tasks, so the workers need rover-iba installed (the same version: it is checked) but"
         " none of the files. Start the workers with one thread each, and without the"
-        " allocator setting Dask's nanny gives them, which halves the episodes' speed (see"
-        " rover_iba/bench/cluster.py):", "",
+        " allocator setting Dask's nanny gives them (`MALLOC_TRIM_THRESHOLD_`), which halves"
+        " the episodes' speed (rover_iba/bench/cluster.py says why; `run` warns when a worker"
+        " has it). Only a Dask config file can unset it:", "",
+        "```yaml",
+        "# ~/.config/dask/rover-iba.yaml on every worker machine",
+        "distributed:",
+        "  nanny:",
+        "    pre-spawn-environ:",
+        "      MALLOC_TRIM_THRESHOLD_: null",
+        "```", "",
         "```sh",
-        "dask scheduler                                       # on the head node: tcp://head:8786",
-        "DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None \\",
-        "  dask worker tcp://head:8786 --nworkers 8 --nthreads 1   # on each machine",
+        "dask scheduler                                  # on the head node: tcp://head:8786",
+        "dask worker tcp://head:8786 --nworkers 8 --nthreads 1   # on each machine",
         "rover-iba-bench run --worlds out/gen-1000 --algorithms iba --cluster tcp://head:8786 \\",
         "  --param follow_margin_m=0.3,0.45,0.6 --json out/sweep/results.json",
         "```", "",

@@ -113,6 +113,7 @@ def runner_speed(worlds: Path, out: Path, before: str | None, repeats: int) -> d
         trees = {f"commit {before}": Path(tmp.name), "this tree": None}
     speeds: dict[str, list[float]] = {name: [] for name in trees}
     cpus: dict[str, list[float]] = {name: [] for name in trees}
+    sims: dict[str, list[float]] = {name: [] for name in trees}
     try:
         for rep in range(repeats):
             names = list(trees) if rep % 2 == 0 else list(reversed(trees))
@@ -127,11 +128,13 @@ def runner_speed(worlds: Path, out: Path, before: str | None, repeats: int) -> d
                 doc = json.loads(result.read_text(encoding="utf-8"))
                 (group,) = doc["summary"]["groups"]
                 speeds[name].append(group["sim_time_s"] / group["wall_time_s"])
+                sims[name].append(group["sim_time_s"])
                 print(f"speed, {name}: {speeds[name][-1]:.0f}x real time", file=sys.stderr)
     finally:
         if tmp is not None:
             tmp.cleanup()
-    return {"worlds": len(list(worlds.glob("*.toml"))), "speed_x_real_time": speeds, "cpu_s": cpus}
+    return {"worlds": len(list(worlds.glob("*.toml"))), "speed_x_real_time": speeds, "cpu_s": cpus,
+            "sim_s": sims}
 
 
 def clearance_cost(step_ms: float, steps: int = 5000) -> dict[str, float]:
@@ -206,25 +209,31 @@ def markdown(scale: dict[str, Any], speed: dict[str, Any], cost: dict[str, float
               f"The first {speed['worlds']} of those worlds, IBA, lidar72, `--jobs 1`: simulated"
               " seconds per wall-clock second of one core, each measurement a separate command,"
               " alternating. Target: at least 200× real time per core.", ""]
-    lines += ["| tree | × real time, each run | mean | CPU s of the command, each run | mean |",
-              "|---|---|---|---|---|"]
+    lines += ["| tree | × real time (wall), each run | mean | CPU s of the command, each run |"
+              " simulated s per CPU s |", "|---|---|---|---|---|"]
     means, cpu_means = {}, {}
     for name, values in speed["speed_x_real_time"].items():
         means[name] = float(np.mean(values))
         used = speed.get("cpu_s", {}).get(name, [])
+        sims = speed.get("sim_s", {}).get(name, [])
         cpu_means[name] = float(np.mean(used)) if used else float("nan")
+        per_cpu = (", ".join(f"{s / c:.0f}" for s, c in zip(sims, used, strict=True))
+                   if sims and len(sims) == len(used) else "–")
         lines.append(f"| {name} | {', '.join(f'{v:.0f}' for v in values)} | {means[name]:.0f} |"
-                     f" {', '.join(f'{c:.1f}' for c in used)} | {cpu_means[name]:.1f} |")
+                     f" {', '.join(f'{c:.1f}' for c in used)} | {per_cpu} |")
     if len(means) == 2:
         (before_name, before), (_, after) = sorted(means.items(), key=lambda kv: kv[0] == "this tree")
         (_, cpu_before), (_, cpu_after) = sorted(cpu_means.items(), key=lambda kv: kv[0] == "this tree")
         lines += ["", f"This tree against {before_name}: speed {after / before - 1.0:+.1%}, CPU time"
                   f" {cpu_after / cpu_before - 1.0:+.1%} (the command's CPU time includes start-up and"
-                  " the shortest-path references, the same work in both)."]
+                  " the shortest-path references, the same work in both). While other sessions load"
+                  " the machine the wall-clock figure mostly measures them; simulated seconds per"
+                  " CPU second of the whole command (start-up and shortest paths included, so a"
+                  " lower bound on the runner's own speed) does not wait for a core."]
     lines += ["", "### Clearance bookkeeping", "",
               f"Keeping one clearance sample per step and taking its percentiles at the end costs"
               f" {cost['per_step_us']:.2f} µs per step (timed alone), against a measured planner"
-              f" and simulation step of {cost['step_ms']:.2f} ms: {cost['fraction_of_step']:.2%}"
+              f" and simulation step of {cost['step_ms']:.2f} ms: {cost['fraction_of_step']:.3%}"
               " of the step. The clearance itself costs nothing extra: the kinematics measures it"
               " at every pose to detect contact.", ""]
     return "\n".join(lines)
@@ -245,6 +254,14 @@ def main(argv: list[str] | None = None) -> int:
     out: Path = args.out.resolve()  # the earlier commit's tree runs in another directory
     if args.markdown_only:
         saved = json.loads((out / "results.json").read_text(encoding="utf-8"))
+        speed_doc = saved["runner_speed"]
+        if "sim_s" not in speed_doc:  # written before the rig kept it: from the run files
+            speed_doc["sim_s"] = {}
+            for name, runs in speed_doc["speed_x_real_time"].items():
+                files = [out / f"speed-{i}-{name.replace(' ', '_')}.json" for i in range(len(runs))]
+                speed_doc["sim_s"][name] = [
+                    json.loads(f.read_text(encoding="utf-8"))["summary"]["groups"][0]["sim_time_s"]
+                    for f in files]
         text = markdown(saved["scale"], saved["runner_speed"], saved["clearance_cost"],
                         saved["worlds"], saved["seed"], saved["load_before"], saved["load_after"])
         (out / "scale.md").write_text(text, encoding="utf-8")
