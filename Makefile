@@ -2,7 +2,7 @@
 # else is installed into .venv from the package index.
 #
 #   make demo        the SITL on the paper's scene with rover-iba driving it over UDP, then the
-#                    same scene offline with all six algorithms -> out/demo/
+#                    same scene offline with all seven planners -> out/demo/
 #   make fleet-demo  an MQTT broker, three SITL rovers and three services; goals sent through
 #                    the broker with rover-iba-fleet, the fleet table until all arrive, and the
 #                    live fleet map in the browser (its URL and a login are printed)
@@ -15,6 +15,8 @@
 #   make bench-sitl  SITL CPU and clock drift; service latency, CPU, memory -> out/bench-sitl/
 #   make bench-map   the fleet map with 10 fake rovers: broker-to-screen latency, server CPU and
 #                    memory, in headless Chromium -> out/fleet-map-bench/
+#   make bench-scale --cluster local:2 against --jobs 2 on 100 generated worlds, the runner's
+#                    speed on one core (BEFORE=REV: against that commit) -> out/bench-scale/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -24,12 +26,17 @@ BIN := $(VENV)/bin
 PY := $(BIN)/python
 BENCH := $(BIN)/rover-iba-bench
 STAMP := $(VENV)/.installed-stamp
-ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper
+ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper,distbug-paper
 LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
+BEFORE ?=
 
+<<<<<<< HEAD
 .PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-docs clean distclean
+=======
+.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-scale bench-docs clean distclean
+>>>>>>> benchscale
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -43,13 +50,17 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+<<<<<<< HEAD
 	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web]'
+=======
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,cluster]'
+>>>>>>> benchscale
 	@touch $@
 
 demo: venv
 	$(PY) -m sitl.rigs.demo --world configs/worlds/paper.toml --speedup 10 --out out/demo
 	@echo
-	@echo "The same scene offline, all six planners:"
+	@echo "The same scene offline, all seven planners:"
 	$(BENCH) run --worlds configs/worlds/paper.toml --algorithms $(ALGORITHMS) \
 	  --vehicle configs/rover.toml --sensors configs/sensors/lidar72.toml $(JOBS_ARG) \
 	  --json out/demo/results.json --trajectories out/demo/traj --plots out/demo/plots \
@@ -105,9 +116,15 @@ bench-timing: venv
 bench-sitl: venv
 	$(PY) -m sitl.rigs.benchmark --out out/bench-sitl --seconds 30
 
+<<<<<<< HEAD
 # The fleet map's server, a real broker and a real browser: 60 s measured after the page is warm.
 bench-map: venv
 	$(PY) -m sitl.rigs.fleet_map_bench --rovers 10 --state-hz 5 --scan-hz 2 --seconds 60 --out out/fleet-map-bench
+=======
+# Both modes on the same fresh worlds, alternating; the machine's load is written down with them.
+bench-scale: venv
+	$(PY) -m sitl.rigs.bench_scale --out out/bench-scale $(if $(BEFORE),--before $(BEFORE))
+>>>>>>> benchscale
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
@@ -115,11 +132,12 @@ bench-docs: venv
 	@test -f out/bench-noise/results.json || $(MAKE) --no-print-directory bench-noise
 	@test -f out/bench-timing/results.json || $(MAKE) --no-print-directory bench-timing
 	@test -f out/bench-sitl/sitl.md || $(MAKE) --no-print-directory bench-sitl
+	@test -f out/bench-scale/scale.md || $(MAKE) --no-print-directory bench-scale
 	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
 	  --extra "200 generated worlds (seed 1)=out/bench-gen/results.json" \
 	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
 	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
-	  --section out/bench-sitl/sitl.md \
+	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

@@ -76,6 +76,8 @@ _REGISTRY: dict[str, tuple[str, str, dict[str, bool]]] = {
     "iba": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False}),
     "iba-nomem": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": False, "memory": False}),
     "iba-paper": ("rover_iba.planners.iba", "IntelligentBug", {"paper_rules": True}),
+    # Last, so that the earlier planners keep their places (and figure colours).
+    "distbug-paper": ("rover_iba.planners.distbug", "DistBug", {"paper_rule": True}),
 }
 PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
