@@ -32,11 +32,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-<<<<<<< HEAD
-.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-docs clean distclean
-=======
-.PHONY: help venv demo fleet-demo test lint bench bench-gen bench-noise bench-timing bench-sitl bench-scale bench-docs clean distclean
->>>>>>> benchscale
+.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -50,11 +46,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-<<<<<<< HEAD
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web]'
-=======
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,cluster]'
->>>>>>> benchscale
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web,cluster]'
 	@touch $@
 
 demo: venv
@@ -116,15 +108,13 @@ bench-timing: venv
 bench-sitl: venv
 	$(PY) -m sitl.rigs.benchmark --out out/bench-sitl --seconds 30
 
-<<<<<<< HEAD
 # The fleet map's server, a real broker and a real browser: 60 s measured after the page is warm.
 bench-map: venv
 	$(PY) -m sitl.rigs.fleet_map_bench --rovers 10 --state-hz 5 --scan-hz 2 --seconds 60 --out out/fleet-map-bench
-=======
+
 # Both modes on the same fresh worlds, alternating; the machine's load is written down with them.
 bench-scale: venv
 	$(PY) -m sitl.rigs.bench_scale --out out/bench-scale $(if $(BEFORE),--before $(BEFORE))
->>>>>>> benchscale
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
