@@ -23,6 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rover_iba import memtrace
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig, load_rover_config, parse_system_id
 from rover_iba.errors import ConfigError, LinkError
@@ -170,6 +171,7 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     service = Service(config, vehicle, clock, arm=args.arm, stop=stop)
+    tracing = memtrace.start()   # ROVER_IBA_TRACEMALLOC=FILE: where the memory goes (the soak)
     try:
         await vehicle.start()
     except LinkError as exc:
@@ -181,6 +183,8 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
         else:
             outcome = await service.run(spec)
     finally:
+        if tracing is not None:
+            tracing.cancel()
         await vehicle.close()
     if args.stats:
         write_stats(args.stats, service.stats)

@@ -296,3 +296,23 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def test_a_blanked_proximity_sector_is_not_taken_for_free_space(tmp_path: Path) -> None:
+    """ArduPilot re-streams a proximity sector that gets no data for a second at max_distance,
+    "nothing there" (recorded, tests/fixtures/ardupilot-rover-4.7.json). The front sector of the
+    attached sensor is blanked while the rover drives at a block: the service must hold the
+    block (rover_iba/vanish.py), never drive into it."""
+    w = load_world(WORLDS / "single-block.toml")     # the block's face at x = 10
+    with genuine(tmp_path, "single-block", ARDUPILOT8, faults=("dropout:value=1,beams=338-22,start=55",)) as ap:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w), "--arm",
+                            speedup=ap.speedup)
+        try:
+            code = svc.wait(300)
+        finally:
+            svc.stop()
+        ap.stop()
+        att = attach_stats(ap)
+    assert att["collisions"] == 0, svc.log()[-2000:]
+    assert code == 0, svc.log()[-2000:]
+    assert "no data looks like free space" in svc.log()

@@ -3,7 +3,8 @@
 The whole product on loopback: a broker, the SITL on an open world with a random schedule of
 sensor and pose faults, ``rover-iba-faults`` on the MAVLink link (light loss and jitter all the
 time, random blackouts), and ``rover-iba --serve --mqtt`` taking random goals, a new one each
-time the last ends. It samples the service's resident memory every 10 s and at the end reports:
+time the last ends. It samples the service's resident memory every 10 s (and has the service
+trace its allocations into memory.txt, rover_iba/memtrace.py) and at the end reports:
 crashes (the service or SITL gone), collisions (SITL ground truth), memory growth (last sample
 against the one at 10 % of the run), goals sent / reached / otherwise ended, and how the
 service answered each kind of fault (its log). Not part of ``make test``; the figures of a run
@@ -152,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
                                         "--vehicle-id", "rover1", "--arm", "--speedup", str(args.speedup),
                                         "--stats", str(args.out / "service-stats.json")],
                                        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                       env={**os.environ, **broker.env("rover1")})
+                                       env={**os.environ, **broker.env("rover1"),
+                                            "ROVER_IBA_TRACEMALLOC": str((args.out / "memory.txt").resolve())})
             procs.append(svc)
             print(f"soak: {args.minutes:g} min at x{args.speedup:g} ({sim_s:.0f} s simulated), {sum(counts.values())} "
                   f"faults scheduled: {counts}", flush=True)
