@@ -108,10 +108,24 @@ class RangePicture:
             return
         self._candidates[key] = (first, t_s)
 
-    def seal(self) -> None:
-        """Start-up is over: the sources heard so far are required, later ones must earn a place."""
-        if self._members is None:
-            self._members = set(self._beams) | set(self._lidars)
+    def seal(self, now_s: float) -> None:
+        """Start-up is over: the sources streaming now (heard within ``max_age_s``) are required,
+        any other must earn a place, like one first heard later (a frame heard once during a
+        long start-up is not a source)."""
+        if self._members is not None:
+            return
+        times = {**{k: t for k, (_, t) in self._beams.items()}, **{k: t for k, (_, t) in self._lidars.items()}}
+        self._members = {k for k, t in times.items() if now_s - t <= self.max_age_s}
+        self._candidates = {k: (t, t) for k, t in times.items() if k not in self._members}
+
+    def needs_distance_sensor(self) -> bool:
+        """Whether DISTANCE_SENSOR carries anything the picture uses: not once sealed with a lidar
+        and no rangefinder, since ArduPilot's proximity sectors are then left out (the service
+        asks for them slowly; at 20 Hz they would be 160 messages a second for nothing)."""
+        members = self._members
+        if members is None:
+            return True
+        return not any(k[0] == "lidar" for k in members) or any(k[0] == "beam" and not _is_sector(k) for k in members)
 
     def take_notes(self) -> list[str]:
         notes, self._notes = self._notes, []

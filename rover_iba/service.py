@@ -65,6 +65,7 @@ log = logging.getLogger("rover_iba.service")
 M = mavlink
 STOP = VelocityCommand(0.0, 0.0)
 STREAM_CHECK_S = 2.0
+SECTORS_UNUSED_HZ = 1.0   # DISTANCE_SENSOR when only the proximity sectors, unused beside a lidar, would come
 DISCOVERY_S = 3.0   # with autopilot_system auto: how long to listen for other autopilots
 LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
 T = TypeVar("T")
@@ -177,6 +178,11 @@ class Service:
         self.planner_mode = "idle"
         self.stop_reason = ""            # why the gates hold the rover still right now ("" = they don't)
         self._stream_check = (0, -math.inf)   # (poses heard, when) at the last stream check
+        self._streams_task: asyncio.Task[bool] | None = None
+        # what the range gate remembers outlives a goal: the world does not change with the goal
+        svc = config.service
+        self.vanish = VanishGuard() if svc.hold_vanished else None
+        self.range_guard = RangeGuard(config.vehicle.radius_m, svc.range_memory_s) if svc.range_memory_s > 0 else None
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -259,7 +265,7 @@ class Service:
         except LinkError as exc:
             raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
         if not ok:
-            log.warning("SET_MESSAGE_INTERVAL refused; asked with REQUEST_DATA_STREAM instead")
+            log.warning("SET_MESSAGE_INTERVAL refused or unanswered; asked with REQUEST_DATA_STREAM instead")
         # HEARTBEAT at 5 Hz, so a pilot's mode change is seen within 0.2 s (not fatal if refused)
         with contextlib.suppress(LinkError):
             await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 200_000)
@@ -272,12 +278,19 @@ class Service:
         # every source that streams is heard within one stale period: those are the required ones,
         # any other must earn its place (rover_iba/range_picture.py)
         await self.clock.sleep(svc.stale_s)
-        self.vehicle.ranges.seal()
+        self.vehicle.ranges.seal(self.clock.now())
+        if not self.vehicle.ranges.needs_distance_sensor():
+            log.info("a lidar (OBSTACLE_DISTANCE) and no rangefinder: ArduPilot's proximity sectors "
+                     "(DISTANCE_SENSOR 10-17) are not used, asked for at %g Hz", SECTORS_UNUSED_HZ)
+            with contextlib.suppress(LinkError):
+                await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+                                           1e6 / SECTORS_UNUSED_HZ)
 
     def stream_rates(self) -> dict[int, float]:
         rate = self.config.service.stream_rate_hz
+        ranges = rate if self.vehicle.ranges.needs_distance_sensor() else SECTORS_UNUSED_HZ
         return {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: rate, M.MAVLINK_MSG_ID_ATTITUDE: rate,
-                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rate, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0}
+                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: ranges, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0}
 
     def keep_streams(self, now: float) -> None:
         """A ground station's REQUEST_DATA_STREAM on a shared channel (mavlink-router) resets the
@@ -289,12 +302,15 @@ class Service:
         heard = self.vehicle.poses_heard
         self._stream_check = (heard, now)
         rate = (heard - count) / (now - since)
-        if count and rate < 0.5 * self.config.service.stream_rate_hz and not self.vehicle.closed:
+        busy = self._streams_task is not None and not self._streams_task.done()
+        # a lost link is the link gate's business: then nothing arrives, whatever the rates
+        if count and rate < 0.5 * self.config.service.stream_rate_hz and self.link_ok() and not busy:
             self.event(f"pose arriving at {rate:.1f} Hz, asked {self.config.service.stream_rate_hz:g}: asking again "
                        "(a ground station's stream request? ArduPilot's MAVn_OPTIONS bit 2 ignores them)",
                        M.MAV_SEVERITY_WARNING, once="streams")
-            task = asyncio.create_task(self.vehicle.request_streams(self.stream_rates()), name="streams again")
-            task.add_done_callback(lambda t: None if t.cancelled() else t.exception())   # a lost link says so elsewhere
+            self._streams_task = asyncio.create_task(self.vehicle.request_streams(self.stream_rates()),
+                                                     name="streams again")
+            self._streams_task.add_done_callback(lambda t: None if t.cancelled() else t.exception())
 
     async def resolve_goals(self, spec: GoalSpec) -> list[Point2D]:
         if spec.north_m is not None and spec.east_m is not None:
@@ -374,7 +390,6 @@ class Service:
     def _gates(self, version: int) -> tuple[Pipeline, LifetimeGate]:
         """The tick's gates for one goal, in the order docs/reliability.md lists them."""
         svc, vehicle, planner = self.config.service, self.config.vehicle, self.config.planner
-        guard = RangeGuard(vehicle.radius_m, svc.range_memory_s) if svc.range_memory_s > 0 else None
         gates: list[Gate] = [
             OrdersGate(self.orders, version, self),
             LinkGate(svc.link_timeout_s, svc.link_lost_exit_s, svc.stale_s, self),
@@ -383,7 +398,7 @@ class Service:
             StaleGate(svc.stale_s, self),
             PauseGate(self.orders, self),
             PoseGate(PoseCheck(vehicle.max_speed_mps, svc.pose_jump_margin_m, svc.pose_freeze_s), self),
-            RangeGate(self, guard, VanishGuard() if svc.hold_vanished else None),
+            RangeGate(self, self.range_guard, self.vanish),
         ]
         lifetime = LifetimeGate(svc.setpoint_lifetime_s, vehicle.radius_m, planner.min_margin_m,
                                 vehicle.max_decel_mps2)
@@ -456,7 +471,7 @@ class Service:
                 scan = verdict.scan if verdict.scan is not None else tick.ranges.scan
                 cmd = planner.step(Observation(now - held_s, pose, scan))
                 if cmd.status is PlanStatus.RUNNING:
-                    cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.newest_t_s))
+                    cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.oldest_t_s))
                     v.send_setpoint(cmd)
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
@@ -482,6 +497,8 @@ class Service:
             self.planner_mode = "idle"
             self.stop_reason = ""
             self.stats.absorb(pipeline, lifetime)
+            if self._streams_task is not None:
+                self._streams_task.cancel()
 
     def _tick(self, now: float, late_s: float, commanded_mps: float) -> Tick:
         v = self.vehicle

@@ -7,8 +7,9 @@ OBSTACLE_DISTANCE) goes out at ``max_distance``: exactly what "nothing within ra
 without the rover moving: when a reading that was an obstacle becomes "nothing in range" while
 the obstacle's last known place (its whole arc, for a wide sector) still lies inside the beam's
 cone, :class:`VanishGuard` keeps reporting it there, at its distance from where the rover is
-now. Once the rover's own motion has taken every remembered point out of the cone (it turned
-away, drove past), or the beam reads an obstacle again, the memory goes. Gradual change (an
+now. Once the rover's own motion has taken more than half of the remembered arc out of the cone
+(it turned away, drove past: the obstacle may have left with that half), or the beam reads an
+obstacle again, the memory goes. Gradual change (an
 obstacle seen receding) is never held: only a jump to "nothing". Only wide beams (a sector of
 more than WIDE_RAD) are held: a narrow beam that sweeps past an obstacle's edge jumps to "nothing"
 all the time (a lidar slot passing a door jamb), and a lidar says "no data" in its own message
@@ -28,50 +29,59 @@ HOLD_FRACTION = 0.5     # held while at least this much of the remembered arc is
 WIDE_RAD = math.radians(10.0)
 
 
+Beam = tuple[float, float]   # (bearing, field of view), rounded: a beam's identity whatever the layout
+
+
+def _beam_keys(scan: RangeScan) -> list[Beam]:
+    return [(round(float(b), 4), round(float(f), 4)) for b, f in zip(scan.bearing_rad, scan.fov_rad, strict=True)]
+
+
 class VanishGuard:
+    """Keyed by each beam's bearing and width, not its index, so a source joining the picture
+    (the scan's layout changes) keeps what is held; the points are placed from the pose the
+    obstacle was last seen from."""
+
     def __init__(self) -> None:
-        self._n = -1
-        self._last: FloatArray = np.zeros(0)           # last range per beam (inf, nan or finite)
-        self._held: dict[int, FloatArray] = {}         # beam -> remembered world points (k x 2)
-        self.held_readings = 0                          # beam readings held, in all
+        self._last: dict[Beam, tuple[float, Pose2D]] = {}   # beam -> its last raw range and the pose then
+        self._held: dict[Beam, FloatArray] = {}             # beam -> remembered world points (k x 2)
+        self.held_readings = 0                               # beam readings held, in all
 
     def clear(self) -> None:
         """Forget everything (the pose itself jumped: old world points mean nothing)."""
-        self._n = -1
+        self._last.clear()
         self._held.clear()
 
     def filter(self, pose: Pose2D, scan: RangeScan) -> tuple[RangeScan, int]:
         """The scan to plan with, and how many beams it held."""
         r = np.array(scan.range_m, dtype=float)
-        n = len(r)
-        if n != self._n:
-            self._n, self._last, self._held = n, r.copy(), {}
-            return scan, 0
+        keys = _beam_keys(scan)
         bearing = np.asarray(scan.bearing_rad)
         fov = np.asarray(scan.fov_rad)
         max_range = np.asarray(scan.max_range_m)
-        last = self._last
-        vanished = np.isposinf(r) & np.isfinite(last) & (fov > WIDE_RAD)
-        for j in np.nonzero(vanished)[0]:
-            i = int(j)
-            a = pose.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, ARC_POINTS)
-            self._held[i] = np.column_stack((pose.x_m + last[i] * np.cos(a), pose.y_m + last[i] * np.sin(a)))
         held = 0
-        for i in list(self._held):
-            if not np.isposinf(r[i]):     # a reading again (an obstacle, or unknown): it speaks for itself
-                del self._held[i]
+        for i, key in enumerate(keys):
+            before = self._last.get(key)
+            self._last[key] = (float(r[i]), pose)   # raw: a held beam reads inf, so it is not re-anchored
+            if not np.isposinf(r[i]):
+                self._held.pop(key, None)          # a reading again (an obstacle, or unknown): it speaks for itself
                 continue
-            pts = self._held[i]
+            if key not in self._held:
+                if before is None or not math.isfinite(before[0]) or fov[i] <= WIDE_RAD:
+                    continue
+                seen_r, seen_from = before        # placed from where it was seen, not from here
+                a = seen_from.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, ARC_POINTS)
+                self._held[key] = np.column_stack((seen_from.x_m + seen_r * np.cos(a),
+                                                   seen_from.y_m + seen_r * np.sin(a)))
+            pts = self._held[key]
             dx, dy = pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m
             dist = np.hypot(dx, dy)
             rel = np.abs(np.remainder(np.arctan2(dy, dx) - pose.yaw_rad - bearing[i] + math.pi, math.tau) - math.pi)
             inside = (rel <= fov[i] / 2 + 1e-9) & (dist <= max_range[i])
             if inside.mean() < HOLD_FRACTION:
-                del self._held[i]         # the rover's motion explains the change: believe it
+                del self._held[key]       # the rover's motion explains the change: believe it
                 continue
             r[i] = float(dist[inside].min())
             held += 1
-        self._last = np.array(scan.range_m, dtype=float)   # raw: a held beam reads inf, so it is not re-anchored
         self.held_readings += held
         if not held:
             return scan, 0

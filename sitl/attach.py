@@ -132,6 +132,8 @@ class Attachment:
         self._next_range_ms: int | None = None
         self._asked: dict[int, float] = {}    # message id -> SITL seconds it was last asked for
         self._acked: set[int] = set()
+        self._outstanding: list[int] = []      # ids asked for, in order, not yet answered
+        self._first_ask_ms: int | None = None  # SITL time of the first request: SIMSTATE's wait starts there
         self.in_contact = False
         self.stats = AttachStats()
         self.rows: list[tuple[float, float, float, float, float, int, float]] = []  # since last drain
@@ -154,9 +156,15 @@ class Attachment:
         t_ms = getattr(msg, "time_boot_ms", None)
         if isinstance(t_ms, int) and kind in ("SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT"):
             self.t_ms = t_ms if self.t_ms is None else max(self.t_ms, t_ms)
+            if self._asked and self._first_ask_ms is None:
+                self._first_ask_ms = self.t_ms
         if kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            # an ACK does not say which message id it answers: ArduPilot answers commands in the
+            # order they came, so it answers the oldest request still outstanding
+            answered = self._outstanding.pop(0) if self._outstanding else None
             if msg.result == M.MAV_RESULT_ACCEPTED:
-                self._acked |= set(self._asked)
+                if answered is not None:
+                    self._acked.add(answered)
             else:
                 self.events.append(f"SET_MESSAGE_INTERVAL refused (MAV_RESULT {msg.result}); asking again")
         elif kind == "SIMSTATE":
@@ -168,7 +176,7 @@ class Attachment:
         elif kind == "ATTITUDE":
             self._yaw_est = float(msg.yaw)
         elif kind == "GLOBAL_POSITION_INT" and self.source is not PoseSource.SIMSTATE:
-            if self.source is None and self.sim_s() < SIMSTATE_WAIT_S:
+            if self.source is None and not self._simstate_overdue():
                 return
             if self.source is None:
                 self.source = PoseSource.ESTIMATE
@@ -176,6 +184,13 @@ class Attachment:
                                    "(GLOBAL_POSITION_INT + ATTITUDE); ground truth is the EKF's")
             if self._yaw_est is not None:
                 self._pose_at(msg.lat * 1e-7, msg.lon * 1e-7, self._yaw_est)
+
+    def _simstate_overdue(self) -> bool:
+        """SIMSTATE_WAIT_S of SITL time since it was first asked for (a SITL that booted long ago
+        still gets its chance to answer)."""
+        if self.t_ms is None or self._first_ask_ms is None:
+            return False
+        return self.t_ms - self._first_ask_ms >= SIMSTATE_WAIT_S * 1000.0
 
     def sim_s(self) -> float:
         if self.t_ms is None or self._t0_ms is None:
@@ -236,6 +251,11 @@ class Attachment:
             if last is not None and abs(now - last) < REQUEST_RETRY_S:
                 continue
             self._asked[msg_id] = now
+            if msg_id in self._outstanding:
+                self._outstanding.remove(msg_id)
+            self._outstanding.append(msg_id)
+            if self._first_ask_ms is None:
+                self._first_ask_ms = self.t_ms   # None before any time: the first one heard
             out.append(M.MAVLink_command_long_message(self.system_id, self.autopilot_component,
                                                       M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
                                                       1e6 / POSE_RATE_HZ, 0, 0, 0, 0, 0))
@@ -247,7 +267,9 @@ class Attachment:
             return []
         if self._next_range_ms is not None and self.t_ms < self._next_range_ms:
             return []
-        self._next_range_ms = self.t_ms + self.period_ms
+        if self._next_range_ms is None or self.t_ms - self._next_range_ms > self.period_ms:
+            self._next_range_ms = self.t_ms    # first, or far behind: no burst to catch up
+        self._next_range_ms += self.period_ms  # on the period's grid, not drifting by each late call
         t = self.sim_s()
         if self.faults.ranges_stopped(t):
             return []

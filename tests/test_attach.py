@@ -119,8 +119,13 @@ def test_without_simstate_it_follows_the_estimate_and_says_so(lidar_config: Rove
     world = load_world(WORLDS / "single-block.toml")
     att = _attached(world, lidar_config)
     sitl = FakeSitl(world, simstate=False)
+    sitl.t_ms = 42_000             # booted 42 s ago (ArduPilot's SITL takes that long): SIMSTATE still gets its wait
+    att.requests()
     sent = []
-    for _ in range(100):           # 4 s of SITL time: past the wait for SIMSTATE
+    for _ in range(70):            # 2.8 s of SITL time since it was asked for: still waiting
+        sent += _feed(att, sitl.at(4.0, 0.0, 0.0))
+    assert att.source is None and not sent
+    for _ in range(30):            # past the wait for SIMSTATE
         sent += _feed(att, sitl.at(4.0, 0.0, 0.0))
     assert att.source is PoseSource.ESTIMATE
     assert sent and sent[-1].distances[0] == pytest.approx(1000, abs=2)   # anchored at the first estimate
@@ -161,7 +166,14 @@ def test_interval_requests_repeat_until_accepted(lidar_config: RoverConfig) -> N
     sitl = FakeSitl(world)
     _feed(att, sitl.at(0.0, 0.0, 0.0, dt_ms=1500))
     assert len(att.requests()) == 4                   # a second later, unanswered: again
+    # answers come in the order asked: one ACK answers one request (the oldest), not all four
     att.handle(_from(M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED)))
+    att.handle(_from(M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_DENIED)))
+    _feed(att, sitl.at(0.0, 0.0, 0.0, dt_ms=1500))
+    again = att.requests()
+    assert {int(m.param1) for m in again} == {int(m.param1) for m in first[1:]}
+    for _ in again:
+        att.handle(_from(M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED)))
     _feed(att, sitl.at(0.0, 0.0, 0.0, dt_ms=1500))
     assert att.requests() == []
 

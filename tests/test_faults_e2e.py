@@ -19,6 +19,7 @@ import pytest
 from rover_iba.world import load_world
 from tests.conftest import ROOT, WORLDS
 from tests.sitl_process import frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
+from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
 FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
@@ -45,7 +46,7 @@ def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collis
 
 
 def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
-    speedup = 5.0
+    speedup = speedup_for(5.0)   # 5 on an idle machine, scaled by the CPU share there is (tests/timing.py)
     runs: list[Any] = []
     with ExitStack() as stack:
         for world in worlds:
@@ -91,7 +92,7 @@ def _setpoints(tlog: Path) -> list[tuple[float, float]]:
 def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp_path: Path) -> None:
     """Nothing reaches the service for 3 s (its own commands still reach the autopilot): it must
     go to zero velocity, declare the link lost, and drive on only once pose and ranges are fresh."""
-    speedup = 5.0
+    speedup = speedup_for(5.0)   # 5 on an idle machine, scaled by the CPU share there is (tests/timing.py)
     service_port = free_udp_port()
     tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
     proxy = start_fault_proxy(tmp_path, service_port, "--to-service", "blackout=20-23", speedup=speedup)
@@ -140,7 +141,7 @@ BRAKING_S = 0.44 / 1.0        # from the vehicle's 0.44 m/s at its 1 m/s^2 decel
 def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp_path: Path, how: str) -> None:
     """Nothing but the autopilot stops the rover when the service dies or freezes: 3 s after the
     last setpoint it drops the target ("target not received last 3secs, stopping") and brakes."""
-    speedup = 5.0
+    speedup = speedup_for(5.0)   # 5 on an idle machine, scaled by the CPU share there is (tests/timing.py)
     port = free_udp_port()
     tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
     with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--tlog", str(tlog), "--trajectory",

@@ -32,9 +32,10 @@ from sitl.rigs.web_map import browser_missing, launch_chromium, log_in, new_page
 from sitl.rigs.web_map import write_passwd as make_passwd
 from tests.broker_process import ROOT, Broker, Operator, run_broker
 from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_service
+from tests.timing import speedup_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(browser_missing() is not None, reason=str(browser_missing()))]
-SPEEDUP = 5.0
+SPEEDUP = speedup_for(5.0)   # 5.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
 USER, PASSWORD = "alice", "fleet map test password"
 STATUS_RGB = {"to_goal": (0x2E, 0x9E, 0x44), "follow_left": (0xE0, 0x7B, 0x00), "follow_right": (0x8E, 0x44, 0xAD),
               "leaving": (0x17, 0xA2, 0xB8), "idle": (0x7F, 0x8C, 0x8D), "stopped": (0xC0, 0x39, 0x2B),

@@ -104,14 +104,35 @@ def test_link_lost_stops_reports_once_and_ends_after_the_grace() -> None:
     assert gate.check(tick(now=11.5, link_age_s=1.5)) == Stop("link lost")
     assert gate.check(tick(now=11.6, link_age_s=1.6)) == Stop("link lost")
     assert [e for e, _ in said.events] == ["failsafe"]     # reported once
-    # heard again but the pose is old: still stopped; fresh: driving on, said
-    assert gate.check(tick(now=12.0, pose_age_s=2.0)) == Stop("link lost")
+    # heard again but the pose is old: the tick goes on (to the pilot gate, then the stale gate
+    # that stops it); said "back" only once pose and ranges are fresh
+    assert gate.check(tick(now=12.0, pose_age_s=2.0)) is PASS
+    assert not said.texts[-1].startswith("link to the autopilot back")
     assert gate.check(tick(now=12.1)) is PASS
     assert said.texts[-1].startswith("link to the autopilot back")
     gate.check(tick(now=20.0, link_age_s=1.2))
     v = gate.check(tick(now=23.5, link_age_s=4.7))
     assert isinstance(v, End) and v.outcome == 4
     assert isinstance(gate.check(tick(now=30.0, link_closed=True)), End)
+
+
+def test_a_pilot_who_took_the_rover_during_a_dropout_ends_the_goal_when_the_link_returns() -> None:
+    said = Said()
+    p = Pipeline([LinkGate(1.0, 3.0, 0.5, said), PilotGate(), StaleGate(0.5, said)])
+    assert p.run(tick(now=11.5, link_age_s=1.5)) == Stop("link lost")
+    v = p.run(tick(now=12.0, mode=RoverMode.MANUAL, pose_age_s=2.0))   # back, data still stale
+    assert isinstance(v, End) and v.outcome == 5
+
+
+def test_every_lost_link_is_reported_even_after_a_goal_ended_during_one() -> None:
+    said = Said()
+    first = LinkGate(1.0, 3.0, 0.5, said)
+    first.check(tick(now=11.5, link_age_s=1.5))
+    assert isinstance(first.check(tick(now=15.0, link_age_s=5.0)), End)      # that goal ends lost
+    second = LinkGate(1.0, 3.0, 0.5, said)                                 # the next goal
+    assert second.check(tick(now=20.0)) is PASS                             # healthy: a new episode
+    second.check(tick(now=22.0, link_age_s=1.5))
+    assert [e for e, _ in said.events] == ["failsafe", "failsafe"]
 
 
 def test_the_pilot_taking_the_rover_ends_the_goal() -> None:

@@ -93,10 +93,11 @@ def test_range_picture_merges_sources_keeps_layout_and_ages_out() -> None:
 
 def test_start_up_sources_are_required_and_late_ones_must_earn_their_place() -> None:
     pic = RangePicture(max_age_s=0.5, join_s=1.0)
+    pic.add_distance_sensor(wire(distance_sensor_message(0, 9, 0, 0.4, 0.2, 8.0, 0.3), 77), -20.0)  # once, long ago
     for t in (0.0, 0.1, 0.2):
         for k in range(8):
             pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
-    pic.seal()
+    pic.seal(0.2)   # what streams now is required; the frame of 20 s ago is not a source
     # one stray frame from a new (component, id): not in the picture, and it never blocks it
     pic.add_distance_sensor(wire(distance_sensor_message(0, 3, 0, 0.5, 0.2, 8.0, 0.3), 42), 0.25)
     for t in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9):
@@ -104,7 +105,8 @@ def test_start_up_sources_are_required_and_late_ones_must_earn_their_place() -> 
             pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
         snap = pic.snapshot(t + 0.01)
         assert snap is not None and len(snap.scan) == 8 and snap.oldest_t_s == t
-    assert pic.dropped["range source heard briefly, then silent"] == 1
+    # both the start-up frame of 20 s ago and the stray one are counted as sources that went silent
+    assert pic.dropped["range source heard briefly, then silent"] == 2
     assert any("heard briefly" in n for n in pic.take_notes())
     # a steady new sonar joins after a second of readings, and from then on it is required
     for i in range(13):
@@ -248,3 +250,26 @@ def test_vehicle_reports_a_closed_link() -> None:
             await v.wait_autopilot(0.05)
         await v.close()
     asyncio.run(go())
+
+
+def test_proximity_sectors_are_wanted_only_without_a_lidar_or_beside_a_rangefinder() -> None:
+    def sectors(pic: RangePicture, t: float) -> None:
+        for k in range(8):
+            pic.add_distance_sensor(wire(distance_sensor_message(0, 10 + k, k, 3.0, 0.2, 8.0, 0.78)), t)
+
+    only_sectors = RangePicture()
+    sectors(only_sectors, 0.0)
+    only_sectors.seal(0.1)
+    assert only_sectors.needs_distance_sensor()
+    with_lidar = RangePicture()
+    assert with_lidar.needs_distance_sensor()          # before start-up ends, nothing is known
+    sectors(with_lidar, 0.0)
+    with_lidar.add_obstacle_distance(wire(obstacle_distance_message(0, lidar_scan(4.0)), 158), 0.0, 0.0)
+    with_lidar.seal(0.1)
+    assert not with_lidar.needs_distance_sensor()      # the sectors are the lidar's, left out
+    with_sonar = RangePicture()
+    sectors(with_sonar, 0.0)
+    with_sonar.add_obstacle_distance(wire(obstacle_distance_message(0, lidar_scan(4.0)), 158), 0.0, 0.0)
+    with_sonar.add_distance_sensor(wire(distance_sensor_message(0, 2, 4, 1.0, 0.2, 6.0, 0.3)), 0.0)
+    with_sonar.seal(0.1)
+    assert with_sonar.needs_distance_sensor()          # a rangefinder (id 2) comes the same way

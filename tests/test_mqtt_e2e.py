@@ -23,9 +23,10 @@ from rover_iba.mqtt.scan import SCAN_MAX_BYTES
 from rover_iba.world import load_world
 from tests.broker_process import ROOT, Broker, Operator, need_mosquitto, run_broker
 from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_sitl, start_service
+from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 10.0
+SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
 # a fleet rover boots in HOLD (ArduPilot's INITIAL_MODE = 4): MQTT goals never take a rover
 # out of MANUAL, where a pilot may be driving it (docs/mqtt.md)
 PARKED_AT_BOOT = ("--param", "INITIAL_MODE=4")

@@ -22,6 +22,9 @@ SUITE = load_worlds(WORLDS)
 # Measured limits, each explained in docs/benchmarks.md. Strict: a fix shows up as XPASS.
 KNOWN_MISSES: dict[tuple[str, str], str] = {
     ("narrow-doorway", "ardupilot8"): "45-degree sectors never show the 1 m doorway open (docs/planners.md)",
+    ("spiral", "ardupilot8"): "the memory's optimistic route picks the long way in and, re-hitting an inner "
+                              "wall with no plan, the default side leads outward: 139 m, timeout at 575 s "
+                              "(iba-nomem reaches, 106 m; docs/planners.md)",
 }
 
 

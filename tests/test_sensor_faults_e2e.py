@@ -15,9 +15,10 @@ import pytest
 from rover_iba.world import load_world
 from tests.conftest import ROOT, WORLDS
 from tests.sitl_process import free_udp_port, run_sitl, start_service
+from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 10.0
+SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
 FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,

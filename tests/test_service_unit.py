@@ -29,10 +29,12 @@ class ScriptedAutopilot:
         self.ack = ack
         self.end = end
         self.tx = FrameCodec(1, 1)
+        self.lidar_tx = FrameCodec(1, 158)
         self.rx = FrameCodec(1, 1)
         self.accept_intervals = accept_intervals
         self.mode, self.armed = d.RoverMode.HOLD, True
         self.ranges_on = True
+        self.lidar = False    # also a lidar bridge's OBSTACLE_DISTANCE (component 158), forwarded
         self.pose_every = 1   # send the pose every Nth 20 Hz cycle (a ground station's stream request)
         self.x_m = 0.0
         self.setpoints: list[tuple[float, Any]] = []
@@ -62,6 +64,9 @@ class ScriptedAutopilot:
                 if self.ranges_on:
                     for s in range(8):
                         self.send(distance_sensor_message(k * 50, 10 + s, s, math.inf, 0.2, 8.0, math.radians(45)))
+                    if self.lidar:
+                        self.end.send(self.lidar_tx.encode(M.MAVLink_obstacle_distance_message(
+                            k * 50_000, 0, [500] * 72, 5, 20, 1200)))
                 k += 1
                 await asyncio.sleep(0.05)
         finally:
@@ -216,6 +221,24 @@ def test_auto_discovery_refuses_to_guess_between_two_autopilots() -> None:
         fake.cancel()
         task.cancel()
     asyncio.run(go())
+
+
+def test_beside_a_lidar_the_proximity_sectors_are_asked_for_slowly() -> None:
+    def distance_sensor_intervals(ap: ScriptedAutopilot) -> list[float]:
+        return [m.param2 for m in ap.received if m.get_type() == "COMMAND_LONG"
+                and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == M.MAVLINK_MSG_ID_DISTANCE_SENSOR]
+
+    async def go(lidar: bool) -> list[float]:
+        service, ap, task = await _start()
+        ap.lidar = lidar
+        await service.prepare()
+        await asyncio.sleep(0.05)
+        await service.vehicle.close()
+        task.cancel()
+        return distance_sensor_intervals(ap)
+
+    assert asyncio.run(go(False)) == [50_000]               # sectors alone: 20 Hz, as the pose
+    assert asyncio.run(go(True)) == [50_000, 1_000_000]     # beside a lidar, unused: 1 Hz
 
 
 def test_a_stream_rate_reset_by_a_ground_station_is_asked_for_again() -> None:

@@ -17,9 +17,10 @@ from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.signing import Signing
 from tests.sitl_process import free_udp_port, run_sitl, start_service
+from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 10.0
+SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
 
 
 class Attacker:

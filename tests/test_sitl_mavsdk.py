@@ -27,8 +27,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from tests.sitl_process import run_sitl
+from tests.timing import speedup_for
 
-SPEEDUP = 5.0
+SPEEDUP = speedup_for(5.0)   # 5.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
 ACTIVE_WALL_S = 5.0  # how long offboard stays active, by the wall clock
 NORTH_MPS = 0.4  # below the rover's 0.44 m/s top speed
 EARTH_RADIUS_M = 6_378_137.0

@@ -1,6 +1,7 @@
-"""The link gate: nothing from the autopilot for ``link_timeout_s`` is a lost link. Only zero
-velocity goes out until pose and ranges are fresh again; still lost ``link_lost_exit_s`` later
-(or the transport closed), the goal ends (exit 4)."""
+"""The link gate: nothing from the autopilot for ``link_timeout_s`` is a lost link: zero
+velocity; still lost ``link_lost_exit_s`` later (or the transport closed), the goal ends (exit
+4). Heard again, the tick goes on to the pilot gate (a mode changed meanwhile ends the goal) and
+the stale gate, which holds the rover still until pose and ranges are fresh."""
 
 from __future__ import annotations
 
@@ -36,10 +37,11 @@ class LinkGate(Observer):
             if tick.link_closed or tick.now_s - self.lost_since > self.exit_after_s:
                 return End(LINK_LOST, f"no message from the autopilot for {tick.link_age_s:.1f} s")
             return Stop("link lost")
-        if self.lost_since is not None:
-            if data_stale(tick, self.stale_s) is not None:
-                return Stop("link lost")     # heard again, but drive only on fresh pose and ranges
+        # heard again: the pilot gate comes next (a mode changed during the loss must end the goal
+        # at once), the stale gate keeps the rover still until pose and ranges are fresh
+        if self.lost_since is not None and data_stale(tick, self.stale_s) is None:
             self.lost_since = None
-            self.say.forget(ONCE)
             self.say.say("link to the autopilot back, fresh pose and ranges: driving on", mavlink.MAV_SEVERITY_INFO)
+        if self.lost_since is None and self.say.said(ONCE):
+            self.say.forget(ONCE)   # a new episode for the next loss, this goal's or a later one's
         return PASS

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import distance_transform_edt, label
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -141,6 +141,19 @@ class Route:
         i, j = i - w.i0, j - w.j0
         inside = (i >= 0) & (i < w.shape[0]) & (j >= 0) & (j < w.shape[1])
         return not bool(self.blocked[i[inside], j[inside]].any())
+
+
+def pinched(occ: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Free cells whose obstacle neighbours (of the eight) form more than one run round them:
+    the cell joins two obstacle cells that are not otherwise touching, a gap one cell wide."""
+    padded = np.pad(occ, 1, constant_values=False)
+    n, m = occ.shape
+    ring = [padded[1 + di:1 + di + n, 1 + dj:1 + dj + m]
+            for di, dj in ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))]
+    starts = np.zeros(occ.shape, dtype=np.int8)
+    for k in range(8):
+        starts += ring[k] & ~ring[k - 1]
+    return ~occ & (starts >= 2)
 
 
 class ObstacleMemory:
@@ -315,15 +328,18 @@ class ObstacleMemory:
         hard = radius_m + min_margin_m - self.cell_m * math.sqrt(0.5)
         soft = radius_m + follow_margin_m
         blocked = dist < hard
+        if hard <= self.cell_m:
+            # a margin this small leaves every free cell open, even one pinched between two
+            # obstacle cells: a wall with one cell missing (its corner, or a cell a grazing ray
+            # wore away) would leak. A pinched cell stays shut; a gap two cells wide stays open.
+            blocked |= pinched(occ)
         gc = self.cell(goal)
         assert gc is not None
         gi, gj = gc[0] - w.i0, gc[1] - w.j0
         blocked[gi, gj] = False   # a goal inside a margin is still where the rover is sent
         hc = self.cell(here)
         assert hc is not None
-        hi, hj = hc[0] - w.i0, hc[1] - w.j0
-        around = (slice(max(0, hi - 1), hi + 2), slice(max(0, hj - 1), hj + 2))
-        blocked[around] &= occ[around]   # where the rover is, it is: never walled in by quantisation
+        blocked &= ~self._start_pocket(occ, blocked, (hc[0] - w.i0, hc[1] - w.j0))
         # dearer near obstacles: up to 3x at the hard limit, falling to 1x at the preferred margin
         penalty = np.where(dist < soft, 1.0 + 2.0 * (soft - dist) / max(soft - hard, 1e-6), 1.0)
         a, b, length = self._edges(w)
@@ -335,18 +351,21 @@ class ObstacleMemory:
         cost = dijkstra(graph, directed=False, indices=gi * w.shape[1] + gj)
         field = np.where(np.isfinite(cost), cost, UNREACHED).reshape(w.shape)
         route = Route(self, w, field, blocked, self.version)
-        if route.cost_at(here) == math.inf and not self._near_reachable(route, here):
-            return None
-        return route
+        return None if route.cost_at(here) == math.inf else route
 
-    def _near_reachable(self, route: Route, here: Point2D) -> bool:
-        """The rover may sit inside a margin (squeezing past a wall): a reachable cell next to it
-        counts."""
-        ij = self.cell(here)
-        if ij is None:
-            return False
-        w = route.window
-        i, j = ij[0] - w.i0, ij[1] - w.j0
+    def _start_pocket(self, occ: npt.NDArray[np.bool_], blocked: npt.NDArray[np.bool_],
+                      here: tuple[int, int]) -> npt.NDArray[np.bool_]:
+        """Where the rover may go to leave the margin it stands in (squeezing past a wall, or
+        quantisation): the blocked cells joined to its own through blocked free cells, never
+        across an obstacle or a pinched gap, within ``NEAR_START_M``. Its way starts from the
+        nearest open cell beyond them, on its own side of every wall."""
+        out = np.zeros(occ.shape, dtype=bool)
+        i, j = here
         k = math.ceil(NEAR_START_M / self.cell_m)
-        sub = route.cost[max(0, i - k):i + k + 1, max(0, j - k):j + k + 1]
-        return bool((sub < UNREACHED).any())
+        i0, j0 = max(0, i - k), max(0, j - k)
+        box = (slice(i0, i + k + 1), slice(j0, j + k + 1))
+        inside = blocked[box] & ~occ[box] & ~pinched(occ[box])
+        inside[i - i0, j - j0] = True      # where the rover is, it is
+        labels, _ = label(inside)
+        out[box] = labels == labels[i - i0, j - j0]
+        return out

@@ -3,8 +3,9 @@
 The whole product on loopback: a broker, the SITL on an open world with a random schedule of
 sensor and pose faults, ``rover-iba-faults`` on the MAVLink link (light loss and jitter all the
 time, random blackouts), and ``rover-iba --serve --mqtt`` taking random goals, a new one each
-time the last ends. It samples the service's resident memory every 10 s (and has the service
-trace its allocations into memory.txt, rover_iba/memtrace.py) and at the end reports:
+time the last ends. It samples the service's resident memory every 10 s (with
+``--trace-memory`` the service also traces its allocations into memory.txt,
+rover_iba/memtrace.py) and at the end reports:
 crashes (the service or SITL gone), collisions (SITL ground truth), memory growth (last sample
 against the one at 10 % of the run), goals sent / reached / otherwise ended, and how the
 service answered each kind of fault (its log). Not part of ``make test``; the figures of a run
@@ -119,6 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path("out/soak"))
+    p.add_argument("--trace-memory", action="store_true",
+                   help="the service traces its allocations into OUT/memory.txt "
+                        "(slower; RSS then includes tracemalloc's own)")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rng = random.Random(args.seed)
@@ -128,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     samples: list[tuple[float, int]] = []
     result: dict[str, Any] = {"minutes": args.minutes, "speedup": args.speedup, "simulated_s": sim_s,
                               "faults_scheduled": counts}
+    # tracemalloc slows Python down and its own tables are not in what it traces: on only when asked,
+    # and then the RSS figures are not the service's
+    trace = {"ROVER_IBA_TRACEMALLOC": str((args.out / "memory.txt").resolve())} if args.trace_memory else {}
     with run_broker(args.out.resolve(), ("operator", "rover1")) as broker:
         try:
             service_port = free_udp_port()
@@ -153,8 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                                         "--vehicle-id", "rover1", "--arm", "--speedup", str(args.speedup),
                                         "--stats", str(args.out / "service-stats.json")],
                                        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                       env={**os.environ, **broker.env("rover1"),
-                                            "ROVER_IBA_TRACEMALLOC": str((args.out / "memory.txt").resolve())})
+                                       env={**os.environ, **broker.env("rover1"), **trace})
             procs.append(svc)
             print(f"soak: {args.minutes:g} min at x{args.speedup:g} ({sim_s:.0f} s simulated), {sum(counts.values())} "
                   f"faults scheduled: {counts}", flush=True)
