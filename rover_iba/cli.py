@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rover_iba import memtrace
+from rover_iba.cli_args import accept_negative_pairs, pair
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig, load_rover_config, parse_system_id
 from rover_iba.errors import ConfigError, LinkError
@@ -47,25 +48,15 @@ class JsonFormatter(logging.Formatter):
                            "logger": record.name, "msg": record.getMessage()})
 
 
-def _pair(text: str) -> tuple[float, float]:
-    parts = text.replace(" ", "").split(",")
-    try:
-        a, b = (float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two numbers A,B, got {text!r}") from None
-    if not all(abs(v) < 1e7 for v in (a, b)) or a != a or b != b:
-        raise argparse.ArgumentTypeError(f"expected two finite numbers, got {text!r}")
-    return a, b
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rover-iba", description="Bug-family obstacle avoidance for an ArduPilot "
-                                "rover, as a companion computer service over MAVLink.")
+    p = accept_negative_pairs(argparse.ArgumentParser(
+        prog="rover-iba", description="Bug-family obstacle avoidance for an ArduPilot rover, as a companion "
+        "computer service over MAVLink."))
     p.add_argument("--connect", help="udp:PORT, udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, DEVICE:BAUD "
                    "(default: [link] connect of the config)")
     goal = p.add_mutually_exclusive_group(required=True)
-    goal.add_argument("--goal", type=_pair, metavar="N,E", help="goal in local NED metres from the EKF origin")
-    goal.add_argument("--goal-latlon", type=_pair, metavar="LAT,LON", help="goal in degrees")
+    goal.add_argument("--goal", type=pair, metavar="N,E", help="goal in local NED metres from the EKF origin")
+    goal.add_argument("--goal-latlon", type=pair, metavar="LAT,LON", help="goal in degrees")
     goal.add_argument("--mission", action="store_true", help="follow the NAV_WAYPOINTs stored on the vehicle")
     goal.add_argument("--serve", action="store_true", help="keep the link and drive to goals from MQTT")
     p.add_argument("--mqtt", metavar="URL", help="with --serve: broker mqtt://HOST[:PORT] or mqtts://HOST[:PORT] "

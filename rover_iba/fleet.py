@@ -30,6 +30,7 @@ from typing import Any
 
 import aiomqtt
 
+from rover_iba.cli_args import accept_negative_pairs, pair
 from rover_iba.config import MqttSettings, RoverConfig, load_rover_config
 from rover_iba.errors import ConfigError
 from rover_iba.mqtt.connection import BrokerLogin, broker_login, make_client
@@ -110,16 +111,6 @@ def _num(v: Any, digits: int) -> str:
     return f"{v:.{digits}f}" if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) else "-"
 
 
-def _pair(text: str) -> tuple[float, float]:
-    try:
-        a, b = (float(p) for p in text.replace(" ", "").split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two numbers A,B, got {text!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise argparse.ArgumentTypeError(f"expected two finite numbers, got {text!r}")
-    return a, b
-
-
 def _broker_options(p: argparse.ArgumentParser, default: Any) -> None:
     p.add_argument("--mqtt", metavar="URL", default=default,
                    help="broker (default: [mqtt] url of --config, else mqtt://127.0.0.1:1883)")
@@ -142,9 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("watch", parents=[after], help="a live table of every rover")
     w.add_argument("--for", dest="for_s", type=float, help="stop after this many seconds")
     w.add_argument("--every", type=float, default=1.0, help="redraw period in seconds (default 1)")
-    g = sub.add_parser("goal", parents=[after], help="send a rover a goal")
+    g = accept_negative_pairs(sub.add_parser("goal", parents=[after], help="send a rover a goal"))
     g.add_argument("rover")
-    g.add_argument("target", type=_pair, metavar="N,E", help="north,east metres (or lat,lon with --latlon)")
+    g.add_argument("target", type=pair, metavar="N,E", help="north,east metres (or lat,lon with --latlon)")
     g.add_argument("--latlon", action="store_true")
     g.add_argument("--id", help="the goal's id (default: a fresh one)")
     g.add_argument("--wait", type=float, metavar="S", help="also wait up to S seconds for the outcome")

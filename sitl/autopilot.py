@@ -512,6 +512,7 @@ class Autopilot:
                 self.say(M.MAV_SEVERITY_CRITICAL, f"Arm: {why}")
             return int(M.MAV_RESULT_FAILED)
         self.armed = True
+        self.faults.armed(self.t_s)
         if not forced and int(self.params["ARMING_CHECK"]) == 0:
             self.say(M.MAV_SEVERITY_WARNING, "Warning: Arming Checks Disabled")
         self.say(M.MAV_SEVERITY_INFO, "Throttle armed")

@@ -3,7 +3,9 @@
     rover-iba-sitl ... --sensor-fault false_free:start=20,beams=350-10 --sensor-fault gps_jump:start=30,end=32,value=4
 
 A fault is ``KIND[:key=value,...]`` with ``start`` / ``end`` in simulated seconds (default:
-always) and, for range faults, ``beams``: bearings in degrees, ``A-B`` clockwise (``350-10`` is
+always), counted from the SITL's start or, with ``since=arm``, from the first arming (a test
+whose client may be slow to start then still sees the fault while it drives), and, for range
+faults, ``beams``: bearings in degrees, ``A-B`` clockwise (``350-10`` is
 the front 20 degrees), several separated by ``;``; default all. Kinds:
 
 | kind | what the sensors report | ``value`` |
@@ -41,6 +43,7 @@ class SensorFault:
     end_s: float = math.inf
     value: float = 0.0
     sectors_deg: tuple[tuple[float, float], ...] = ()   # empty: every beam
+    since_arm: bool = False      # start/end counted from the first arming, not the SITL's start
 
     @classmethod
     def parse(cls, spec: str) -> SensorFault:
@@ -50,6 +53,7 @@ class SensorFault:
             raise ValueError(f"unknown sensor fault {kind!r} (expected one of {', '.join(KINDS)})")
         values: dict[str, float] = {}
         sectors: list[tuple[float, float]] = []
+        since_arm = False
         for part in filter(None, (p.strip() for p in rest.split(","))):
             key, sep, text = part.partition("=")
             try:
@@ -59,6 +63,10 @@ class SensorFault:
                     for s in text.split(";"):
                         a, b = (float(x) % 360.0 for x in s.split("-"))
                         sectors.append((a, b))
+                elif key == "since":
+                    if text not in ("boot", "arm"):
+                        raise ValueError
+                    since_arm = text == "arm"
                 elif key in ("start", "end", "value"):
                     v = float(text)
                     if not math.isfinite(v) or v < 0:
@@ -67,16 +75,21 @@ class SensorFault:
                 else:
                     raise KeyError(key)
             except KeyError:
-                raise ValueError(f"{kind}: unknown key {key!r} (expected start, end, value, beams)") from None
+                raise ValueError(f"{kind}: unknown key {key!r} (expected start, end, value, beams, since)") from None
             except ValueError:
                 raise ValueError(f"{kind}: bad {part!r}") from None
         fault = cls(kind, values.get("start", 0.0), values.get("end", math.inf),
-                    values.get("value", DEFAULT_VALUE.get(kind, 0.0)), tuple(sectors))
+                    values.get("value", DEFAULT_VALUE.get(kind, 0.0)), tuple(sectors), since_arm)
         if fault.end_s <= fault.start_s:
             raise ValueError(f"{kind}: end must be after start")
         return fault
 
-    def active(self, t_s: float) -> bool:
+    def active(self, t_s: float, armed_at_s: float | None = None) -> bool:
+        """In effect at ``t_s`` (the SITL's time); ``armed_at_s``: when it first armed, if it has."""
+        if self.since_arm:
+            if armed_at_s is None:
+                return False
+            t_s -= armed_at_s
         return self.start_s <= t_s < self.end_s
 
     def beam_mask(self, bearing_rad: np.ndarray) -> np.ndarray:
@@ -97,12 +110,17 @@ class SensorFaults:
     _stuck: dict[int, np.ndarray] = field(default_factory=dict)
     _frozen: dict[int, tuple[Pose2D, float]] = field(default_factory=dict)
     applied: dict[str, int] = field(default_factory=dict)
+    armed_at_s: float | None = None   # the SITL's first arming (faults ``since=arm`` count from it)
+
+    def armed(self, t_s: float) -> None:
+        if self.armed_at_s is None:
+            self.armed_at_s = t_s
 
     def _count(self, kind: str) -> None:
         self.applied[kind] = self.applied.get(kind, 0) + 1
 
     def ranges_stopped(self, t_s: float) -> bool:
-        stopped = any(f.kind == "stop" and f.active(t_s) for f in self.faults)
+        stopped = any(f.kind == "stop" and f.active(t_s, self.armed_at_s) for f in self.faults)
         if stopped:
             self._count("stop")
         return stopped
@@ -112,7 +130,7 @@ class SensorFaults:
         r = np.array(scan.range_m, dtype=float)
         changed = False
         for i, f in enumerate(self.faults):
-            if f.kind in ("stop", "gps_jump", "pose_freeze") or not f.active(t_s):
+            if f.kind in ("stop", "gps_jump", "pose_freeze") or not f.active(t_s, self.armed_at_s):
                 continue
             m = f.beam_mask(np.asarray(scan.bearing_rad))
             if f.kind == "noise":
@@ -136,7 +154,7 @@ class SensorFaults:
     def pose(self, pose: Pose2D, speed_mps: float, t_s: float) -> tuple[Pose2D, float]:
         """The pose and speed the autopilot reports instead of the true ones."""
         for i, f in enumerate(self.faults):
-            if not f.active(t_s):
+            if not f.active(t_s, self.armed_at_s):
                 self._frozen.pop(i, None)
                 continue
             if f.kind == "gps_jump":

@@ -32,6 +32,9 @@ WORLDS = ROOT / "configs" / "worlds"
 BUILD, WHY_NOT = find_ardupilot()
 need_ardupilot = pytest.mark.skipif(BUILD is None, reason=f"genuine ArduPilot SITL: {WHY_NOT}")
 NOMINAL_SPEEDUP = 10.0   # on an idle machine; tests.timing scales it by the CPU share available
+AT_ONCE = 2              # genuine runs side by side (drive_all); every run's speed-up leaves room for both
+GENUINE_COST_PER_X = 0.07   # cores per x1 for ardurover + attached sensors + service (an estimate: the
+                            # bundled pair's measured 0.06, tests/timing.py, plus ardurover's own)
 # What the service's rover needs of ArduPilot beyond the defaults (docs/ardupilot.md): GUIDED
 # speed capped at the vehicle's (WP_SPEED; CRUISE_* left as calibrated), and ArduPilot's own
 # simple avoidance off: on by default as soon as a proximity sensor exists (AVOID_ENABLE 3, a 2 m
@@ -76,7 +79,8 @@ def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, floa
     """ArduPilot's SITL at the world's start with the world attached; stopped on exit. The
     speed-up is what the machine can give now (tests/timing.py) unless one is asked for."""
     assert BUILD is not None
-    speedup = speedup if speedup is not None else speedup_for(NOMINAL_SPEEDUP)
+    speedup = speedup if speedup is not None else speedup_for(NOMINAL_SPEEDUP, runs=AT_ONCE,
+                                                              cost_per_x=GENUINE_COST_PER_X)
     work = tmp_path / f"ap-{world}-{sensors.stem}-{time.monotonic_ns()}"
     ap = start_ardupilot(BUILD, load_world(WORLDS / f"{world}.toml"), speedup=speedup,
                          params={**ROVER_PARAMS, **(params or {})}, workdir=work, sensors=sensors,
@@ -122,7 +126,7 @@ def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: floa
     return run
 
 
-def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = 2) -> list[GenuineRun]:
+def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = AT_ONCE) -> list[GenuineRun]:
     """Several runs, ``at_once`` at a time (each is three processes)."""
     with ThreadPoolExecutor(at_once) as pool:
         return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))

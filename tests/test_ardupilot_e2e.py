@@ -217,22 +217,34 @@ def test_a_killed_service_leaves_the_rover_to_ardupilots_own_3_s_stop(tmp_path: 
 
 
 def test_serving_one_mqtt_goal_on_genuine_ardupilot(tmp_path: Path) -> None:
-    with run_broker(tmp_path) as broker, genuine(tmp_path, "single-block", LIDAR72, params={"INITIAL_MODE": 4}) as ap:
+    # ArduPilot's SITL boots in INITIAL_MODE and then takes MANUAL from its RC mode switch within a
+    # second (seen: HOLD at 0.5 s, MANUAL at 0.6 s, whatever INITIAL_MODE or MODE1 say): the
+    # pilot hands the rover over by switching to HOLD, as on a real rover
+    with run_broker(tmp_path) as broker, genuine(tmp_path, "single-block", LIDAR72) as ap:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--serve", "--mqtt", broker.url,
                             "--vehicle-id", "rover1", "--arm", speedup=ap.speedup, env=broker.env("rover1"))
+        gcs = Gcs(ap.gcs_port)
+
+        def hand_over() -> None:
+            gcs.pump(1.0)
+            gcs.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
+            assert gcs.pump(10, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 4)
         try:
             w = load_world(WORLDS / "single-block.toml")
             goal = w.goal
-            asyncio.run(_one_goal(broker, goal.x_m - w.start.x_m, goal.y_m - w.start.y_m))
+            asyncio.run(_one_goal(broker, goal.x_m - w.start.x_m, goal.y_m - w.start.y_m, hand_over))
         finally:
+            gcs.close()
             svc.stop()
         ap.stop()
         assert attach_stats(ap)["collisions"] == 0
 
 
-async def _one_goal(broker: Any, x_m: float, y_m: float) -> None:
+async def _one_goal(broker: Any, x_m: float, y_m: float, hand_over: Any) -> None:
     async with Operator(broker.login("operator")) as op:
         await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("ready"), 150)
+        await asyncio.to_thread(hand_over)    # after its boot, so the mode switch has had its say
+        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("mode") == "HOLD", 30)
         await op.send("rover-iba/rover1/goal", {"id": "g1", "x_m": x_m, "y_m": y_m})
         ack = await op.wait_for("rover-iba/rover1/ack", lambda d: d.get("id") == "g1", 30)
         assert ack.doc["accepted"], ack.doc

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -35,7 +36,13 @@ from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_se
 from tests.timing import speedup_for
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(browser_missing() is not None, reason=str(browser_missing()))]
-SPEEDUP = speedup_for(5.0)   # 5.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+NOMINAL = 5.0   # x5.0 on an idle machine, for 2 rover(s) at once (tests/timing.py)
+
+
+@functools.cache
+def speedup() -> float:
+    """Measured when the module's first test starts (not at import: collection is earlier)."""
+    return speedup_for(NOMINAL, runs=2)
 USER, PASSWORD = "alice", "fleet map test password"
 STATUS_RGB = {"to_goal": (0x2E, 0x9E, 0x44), "follow_left": (0xE0, 0x7B, 0x00), "follow_right": (0x8E, 0x44, 0xAD),
               "leaving": (0x17, 0xA2, 0xB8), "idle": (0x7F, 0x8C, 0x8D), "stopped": (0xC0, 0x39, 0x2B),
@@ -126,12 +133,12 @@ def test_the_map_shows_two_sitl_rovers_and_a_clicked_goal_is_reached(tmp_path: P
     services: list[ServiceProcess] = []
     with run_broker(tmp_path, ("operator", "rover1", "rover2")) as broker, \
             run_sitl(tmp_path, "--param", "INITIAL_MODE=4", "--out", f"udp:127.0.0.1:{ports['rover1']}", "--no-tcp",
-                     world=str(worlds["rover1"]), speedup=SPEEDUP), \
+                     world=str(worlds["rover1"]), speedup=speedup()), \
             run_sitl(tmp_path, "--param", "INITIAL_MODE=4", "--out", f"udp:127.0.0.1:{ports['rover2']}", "--no-tcp",
-                     world=str(worlds["rover2"]), speedup=SPEEDUP):
+                     world=str(worlds["rover2"]), speedup=speedup()):
         for vid, extra in (("rover1", ()), ("rover2", ("--config", str(_config_with_geofence(tmp_path, 6.0))))):
             services.append(start_service(tmp_path, f"udp:127.0.0.1:{ports[vid]}", "--serve", "--mqtt", broker.url,
-                                          "--vehicle-id", vid, "--arm", *extra, speedup=SPEEDUP, env=broker.env(vid)))
+                                          "--vehicle-id", vid, "--arm", *extra, speedup=speedup(), env=broker.env(vid)))
         web = start_web_map(broker, tmp_path, "--passwd", str(passwd), "--world", str(worlds["rover1"]))
         try:
             asyncio.run(_drive_through_the_page(broker, web.url, tmp_path))
@@ -163,7 +170,7 @@ async def _drive_through_the_page(broker: Broker, url: str, tmp_path: Path) -> N
             await _wait("both rovers drawn", lambda: page.evaluate(
                 "Object.keys(window.fleetMap.drawn).length === 2"), 30.0)
             speedup = _measured_speedup(op, "rover1")
-            assert speedup > 1.0, f"the SITL ran at {speedup:.2f}x of the {SPEEDUP:g}x asked: the machine is too busy"
+            assert speedup > 1.0, f"the SITL ran at {speedup:.2f}x of the {speedup():g}x asked: the machine is too busy"
             sim = 1.0 / speedup   # wall seconds per simulated second, as measured
 
             # 1. where each rover is drawn matches its MQTT state, within one update (state_rate_hz 4)

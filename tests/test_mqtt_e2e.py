@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
+import functools
 import itertools
 import json
 import signal
@@ -26,22 +27,28 @@ from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_s
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+NOMINAL = 10.0   # x10.0 on an idle machine, for 3 rover(s) at once (tests/timing.py)
+
+
+@functools.cache
+def speedup() -> float:
+    """Measured when the module's first test starts (not at import: collection is earlier)."""
+    return speedup_for(NOMINAL, runs=3)
 # a fleet rover boots in HOLD (ArduPilot's INITIAL_MODE = 4): MQTT goals never take a rover
 # out of MANUAL, where a pilot may be driving it (docs/mqtt.md)
 PARKED_AT_BOOT = ("--param", "INITIAL_MODE=4")
 
 
 def serve(tmp_path: Path, broker: Broker, sitl_port: int, vehicle_id: str = "rover1", *extra: str,
-          speedup: float = SPEEDUP) -> ServiceProcess:
+          at_speedup: float | None = None) -> ServiceProcess:
     return start_service(tmp_path, f"udp:127.0.0.1:{sitl_port}", "--serve", "--mqtt", broker.url, "--vehicle-id",
-                         vehicle_id, "--arm", *extra, speedup=speedup, env=broker.env(vehicle_id))
+                         vehicle_id, "--arm", *extra, speedup=at_speedup or speedup(), env=broker.env(vehicle_id))
 
 
 def rover_sitl(tmp_path: Path, port: int, *extra: str, world: str) -> Any:
     """A SITL rover booting in HOLD, sending to the service's UDP port."""
     return run_sitl(tmp_path, *PARKED_AT_BOOT, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", *extra, world=world,
-                    speedup=SPEEDUP)
+                    speedup=speedup())
 
 
 def topic(kind: str, vid: str = "rover1") -> str:
@@ -223,12 +230,12 @@ def test_goals_replace_commands_pause_and_every_topic_speaks(tmp_path: Path) -> 
 
 def _check_scans(op: Operator, scans: list[Any]) -> None:
     """The scan topic as heard: never retained, never faster than 2 Hz of wall time (its t_s is
-    the service's clock, SPEEDUP times faster), within its byte limit, and its points on the
+    the service's clock, speedup() times faster), within its byte limit, and its points on the
     single-block world's block or boundary."""
     world = load_world(ROOT / "configs/worlds/single-block.toml")
     assert len(scans) > 10 and not any(h.retain for h in scans)
     times = [h.doc["t_s"] for h in scans]
-    assert all(b - a >= 0.5 * SPEEDUP - 0.01 for a, b in itertools.pairwise(times)), times
+    assert all(b - a >= 0.5 * speedup() - 0.01 for a, b in itertools.pairwise(times)), times
     assert all(len(json.dumps(h.doc, separators=(",", ":"))) <= SCAN_MAX_BYTES for h in scans)
     points = [p for h in scans for p in h.doc["points"]]
     assert len(points) > 100

@@ -66,9 +66,20 @@ def test_sensor_fault_specs_and_effects() -> None:
     assert freeze.pose(Pose2D(3, 1, 0), 0.4, 3.5)[0] == Pose2D(3, 1, 0)
     stop = SensorFaults((SensorFault.parse("stop:start=5"),))
     assert not stop.ranges_stopped(4.9) and stop.ranges_stopped(5.0)
-    for bad in ("melt", "stuck:start=5,end=2", "noise:value=-1", "false_free:beams=x", "stop:when=3"):
+    for bad in ("melt", "stuck:start=5,end=2", "noise:value=-1", "false_free:beams=x", "stop:when=3",
+                "stop:since=takeoff"):
         with pytest.raises(ValueError):
             SensorFault.parse(bad)
+
+
+def test_a_fault_since_arming_waits_for_the_first_arming_and_counts_from_it() -> None:
+    stop = SensorFaults((SensorFault.parse("stop:since=arm,start=5,end=7"),))
+    assert not stop.ranges_stopped(100.0)          # never armed: never in effect
+    stop.armed(40.0)
+    stop.armed(60.0)                               # only the first arming counts
+    assert not stop.ranges_stopped(44.9) and stop.ranges_stopped(45.0) and not stop.ranges_stopped(47.0)
+    boot = SensorFaults((SensorFault.parse("stop:since=boot,start=5"),))
+    assert boot.ranges_stopped(5.0)
 
 
 def test_a_lone_sudden_near_return_waits_a_tick_and_noise_is_left_alone() -> None:

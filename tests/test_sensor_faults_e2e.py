@@ -18,29 +18,32 @@ from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+NOMINAL = 10.0   # on an idle machine; scaled when the batch starts (tests/timing.py)
 FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
 # 3 reported unreachable and stopped; None: it must stop and stay stopped)
 CASES: list[tuple[str, str, list[str], str | None, set[int] | None]] = [
-    ("lidar stops", "single-block", ["stop:start=12"], "stale ranges, stopped", None),
+    ("lidar stops", "single-block", ["stop:since=arm,start=8"], "stale ranges, stopped", None),
     ("front false free", "single-block", ["false_free:beams=355-5"], None, {0}),
-    ("front false free after seeing the block", "single-block", ["false_free:start=14,beams=340-20"], None, {0}),
-    ("front stuck", "long-wall", ["stuck:start=10,beams=350-10"], None, {0}),
+    ("front false free after seeing the block", "single-block", ["false_free:since=arm,start=10,beams=340-20"],
+     None, {0}),
+    ("front stuck", "long-wall", ["stuck:since=arm,start=6,beams=350-10"], None, {0}),
     # phantom obstacles at the rover's edge: the planner meets them again and again; it may give up
     # (unreachable, stopped, HOLD) but never collides
     ("3 % spurious short returns", "clutter", ["spurious:value=0.03"], None, {0, 3}),
     ("20 % dropouts", "clutter", ["dropout:value=0.2"], "of the range readings invalid: treated as unknown", {0}),
     ("5 % noise", "u-trap", ["noise:value=0.05"], None, {0}),
-    ("GPS jump 4 m for 2 s", "long-wall", ["gps_jump:start=14,end=16,value=4"], "pose jumped", {0}),
-    ("position frozen 4 s", "long-wall", ["pose_freeze:start=14,end=18"], "position not changing while driving", {0}),
+    ("GPS jump 4 m for 2 s", "long-wall", ["gps_jump:since=arm,start=10,end=12,value=4"], "pose jumped", {0}),
+    ("position frozen 4 s", "long-wall", ["pose_freeze:since=arm,start=10,end=14"],
+     "position not changing while driving", {0}),
 ]
 
 
 def _run_batch(tmp_path: Path,
                cases: list[tuple[str, str, list[str], str | None, set[int] | None]]) -> list[dict[str, object]]:
     out = []
+    speedup = speedup_for(NOMINAL, runs=len(cases))
     with ExitStack() as stack:
         runs = []
         for name, world, faults, _, reach in cases:
@@ -49,11 +52,11 @@ def _run_batch(tmp_path: Path,
             args = ["--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--trajectory", str(traj), "--lidar-hz", "20"]
             for f in faults:
                 args += ["--sensor-fault", f]
-            stack.enter_context(run_sitl(tmp_path, *args, world=world, speedup=SPEEDUP))
+            stack.enter_context(run_sitl(tmp_path, *args, world=world, speedup=speedup))
             g = load_world(WORLDS / f"{world}.toml").goal
             stats = tmp_path / f"{len(runs)}.json"
             svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", f"{g.x_m},{g.y_m}", "--arm", "--stats",
-                                str(stats), speedup=SPEEDUP)
+                                str(stats), speedup=speedup)
             stack.callback(svc.stop)
             runs.append((name, svc, traj, stats, reach))
         for name, svc, traj, stats, reach in runs:

@@ -43,7 +43,7 @@ def _drive_batch(tmp_path: Path, cases: list[tuple[str, Path]]) -> list[tuple[st
     """Several cases at once, each its own SITL and service on its own ports, at the speed-up the
     machine gives now."""
     from contextlib import ExitStack
-    fast = speedup_for(FAST)
+    fast = speedup_for(FAST, runs=len(cases))
     runs = []
     with ExitStack() as stack:
         for world, sensors in cases:

@@ -3,6 +3,7 @@ service's UDP port cannot stop or steer the rover. Without signing, the same att
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -20,7 +21,13 @@ from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-SPEEDUP = speedup_for(10.0)   # 10.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+NOMINAL = 10.0   # x10.0 on an idle machine, for 1 rover(s) at once (tests/timing.py)
+
+
+@functools.cache
+def speedup() -> float:
+    """Measured when the module's first test starts (not at import: collection is earlier)."""
+    return speedup_for(NOMINAL, runs=1)
 
 
 class Attacker:
@@ -67,8 +74,8 @@ def _key_file(tmp_path: Path, name: str, passphrase: bytes) -> Path:
 def test_without_signing_a_forged_heartbeat_takes_the_rover_away(tmp_path: Path) -> None:
     """The attack is real: with an unsigned link the service believes the forged MANUAL."""
     port = free_udp_port()
-    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", world="empty", speedup=SPEEDUP):
-        svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", "25,0", "--arm", speedup=SPEEDUP)
+    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", world="empty", speedup=speedup()):
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", "25,0", "--arm", speedup=speedup())
         try:
             deadline = time.monotonic() + 30
             while "driving to" not in svc.log() and time.monotonic() < deadline:
@@ -84,9 +91,9 @@ def test_with_signing_the_attacker_is_ignored_and_the_goal_reached(tmp_path: Pat
     stats = tmp_path / "stats.json"
     port = free_udp_port()
     with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--signing-key", str(key),
-                  world="single-block", speedup=SPEEDUP):
+                  world="single-block", speedup=speedup()):
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", "25,0", "--arm", "--signing-key", str(key),
-                            "--stats", str(stats), speedup=SPEEDUP)
+                            "--stats", str(stats), speedup=speedup())
         try:
             deadline = time.monotonic() + 30
             while "driving to" not in svc.log() and time.monotonic() < deadline:
@@ -114,9 +121,9 @@ def test_a_wrong_key_never_finds_the_autopilot(tmp_path: Path) -> None:
     stats = tmp_path / "stats.json"
     port = free_udp_port()
     with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--signing-key", str(sitl_key),
-                  world="empty", speedup=SPEEDUP):
+                  world="empty", speedup=speedup()):
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", "5,0", "--config", str(config),
-                            "--stats", str(stats), speedup=SPEEDUP)
+                            "--stats", str(stats), speedup=speedup())
         try:
             assert svc.wait(30) == 4, svc.log()[-2000:]
         finally:

@@ -10,6 +10,7 @@ then stopped (MAVSDK switches to HOLD). No MAVSDK thread may outlive the test.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import os
 import time
@@ -29,7 +30,13 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from tests.sitl_process import run_sitl
 from tests.timing import speedup_for
 
-SPEEDUP = speedup_for(5.0)   # 5.0 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+NOMINAL = 5.0   # x5.0 on an idle machine, for 1 rover(s) at once (tests/timing.py)
+
+
+@functools.cache
+def speedup() -> float:
+    """Measured when the module's first test starts (not at import: collection is earlier)."""
+    return speedup_for(NOMINAL, runs=1)
 ACTIVE_WALL_S = 5.0  # how long offboard stays active, by the wall clock
 NORTH_MPS = 0.4  # below the rover's 0.44 m/s top speed
 EARTH_RADIUS_M = 6_378_137.0
@@ -122,7 +129,7 @@ async def fly(port: int) -> Flight:
 def test_mavsdk_discovers_arms_and_drives_offboard(tmp_path: Path) -> None:
     threads_before = os_thread_count()
     wall0 = time.monotonic()
-    with run_sitl(tmp_path, speedup=SPEEDUP) as sitl:
+    with run_sitl(tmp_path, speedup=speedup()) as sitl:
         port = int(sitl.tcp.rsplit(":", 1)[1])
         seen = asyncio.run(asyncio.wait_for(fly(port), 45.0))
         assert sitl.proc.poll() is None, sitl.stderr()
@@ -142,7 +149,7 @@ def test_mavsdk_discovers_arms_and_drives_offboard(tmp_path: Path) -> None:
     north, east = ned_offset_m(seen.start_latlon, seen.end_latlon)
     assert north > 0.5, f"the rover moved only {north:.2f} m north"
     # no faster than commanded (the SITL can fall behind its speedup, never run ahead of it)
-    assert north < NORTH_MPS * SPEEDUP * (ACTIVE_WALL_S + 1.0)
+    assert north < NORTH_MPS * speedup() * (ACTIVE_WALL_S + 1.0)
     assert abs(east) < 0.2 * north, f"expected a northbound track, got N {north:.2f} E {east:.2f}"
 
     assert seen.active_after_stop is False

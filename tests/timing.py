@@ -2,18 +2,25 @@
 
 A test whose timing is part of what it tests (a SITL and a service as processes, each pacing
 itself by the wall clock) must not ask for more simulated seconds per wall second than the
-machine can give: on a shared CI machine another job may hold the cores. :func:`speedup_for`
-measures the share of a core this process gets while it spins for a moment (1.0 on an idle
-machine, about 2/3 with two CPU-bound processes beside it on two cores) and scales the nominal
-speed-up by it. The runs then check the real-time factor they actually got (the SITLs report
-it) instead of assuming it.
+machine can give: on a shared CI machine another job may hold the cores, and a test that starts
+several rovers at once is load of its own. :func:`speedup_for` is called when the test starts
+(never at import: collection can be minutes before the test runs). It measures the share of a
+core this process gets while it spins for a moment (1.0 on an idle machine, about 2/3 with two
+CPU-bound processes beside it on two cores), and keeps the test's own demand, ``runs`` rovers
+of about ``COST_PER_X`` of a core each per unit of speed-up, within ``BUDGET`` of the cores that
+share leaves. The runs then check the real-time factor they actually got (the SITLs report it)
+instead of assuming it.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
-FLOOR = 2.0
+FLOOR = 1.5
+COST_PER_X = 0.06   # cores one rover (SITL + service) takes per x1 of speed-up, measured here:
+                    # 15.9 CPU-s in 26.5 s at x10 (clutter, lidar at 20 Hz; /proc stat, 2026-12-16)
+BUDGET = 0.6        # of the available cores the test's own rovers may take
 
 
 def cpu_share(seconds: float = 0.3) -> float:
@@ -25,6 +32,10 @@ def cpu_share(seconds: float = 0.3) -> float:
     return min(1.0, (time.process_time() - cpu0) / max(time.perf_counter() - wall0, 1e-9))
 
 
-def speedup_for(nominal: float, floor: float = FLOOR) -> float:
-    """The nominal speed-up scaled by the share of a core available now (at least ``floor``)."""
-    return max(floor, min(nominal, round(nominal * cpu_share(), 1)))
+def speedup_for(nominal: float, runs: int = 1, cost_per_x: float = COST_PER_X, floor: float = FLOOR) -> float:
+    """The nominal speed-up, scaled by the share of a core available now and capped so that
+    ``runs`` rovers at once stay within the budget of the cores left (at least ``floor``)."""
+    share = cpu_share()
+    cores = (os.cpu_count() or 1) * share
+    cap = BUDGET * cores / (max(1, runs) * cost_per_x)
+    return max(floor, round(min(nominal * share, cap), 1))
