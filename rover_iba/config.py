@@ -1,7 +1,8 @@
 """Vehicle and sensor configuration: TOML under ``configs/``, validated into frozen dataclasses.
 
-``configs/rover.toml`` describes the vehicle (a disc with unicycle kinematics and limits), names
-its sensor layout file and sets the planner's parameters. Sensor layouts live in
+``configs/rover.toml`` describes the vehicle (a disc with unicycle kinematics and limits, or with
+``steering = "ackermann"`` a car: a rectangle on a kinematic bicycle, ``configs/rover-car.toml``),
+names its sensor layout file and sets the planner's parameters. Sensor layouts live in
 ``configs/sensors/*.toml``. A bad value raises :class:`ConfigError` naming file, key and what
 was expected.
 """
@@ -20,14 +21,53 @@ import numpy as np
 from rover_iba.errors import ConfigError
 from rover_iba.types import FloatArray
 
+STEERING_KINDS = ("skid", "ackermann")
+
+
+@dataclass(frozen=True)
+class BodyBox:
+    """A rectangular body in the vehicle frame (x forward, y right) around the pose's point,
+    which for a car is the middle of the rear axle (the kinematic bicycle's reference)."""
+
+    front_m: float       # pose point to the front bumper
+    rear_m: float        # pose point to the rear bumper
+    half_width_m: float
+
+    @property
+    def length_m(self) -> float:
+        return self.front_m + self.rear_m
+
+    @property
+    def centre_ahead_m(self) -> float:
+        """How far ahead of the pose point the body's centre is."""
+        return 0.5 * (self.front_m - self.rear_m)
+
+    @property
+    def circumradius_m(self) -> float:
+        """The smallest disc about the pose point that holds the body."""
+        return math.hypot(max(self.front_m, self.rear_m), self.half_width_m)
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
-    radius_m: float = 0.3
+    radius_m: float = 0.3            # the disc; for a car, half its width (what a straight corridor needs)
     max_speed_mps: float = 0.44
     max_yaw_rate_radps: float = math.radians(90.0)
     max_accel_mps2: float = 0.5
     max_decel_mps2: float = 1.0
+    steering: str = "skid"           # "skid": turns in place; "ackermann": a car (kinematic bicycle)
+    min_turn_radius_m: float = 0.0   # car: the rear axle's tightest circle (ArduPilot's TURN_RADIUS)
+    wheelbase_m: float = 0.0
+    max_steer_rad: float = 0.0       # wheel lock
+    can_reverse: bool = False
+    max_reverse_speed_mps: float = 0.0
+    body: BodyBox | None = None      # the rectangle (car), None: the disc
+    steer_rate_ff: float = 0.0       # car: the autopilot's turn-rate feed-forward (ArduPilot ATC_STR_RAT_FF) ...
+    steer_rate_p: float = 0.0        # ... and P gain (ATC_STR_RAT_P); both 0: it delivers the rate asked
+
+    @property
+    def is_car(self) -> bool:
+        return self.steering == "ackermann"
 
 
 @dataclass(frozen=True)
@@ -242,15 +282,7 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     p = Path(path)
     src = str(p)
     top = _Table(src, _read_toml(p), "", {"vehicle", "sensors", "planner", "link", "safety", "mqtt"})
-    v = top.sub("vehicle", {"radius_m", "max_speed_mps", "max_yaw_rate_deg_s", "max_accel_mps2",
-                            "max_decel_mps2"})
-    vehicle = VehicleLimits(
-        radius_m=v.num("radius_m", 0.3, 0.01, 10.0),
-        max_speed_mps=v.num("max_speed_mps", 0.44, 0.01, 20.0),
-        max_yaw_rate_radps=math.radians(v.num("max_yaw_rate_deg_s", 90.0, 1.0, 720.0)),
-        max_accel_mps2=v.num("max_accel_mps2", 0.5, 0.01, 20.0),
-        max_decel_mps2=v.num("max_decel_mps2", 1.0, 0.01, 20.0),
-    )
+    vehicle = _vehicle(top.sub("vehicle", set(VEHICLE_KEYS)), src)
     s = top.sub("sensors", {"layout"})
     layout_path = sensors_override or (p.parent / s.str_("layout", "sensors/lidar72.toml"))
     sensors = load_sensor_layout(layout_path)
@@ -293,6 +325,78 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         hold_vanished=sf.bool_("hold_vanished", True),
     )
     return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
+
+
+VEHICLE_KEYS = ("radius_m", "max_speed_mps", "max_yaw_rate_deg_s", "max_accel_mps2", "max_decel_mps2", "steering",
+                "min_turn_radius_m", "wheelbase_m", "max_steer_deg", "can_reverse", "max_reverse_speed_mps",
+                "length_m", "width_m", "rear_axle_from_back_m", "steer_rate_ff", "steer_rate_p")
+CAR_ONLY_KEYS = ("min_turn_radius_m", "wheelbase_m", "max_steer_deg", "steer_rate_ff", "steer_rate_p")
+TURN_GEOMETRY_TOLERANCE = 0.05   # min_turn_radius_m and wheelbase_m / tan(max_steer_deg) agree this well
+
+
+def _vehicle(v: _Table, src: str) -> VehicleLimits:
+    """``[vehicle]``: a skid-steer disc (the default) or an Ackermann car (see VehicleLimits)."""
+    steering = v.str_("steering", "skid")
+    if steering not in STEERING_KINDS:
+        raise ConfigError(src, "vehicle.steering", f'expected "skid" or "ackermann", got {steering!r}')
+    common = VehicleLimits(
+        max_speed_mps=v.num("max_speed_mps", 0.44, 0.01, 20.0),
+        max_yaw_rate_radps=math.radians(v.num("max_yaw_rate_deg_s", 90.0, 1.0, 720.0)),
+        max_accel_mps2=v.num("max_accel_mps2", 0.5, 0.01, 20.0),
+        max_decel_mps2=v.num("max_decel_mps2", 1.0, 0.01, 20.0),
+    )
+    can_reverse = v.bool_("can_reverse", steering == "ackermann")
+    reverse = v.num("max_reverse_speed_mps", 0.3 if can_reverse else 0.0, 0.0, 20.0)
+    if can_reverse and reverse <= 0.0:
+        raise ConfigError(src, "vehicle.max_reverse_speed_mps", "expected more than 0 when can_reverse is true")
+    if not can_reverse and "max_reverse_speed_mps" in v.data and reverse > 0.0:
+        raise ConfigError(src, "vehicle.max_reverse_speed_mps", "expected 0 (or no key) when can_reverse is false")
+    box = _body(v, src, required=steering == "ackermann")
+    if steering == "skid":
+        for k in CAR_ONLY_KEYS:
+            if k in v.data:
+                raise ConfigError(src, f"vehicle.{k}", 'only for steering = "ackermann"')
+        radius = v.num("radius_m", 0.3, 0.01, 10.0)
+        if box is not None and "radius_m" not in v.data:
+            radius = box.circumradius_m   # a skid-steer box turning in place sweeps its circumscribed disc
+        return replace(common, radius_m=radius, can_reverse=can_reverse, max_reverse_speed_mps=reverse, body=box)
+    assert box is not None
+    if "radius_m" in v.data:
+        raise ConfigError(src, "vehicle.radius_m", "a car's body is length_m x width_m (radius_m is for the disc)")
+    geometry = [k for k in ("min_turn_radius_m", "wheelbase_m", "max_steer_deg") if k in v.data]
+    radius_t = v.num("min_turn_radius_m", 0.9, 0.05, 100.0)
+    steer = math.radians(v.num("max_steer_deg", 35.0, 1.0, 80.0))
+    base = v.num("wheelbase_m", radius_t * math.tan(steer), 0.01, 20.0)
+    if len(geometry) == 3:
+        implied = base / math.tan(steer)
+        if abs(implied - radius_t) > TURN_GEOMETRY_TOLERANCE * radius_t:
+            raise ConfigError(src, "vehicle.min_turn_radius_m",
+                              f"expected wheelbase_m / tan(max_steer_deg) = {implied:.3f} (within 5 %), "
+                              f"got {radius_t:g}")
+    elif "min_turn_radius_m" not in v.data:
+        radius_t = base / math.tan(steer)
+    elif "max_steer_deg" not in v.data and "wheelbase_m" in v.data:
+        steer = math.atan(base / radius_t)
+    if base > box.length_m:
+        raise ConfigError(src, "vehicle.wheelbase_m", f"expected at most the body length ({box.length_m:g} m)")
+    return replace(common, radius_m=box.half_width_m, steering=steering, min_turn_radius_m=radius_t,
+                         wheelbase_m=base, max_steer_rad=steer, can_reverse=can_reverse,
+                         max_reverse_speed_mps=reverse, body=box,
+                         steer_rate_ff=v.num("steer_rate_ff", 0.0, 0.0, 10.0),
+                         steer_rate_p=v.num("steer_rate_p", 0.0, 0.0, 10.0))
+
+
+def _body(v: _Table, src: str, required: bool) -> BodyBox | None:
+    keys = [k for k in ("length_m", "width_m", "rear_axle_from_back_m") if k in v.data]
+    if not keys and not required:
+        return None
+    if "length_m" not in v.data or "width_m" not in v.data:
+        raise ConfigError(src, "vehicle.length_m" if "length_m" not in v.data else "vehicle.width_m",
+                          "expected the body as length_m and width_m (and rear_axle_from_back_m)")
+    length = v.num("length_m", 0.0, 0.05, 20.0)
+    width = v.num("width_m", 0.0, 0.05, 10.0)
+    rear = v.num("rear_axle_from_back_m", length / 2, 0.0, length)
+    return BodyBox(front_m=length - rear, rear_m=rear, half_width_m=width / 2)
 
 
 def parse_system_id(value: object, source: str, key: str) -> int | None:

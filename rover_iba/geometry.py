@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from rover_iba.types import FloatArray
 
@@ -212,3 +213,73 @@ class Solids:
             d = point_segment_distance(c[:, 0], c[:, 1], np.array([p]), np.array([q]))[:, 0]
             best = min(best, float(np.maximum(d - self.circle_r, 0.0).min()))
         return best
+
+
+def box_point_distance(lx: FloatArray, ly: FloatArray, front_m: float, rear_m: float,
+                       half_width_m: float) -> FloatArray:
+    """Distance from points in a body frame (x forward, y right) to the rectangle
+    ``-rear_m <= x <= front_m, |y| <= half_width_m``; 0 inside."""
+    dx = np.maximum(np.maximum(lx - front_m, -rear_m - lx), 0.0)
+    dy = np.maximum(np.abs(ly) - half_width_m, 0.0)
+    result: FloatArray = np.hypot(dx, dy)
+    return result
+
+
+def box_corners(x: float, y: float, yaw: float, front_m: float, rear_m: float, half_width_m: float) -> FloatArray:
+    """The rectangle's four corners in the world (counter-clockwise in the body frame)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[front_m, half_width_m], [front_m, -half_width_m], [-rear_m, -half_width_m],
+                      [-rear_m, half_width_m]])
+    return np.column_stack((x + local[:, 0] * c - local[:, 1] * s, y + local[:, 0] * s + local[:, 1] * c))
+
+
+def _segments_cross_box(ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray, x0: float, x1: float,
+                        hw: float) -> npt.NDArray[np.bool_]:
+    """Per segment (body frame): some part of it lies inside the box (Liang-Barsky clipping)."""
+    dx, dy = bx - ax, by - ay
+    t0 = np.zeros_like(ax)
+    t1 = np.ones_like(ax)
+    ok = np.ones(ax.shape, dtype=bool)
+    for p, q in ((-dx, ax - x0), (dx, x1 - ax), (-dy, ay + hw), (dy, hw - ay)):
+        parallel = np.abs(p) < 1e-15
+        ok &= ~(parallel & (q < 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(parallel, 0.0, q / np.where(parallel, 1.0, p))
+        t0 = np.where(~parallel & (p < 0.0), np.maximum(t0, r), t0)
+        t1 = np.where(~parallel & (p > 0.0), np.minimum(t1, r), t1)
+    result: npt.NDArray[np.bool_] = ok & (t0 <= t1)
+    return result
+
+
+def box_clearance(solids: Solids, x: float, y: float, yaw: float, front_m: float, rear_m: float,
+                  half_width_m: float) -> float:
+    """Gap between a rectangular body at a pose and the nearest solid; negative when they overlap
+    (then minus the depth of the body's centre inside, or a tiny negative at a grazing overlap)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    ahead = 0.5 * (front_m - rear_m)
+    cx, cy = x + ahead * c, y + ahead * s
+    if solids.inside_solid(cx, cy):
+        return min(-1e-9, -solids.surface_distance(cx, cy))
+    best = math.inf
+    if len(solids.seg_a):
+        a, b = solids.seg_a, solids.seg_b
+
+        def local(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+            dx, dy = p[:, 0] - x, p[:, 1] - y
+            return dx * c + dy * s, -dx * s + dy * c
+
+        ax, ay = local(a)
+        bx, by = local(b)
+        if bool(np.any(_segments_cross_box(ax, ay, bx, by, -rear_m, front_m, half_width_m))):
+            return -1e-9
+        best = float(box_point_distance(ax, ay, front_m, rear_m, half_width_m).min())
+        corners = box_corners(x, y, yaw, front_m, rear_m, half_width_m)
+        best = min(best, float(point_segment_distance(corners[:, 0], corners[:, 1], a, b).min()))
+    if len(solids.circle_r):
+        dx, dy = solids.circle_c[:, 0] - x, solids.circle_c[:, 1] - y
+        d = box_point_distance(dx * c + dy * s, -dx * s + dy * c, front_m, rear_m, half_width_m) - solids.circle_r
+        dmin = float(d.min())
+        if dmin < 0.0:
+            return min(-1e-9, dmin)
+        best = min(best, dmin)
+    return best

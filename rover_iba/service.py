@@ -33,6 +33,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from rover_iba.car_steering import wire_command
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
@@ -52,6 +53,7 @@ from rover_iba.gates import (
     Stop,
     Tick,
 )
+from rover_iba.kinematics import car_body
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import RoverMode, mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
@@ -386,7 +388,7 @@ class Service:
             RangeGate(self, guard, VanishGuard() if svc.hold_vanished else None),
         ]
         lifetime = LifetimeGate(svc.setpoint_lifetime_s, vehicle.radius_m, planner.min_margin_m,
-                                vehicle.max_decel_mps2)
+                                vehicle.max_decel_mps2, body=car_body(vehicle))
         return Pipeline(gates), lifetime
 
     async def drive_to(self, goal: Point2D, goal_id: str | None = None,
@@ -457,7 +459,7 @@ class Service:
                 cmd = planner.step(Observation(now - held_s, pose, scan))
                 if cmd.status is PlanStatus.RUNNING:
                     cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.newest_t_s))
-                    v.send_setpoint(cmd)
+                    v.send_setpoint(wire_command(self.config.vehicle, cmd))   # a car: the rate ArduPilot needs
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
                 else:

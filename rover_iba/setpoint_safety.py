@@ -18,6 +18,13 @@ doorway at the margin may still move along it). Obstacle points are every finite
 spread across its field of view (a wide sector is taken as an obstacle anywhere in its arc).
 Cost: near obstacles the rover approaches at the speed this allows (about 0.2 m/s head-on at
 the 1 m meet distance with 3 s and 1 m/s^2), never faster than before.
+
+A car (``body`` given: its rectangle about the rear axle) is held to the same rule with its
+rectangle in place of the disc, reversing (negative speed) included. It cannot turn on the spot,
+so where no useful speed is safe its command is a stop, never a turn in place. And its steering
+takes time to get where it is sent: the autopilot left alone may drive any curvature between
+the last one asked and this one (``previous_curvature``), so each of those arcs (the two ends and
+the middle) must be safe.
 """
 
 from __future__ import annotations
@@ -26,7 +33,10 @@ import math
 
 import numpy as np
 
+from rover_iba.geometry import box_point_distance
 from rover_iba.types import FloatArray, RangeScan
+
+Body = tuple[float, float, float]   # a car's rectangle: front_m, rear_m, half_width_m from the pose point
 
 SAMPLE_M = 0.05
 SPREAD_RAD = math.radians(5.0)   # points across a wide field of view
@@ -62,14 +72,33 @@ def arc_samples(curvature_per_m: float, direction: float, length_m: float) -> tu
     return direction * np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k
 
 
+def box_distances(points: FloatArray, x: FloatArray, y: FloatArray, yaw: FloatArray, body: Body) -> FloatArray:
+    """Per pose (body-frame x, y, yaw of the rear axle): distance from the rectangle to the nearest point."""
+    front, rear, half_width = body
+    dx = points[None, :, 0] - x[:, None]
+    dy = points[None, :, 1] - y[:, None]
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    result: FloatArray = box_point_distance(dx * c + dy * s, -dx * s + dy * c, front, rear, half_width).min(axis=1)
+    return result
+
+
 def free_length_m(points: FloatArray, curvature_per_m: float, direction: float, length_m: float,
-                  clearance_m: float) -> float:
+                  clearance_m: float, body: Body | None = None) -> float:
     """Arc length the body can travel before it comes closer than ``clearance_m`` to a point
-    (and closer than it is now)."""
+    (and closer than it is now). With ``body`` the clearance is the rectangle's gap (the margin)."""
     if not len(points):
         return length_m
     x, y = arc_samples(curvature_per_m, direction, length_m)
-    d = np.sqrt((x[:, None] - points[None, :, 0]) ** 2 + (y[:, None] - points[None, :, 1]) ** 2).min(axis=1)
+    if body is not None:
+        s = np.linspace(0.0, length_m if abs(curvature_per_m) < 1e-9 else
+                        min(length_m, math.tau / abs(curvature_per_m)), len(x))
+        reach = math.hypot(max(body[0], body[1]), body[2]) + clearance_m + float(s[-1])
+        near = points[np.hypot(points[:, 0], points[:, 1]) <= reach]
+        if not len(near):
+            return length_m
+        d = box_distances(near, x, y, direction * curvature_per_m * s, body)
+    else:
+        d = np.sqrt((x[:, None] - points[None, :, 0]) ** 2 + (y[:, None] - points[None, :, 1]) ** 2).min(axis=1)
     limit = min(clearance_m, float(d[0]) - SQUEEZE_TOLERANCE_M)
     bad = np.nonzero(d < limit)[0]
     if not len(bad):
@@ -87,23 +116,28 @@ def safe_speed_mps(free_m: float, horizon_s: float, decel_mps2: float) -> float:
 
 def bounded_speed(speed_mps: float, yaw_rate_radps: float, points_body: FloatArray, lifetime_s: float,
                   clearance_m: float, decel_mps2: float, reaction_s: float = 0.1,
-                  data_age_s: float = 0.0) -> tuple[float, float, bool]:
+                  data_age_s: float = 0.0, body: Body | None = None,
+                  previous_curvature: float | None = None) -> tuple[float, float, bool]:
     """(speed, turn rate, limited): the command slowed along its own curve until running it for
     ``lifetime_s`` and braking stays ``clearance_m`` from every point; a turn on the spot when no
     useful speed is safe. Unchanged when already safe, or when it does not move. ``data_age_s``:
     how old the pose and ranges the points come from are; the rover has been moving meanwhile, so
-    that time counts as if the command had already been running."""
+    that time counts as if the command had already been running. ``body`` (a car: its rectangle,
+    ``clearance_m`` then the margin) and ``previous_curvature``: see the module docstring."""
     v, w = speed_mps, yaw_rate_radps
     if lifetime_s <= 0.0 or abs(v) < 1e-6:
-        return v, w, False
+        return (0.0, 0.0, w != 0.0) if body is not None and abs(v) < 1e-6 else (v, w, False)
     horizon = lifetime_s + reaction_s + max(0.0, data_age_s)
     need = abs(v) * horizon + v * v / (2.0 * decel_mps2)
     curvature = w / v
-    free = free_length_m(points_body, curvature, math.copysign(1.0, v), need, clearance_m)
+    arcs = [curvature]
+    if body is not None and previous_curvature is not None and abs(previous_curvature - curvature) > 1e-6:
+        arcs += [previous_curvature, 0.5 * (previous_curvature + curvature)]
+    free = min(free_length_m(points_body, k, math.copysign(1.0, v), need, clearance_m, body) for k in arcs)
     if free >= need - 1e-9:
         return v, w, False
     allowed = safe_speed_mps(free, horizon, decel_mps2)
     if allowed < MIN_USEFUL_MPS:
-        return 0.0, w, True
+        return 0.0, (0.0 if body is not None else w), True
     v2 = math.copysign(allowed, v)
     return v2, curvature * v2, True

@@ -42,6 +42,7 @@ import numpy as np
 
 from rover_iba.config import RoverConfig
 from rover_iba.errors import LinkError
+from rover_iba.kinematics import body_gap
 from rover_iba.link.endpoint import parse_endpoint
 from rover_iba.link.transport import Transport, make_transport
 from rover_iba.mavlink.codec import bearing_orientation, distance_sensor_message, obstacle_distance_message
@@ -207,7 +208,7 @@ class Attachment:
 
     def _ground_truth(self, pose: Pose2D) -> None:
         t = self.sim_s()
-        clearance = self.solids.clearance(pose.x_m, pose.y_m) - self.config.vehicle.radius_m
+        clearance = body_gap(self.config.vehicle, self.solids, pose.x_m, pose.y_m, pose.yaw_rad)  # a car: its rectangle
         self.stats.min_clearance_m = min(self.stats.min_clearance_m, clearance)
         collided = clearance < 0.0
         if collided and not self.in_contact:

@@ -366,7 +366,7 @@ class Autopilot:
             heading = t.heading_rad if t.speed_mps >= 0 else wrap_angle(t.heading_rad + math.pi)
             err = wrap_angle(heading - yaw)
             rate = max(-max_rate, min(max_rate, HEADING_GAIN_PER_S * err))
-            return t.speed_mps * max(0.0, math.cos(err)), rate
+            return t.speed_mps * self._turn_slowdown(err), rate
         dx, dy = t.north_m - self.pose.x_m, t.east_m - self.pose.y_m
         dist = math.hypot(dx, dy)
         if dist <= max(self.params["WP_RADIUS"], 0.05):
@@ -375,8 +375,14 @@ class Autopilot:
             return 0.0, 0.0
         err = wrap_angle(math.atan2(dy, dx) - yaw)
         rate = max(-max_rate, min(max_rate, HEADING_GAIN_PER_S * err))
-        speed = min(self.speed_cap_mps(), max(0.2, dist)) * max(0.0, math.cos(err))
+        speed = min(self.speed_cap_mps(), max(0.2, dist)) * self._turn_slowdown(err)
         return speed, rate
+
+    def _turn_slowdown(self, err: float) -> float:
+        """A skid-steer rover pivots toward a far-off heading; a car cannot turn without moving, so
+        it keeps its speed and turns at the lock (the genuine SITL car reached a heading 90 degrees
+        off in 4.6 s at 0.44 m/s: tests/fixtures/ardupilot-rover-car-steering.json)."""
+        return 1.0 if self.config.vehicle.is_car else max(0.0, math.cos(err))
 
     # --- incoming ------------------------------------------------------------------------------
 

@@ -6,8 +6,8 @@ The loop is the same one the service runs, minus MAVLink: sense (ray cast), plan
 ``timeout`` when the time limit passes first.
 
 Clearance is the gap between the body and the nearest solid (centre distance minus the rover's
-radius), sampled once per control step at the pose the planner saw, so its distribution is
-weighted by time: a rover that waits beside a wall counts there for as long as it waits. The
+radius; for a car, its rectangle's gap), sampled once per control step at the pose the planner
+saw, so its distribution is weighted by time: a rover that waits beside a wall counts there for as long as it waits. The
 samples cost nothing extra to take: the kinematics measures the clearance of every pose it
 reaches (it has to, to detect contact), and the runner only keeps the last one of each step.
 """
@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rover_iba.bench.sweep import ParamValue, planner_params
+from rover_iba.car_steering import turn_rate_request
 from rover_iba.config import RoverConfig
 from rover_iba.gates.lifetime import LifetimeGate
-from rover_iba.kinematics import VehicleState, step_vehicle
+from rover_iba.kinematics import VehicleState, body_gap, car_body, step_vehicle
 from rover_iba.planners import make_planner
 from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Observation, PlanStatus
@@ -87,12 +88,15 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     # the service's gates that shape what the planner sees and what it may command (rover_iba/gates/)
     vanish = VanishGuard() if config.service.hold_vanished else None
     lifetime = LifetimeGate(config.service.setpoint_lifetime_s, limits.radius_m, config.planner.min_margin_m,
-                            limits.max_decel_mps2)
+                            limits.max_decel_mps2, body=car_body(limits))
     state = VehicleState(world.start, clearance_m=solids.clearance(world.start.x_m, world.start.y_m))
+    if limits.is_car:   # a car's kinematics measure the body's gap, not the centre's distance
+        state = VehicleState(world.start, clearance_m=body_gap(limits, solids, world.start.x_m, world.start.y_m,
+                                                               world.start.yaw_rad))
     t = 0.0
     path = 0.0
     assert state.clearance_m is not None
-    clear = state.clearance_m - limits.radius_m
+    clear = state.clearance_m - (0.0 if limits.is_car else limits.radius_m)
     clearances = [clear]  # one per step, for the percentiles
     rows: list[TrajectoryRow] = []
     step_ns: list[int] = []
@@ -122,7 +126,9 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
             break
         if t >= limit_s:
             break
-        nxt = step_vehicle(state, cmd.speed_mps, cmd.yaw_rate_radps, dt, limits, solids)
+        # what goes out on the wire: for a car, the turn-rate target ArduPilot needs for the arc
+        nxt = step_vehicle(state, cmd.speed_mps, turn_rate_request(limits, cmd.speed_mps, cmd.yaw_rate_radps),
+                           dt, limits, solids)
         path += math.hypot(nxt.pose.x_m - state.pose.x_m, nxt.pose.y_m - state.pose.y_m)
         state = nxt
         t += dt
@@ -135,7 +141,7 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
                                           0.0))
             break
         if state.clearance_m is not None:  # the kinematics measured it on the way (no second query)
-            clear = state.clearance_m - limits.radius_m
+            clear = state.clearance_m - (0.0 if limits.is_car else limits.radius_m)
         clearances.append(clear)
     ms = np.array(step_ns, dtype=np.float64) / 1e6
     gaps = np.maximum(np.array(clearances, dtype=np.float64), 0.0)

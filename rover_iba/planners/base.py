@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from rover_iba.config import PlannerSettings, VehicleLimits
@@ -44,17 +44,33 @@ class PlannerParams:
     memory_loop: bool = True           # ... and after a circuit or a stall: the known way, or a proof
     memory_age_s: float = 900.0        # an obstacle not seen again this long is forgotten
     route_lookahead_m: float = 2.0     # ROUTE mode steers at the way's point this far on
+    car: bool = False                  # Ackermann steering: no turn at rest, arcs no tighter than ...
+    min_turn_radius_m: float = 0.0     # ... this; its body a rectangle (radius_m its half width) ...
+    body_front_m: float = 0.0          # ... from the pose point (rear axle) to the front bumper ...
+    body_rear_m: float = 0.0           # ... and to the rear bumper
+    max_reverse_speed_mps: float = 0.0  # car: reverses (a three-point turn) up to this; 0: never
+    car_steer_blend: float = 0.0       # car: the autopilot may still be steering at this much of ...
+    #                                    the last curvature when a new one is sent (0: none, 1: all)
 
     @classmethod
     def from_config(cls, vehicle: VehicleLimits, settings: PlannerSettings,
                     setpoint_lifetime_s: float = 0.0) -> PlannerParams:
-        return cls(setpoint_lifetime_s=setpoint_lifetime_s, radius_m=vehicle.radius_m,
-                   max_speed_mps=vehicle.max_speed_mps,
-                   max_yaw_rate_radps=vehicle.max_yaw_rate_radps,
-                   max_decel_mps2=vehicle.max_decel_mps2,
-                   goal_tolerance_m=settings.goal_tolerance_m,
-                   follow_margin_m=settings.follow_margin_m, min_margin_m=settings.min_margin_m,
-                   max_travel_factor=settings.max_travel_factor)
+        params = cls(setpoint_lifetime_s=setpoint_lifetime_s, radius_m=vehicle.radius_m,
+                     max_speed_mps=vehicle.max_speed_mps,
+                     max_yaw_rate_radps=vehicle.max_yaw_rate_radps,
+                     max_decel_mps2=vehicle.max_decel_mps2,
+                     goal_tolerance_m=settings.goal_tolerance_m,
+                     follow_margin_m=settings.follow_margin_m, min_margin_m=settings.min_margin_m,
+                     max_travel_factor=settings.max_travel_factor)
+        if not (vehicle.is_car and vehicle.body is not None):
+            return params
+        box = vehicle.body
+        reach = box.front_m - box.half_width_m   # meet and look-ahead distances count from the front bumper
+        return replace(params, car=True, min_turn_radius_m=vehicle.min_turn_radius_m, body_front_m=box.front_m,
+                       body_rear_m=box.rear_m, car_steer_blend=1.0,
+                       max_reverse_speed_mps=vehicle.max_reverse_speed_mps if vehicle.can_reverse else 0.0,
+                       meet_distance_m=params.meet_distance_m + reach,
+                       follow_lookahead_m=params.follow_lookahead_m + reach)
 
 
 class Planner(Protocol):

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rover_iba.planners.base import PlannerParams
+from rover_iba.planners.car_drive import CarDriver
 from rover_iba.setpoint_safety import bounded_speed
 from rover_iba.types import FloatArray, Observation, Point2D, RangeScan, wrap_angle
 
@@ -60,6 +61,8 @@ class RangeView:
         self._carvers: tuple[FloatArray, ...] | None = None
         self._history: deque[tuple[FloatArray, ...]] = deque(
             maxlen=max(1, params.carve_history))
+        # a car's driver (its gear and reverse leg) lives with the view every planner already has
+        self.car = CarDriver(params) if params.car else None
 
     def _init(self, scan: RangeScan) -> None:
         n = len(scan)
@@ -322,8 +325,12 @@ def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: f
     """(speed, yaw rate) that turns toward the heading and never outruns the free space ahead.
 
     ``turn_sign`` (the sign of the last turn) keeps a near-reversal turning the same way, so
-    that a target wobbling around 180 degrees behind cannot flip the turn every tick.
+    that a target wobbling around 180 degrees behind cannot flip the turn every tick. A car
+    (``params.car``) is driven by the view's :class:`~rover_iba.planners.car_drive.CarDriver`:
+    arcs it can make, a three-point turn where the forward arc is blocked.
     """
+    if view.car is not None:
+        return view.car.drive(view, yaw_rad, heading_rad, dist_to_goal_m, turn_sign)
     if heading_rad is None:
         return 0.0, params.max_yaw_rate_radps * 0.5
     err = wrap_angle(heading_rad - yaw_rad)
