@@ -72,7 +72,8 @@ def collided_rows(trajectory: Path) -> int:
 @contextmanager
 def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, float] | None = None,
             faults: Sequence[str] = (), signing_key: Path | None = None,
-            speedup: float | None = None) -> Iterator[ArduPilotProcess]:
+            speedup: float | None = None, model: str = "rover-skid",
+            vehicle: Path | None = None) -> Iterator[ArduPilotProcess]:
     """ArduPilot's SITL at the world's start with the world attached; stopped on exit. The
     speed-up is what the machine can give now (tests/timing.py) unless one is asked for."""
     assert BUILD is not None
@@ -81,7 +82,8 @@ def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, floa
     ap = start_ardupilot(BUILD, load_world(WORLDS / f"{world}.toml"), speedup=speedup,
                          params={**ROVER_PARAMS, **(params or {})}, workdir=work, sensors=sensors,
                          world_path=WORLDS / f"{world}.toml", trajectory=work / "truth.csv",
-                         attach_stats=work / "attach.json", sensor_faults=tuple(faults), signing_key=signing_key)
+                         attach_stats=work / "attach.json", sensor_faults=tuple(faults), signing_key=signing_key,
+                         model=model, vehicle=vehicle)
     try:
         yield ap
     finally:
@@ -95,16 +97,19 @@ def attach_stats(ap: ArduPilotProcess) -> dict[str, Any]:
 
 def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: float = 600.0,
           params: dict[str, float] | None = None, faults: Sequence[str] = (),
-          speedup: float | None = None) -> GenuineRun:
-    """The service to the world's goal on a fresh genuine SITL, to the end."""
+          speedup: float | None = None, model: str = "rover-skid", vehicle: Path | None = None) -> GenuineRun:
+    """The service to the world's goal on a fresh genuine SITL, to the end. ``model`` "rover" is
+    ArduPilot's car; ``vehicle`` the service's and the attached sensors' config (its body)."""
     run = GenuineRun(world, sensors.stem)
     t0 = time.monotonic()
     w = load_world(WORLDS / f"{world}.toml")
-    with genuine(tmp_path, world, sensors, params=params, faults=faults, speedup=speedup) as ap:
+    with genuine(tmp_path, world, sensors, params=params, faults=faults, speedup=speedup, model=model,
+                 vehicle=vehicle) as ap:
         run.speedup = ap.speedup
         stats = ap.workdir / "service.json"
+        config = ("--config", str(vehicle)) if vehicle is not None else ()
         svc: ServiceProcess = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w),
-                                            "--arm", "--stats", str(stats),
+                                            "--arm", "--stats", str(stats), *config,
                                             *args, speedup=ap.speedup)
         try:
             run.code = svc.wait(timeout_s)
@@ -128,5 +133,12 @@ def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = 
         return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))
 
 
+def drive_all_car(tmp_path: Path, cases: Sequence[tuple[str, Path]], vehicle: Path,
+                  at_once: int = 2) -> list[GenuineRun]:
+    """Like :func:`drive_all`, on ArduPilot's car model (``--model rover``) with ``vehicle``'s body."""
+    with ThreadPoolExecutor(at_once) as pool:
+        return list(pool.map(lambda c: drive(tmp_path, c[0], c[1], model="rover", vehicle=vehicle), cases))
+
+
 __all__ = ["BUILD", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
-           "drive_all", "ekf_goal", "genuine", "need_ardupilot"]
+           "drive_all", "drive_all_car", "ekf_goal", "genuine", "need_ardupilot"]

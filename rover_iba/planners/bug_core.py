@@ -66,6 +66,7 @@ class BugCore:
         self._goal_free: float | None = None
         self._turn_sign = 0.0
         self._stall_anchor: tuple[Point2D, float] | None = None
+        self._yaw = start.yaw_rad
         self._no_squeeze_until_m = 0.0
         self.stalls = 0
         straight = start.point.distance_to(goal)
@@ -74,8 +75,14 @@ class BugCore:
         self._ready = True
 
     def step(self, obs: Observation) -> VelocityCommand:
+        cmd = self._step(obs)
+        car = self.view.car
+        return cmd if car is None else car.feasible(cmd)   # a car: nothing it cannot do goes out
+
+    def _step(self, obs: Observation) -> VelocityCommand:
         if not self._ready:
             raise PlanningError(f"{self.name}: step() before reset()")
+        self._yaw = obs.pose.yaw_rad
         if self.mode is Mode.DONE:
             return VelocityCommand.stop(self._final, self.mode.value, self._final_note)
         here = obs.pose.point
@@ -115,7 +122,11 @@ class BugCore:
         """
         if self._goal_free is None:
             bearing = self._last.bearing_to(self.goal) if self._last else 0.0
-            self._goal_free = self.view.path_free_m(bearing, self.w_goal)
+            free = self.view.path_free_m(bearing, self.w_goal)
+            car = self.view.car
+            if car is not None and free > 0.0 and not car.can_turn_to(self.view, self._yaw, bearing):
+                free = 0.0   # a car must be able to take the heading: its turning arc is blocked
+            self._goal_free = free
         return min(d_goal, self._goal_free)
 
     def motion_to_goal(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
@@ -133,7 +144,21 @@ class BugCore:
         self.hits += 1
         self.hit_point, self.hit_dist_m = here, d_goal
         side = self.choose_side(obs, d_goal)
+        if self.view.car is not None:
+            side = self.car_side(obs, side, here.bearing_to(self.goal))
         self.begin_follow(side, here.bearing_to(self.goal), here)
+
+    def car_side(self, obs: Observation, side: int, wall_bearing_rad: float) -> int:
+        """A car keeps the chosen side unless only the other side's first heading is one it can
+        take driving forward (its turning arc free); a disc can always turn either way."""
+        car = self.view.car
+        assert car is not None
+        ok = []
+        for s in (side, -side):
+            self.follower.start(s, wall_bearing_rad)
+            h = self.follower.heading(self.view)
+            ok.append(h is not None and car.can_turn_to(self.view, obs.pose.yaw_rad, h))
+        return -side if ok == [False, True] else side
 
     def begin_follow(self, side: int, wall_bearing_rad: float, here: Point2D,
                      new_obstacle: bool = True) -> None:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rover_iba.setpoint_safety import Body, bounded_speed, box_distances
-from rover_iba.types import FloatArray, wrap_angle
+from rover_iba.types import FloatArray, VelocityCommand, wrap_angle
 
 if TYPE_CHECKING:
     from rover_iba.planners.base import PlannerParams
@@ -108,6 +108,17 @@ class CarDriver:
         k = math.copysign(self.kmax, err)
         need = abs(err) / self.kmax + 0.3
         return self.arc_free_m(self._points(view, yaw), k, 1.0, need) >= need - 1e-6
+
+    def feasible(self, cmd: VelocityCommand) -> VelocityCommand:
+        """The command within what the car can do: speed within its limits (reverse only if it
+        can), no turn rate at rest, none tighter than the minimum turning radius."""
+        p = self.p
+        v = max(-p.max_reverse_speed_mps, min(p.max_speed_mps, cmd.speed_mps))
+        cap = abs(v) * self.kmax
+        w = max(-cap, min(cap, cmd.yaw_rate_radps))
+        if v == cmd.speed_mps and w == cmd.yaw_rate_radps:
+            return cmd
+        return VelocityCommand(v, w, cmd.status, cmd.mode, cmd.note)
 
     # ------------------------------------------------------------------ the command
     def drive(self, view: RangeView, yaw: float, heading: float | None, dist_to_goal_m: float | None,

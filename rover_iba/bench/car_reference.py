@@ -1,0 +1,148 @@
+"""A car's reference path: Reeds-Shepp curves searched by OMPL's RRT*, for the car benchmark.
+
+The disc optimum with the car's width (:mod:`rover_iba.bench.optimal`, radius = half the width)
+is a lower bound on any car path: it ignores the turning radius and the body's length. This
+module gives the other side: a path the car itself can drive (forward and reverse arcs of the
+minimum turning radius and straight lines: Reeds and Shepp, "Optimal paths for a car that goes
+both forwards and backwards", Pacific J. Math. 145(2), 1990), its rectangle clear of every solid
+at every pose, found by RRT* (Karaman and Frazzoli, "Sampling-based algorithms for optimal motion
+planning", IJRR 30(7), 2011) in the Open Motion Planning Library (OMPL, Sucan, Moll and Kavraki,
+IEEE RAM 19(4), 2012; the ``ompl`` package on PyPI, an optional extra: ``pip install -e '.[car]'``).
+RRT* with a time budget is anytime: its length is an upper bound on the car's optimum that comes
+down with time, so the benchmark reports the planner's path against both and says which is which.
+
+Validity is exact for the rectangle (:func:`rover_iba.geometry.box_clearance`); motions are
+checked every ``CHECK_M`` along the curve. The goal is reached within the planners' goal tolerance
+at any heading (OMPL ``GoalStates`` at ``GOAL_HEADINGS`` headings, the best of them kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from rover_iba.config import VehicleLimits, load_rover_config
+from rover_iba.geometry import box_clearance
+from rover_iba.world import World, load_world
+
+CHECK_M = 0.05
+GOAL_HEADINGS = 8
+DEFAULT_BUDGET_S = 5.0
+
+
+@dataclass(frozen=True)
+class CarReference:
+    world: str
+    length_m: float | None      # None: none found within the budget (not proof there is none)
+    budget_s: float
+    planner: str = "RRTstar over ReedsSheppStateSpace (OMPL)"
+
+
+def ompl_available() -> bool:
+    try:
+        import ompl.base  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _extent(world: World) -> tuple[float, float, float, float]:
+    if world.solids.boundary is not None:
+        b = world.solids.boundary
+        return float(b[:, 0].min()), float(b[:, 0].max()), float(b[:, 1].min()), float(b[:, 1].max())
+    xs = [world.start.x_m, world.goal.x_m]
+    ys = [world.start.y_m, world.goal.y_m]
+    for p in world.solids.polygons:
+        xs += [float(p[:, 0].min()), float(p[:, 0].max())]
+        ys += [float(p[:, 1].min()), float(p[:, 1].max())]
+    pad = 5.0
+    return min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad
+
+
+def car_reference(world: World, vehicle: VehicleLimits, budget_s: float = DEFAULT_BUDGET_S,
+                  goal_tolerance_m: float = 0.3, seed: int = 1) -> CarReference:
+    """The shortest Reeds-Shepp path RRT* finds within ``budget_s`` (CPU seconds of OMPL)."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    box = vehicle.body
+    if box is None or not vehicle.is_car:
+        raise ValueError("a car reference needs a car (steering = \"ackermann\" with a body)")
+    ou.setLogLevel(ou.LOG_NONE)
+    ou.RNG.setSeed(seed)
+    space = ob.ReedsSheppStateSpace(vehicle.min_turn_radius_m)
+    x0, x1, y0, y1 = _extent(world)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, x0)
+    bounds.setHigh(0, x1)
+    bounds.setLow(1, y0)
+    bounds.setHigh(1, y1)
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    solids = world.solids
+
+    def valid(s: Any) -> bool:
+        return box_clearance(solids, s.getX(), s.getY(), s.getYaw(), box.front_m, box.rear_m,
+                             box.half_width_m) >= 0.0
+
+    si.setStateValidityChecker(valid)
+    si.setStateValidityCheckingResolution(CHECK_M / space.getMaximumExtent())
+    si.setup()
+    start = space.allocState()
+    start.setX(world.start.x_m)
+    start.setY(world.start.y_m)
+    start.setYaw(world.start.yaw_rad)
+    goals = ob.GoalStates(si)
+    for k in range(GOAL_HEADINGS):
+        g = space.allocState()
+        g.setX(world.goal.x_m)
+        g.setY(world.goal.y_m)
+        g.setYaw(-math.pi + k * math.tau / GOAL_HEADINGS)
+        if valid(g):
+            goals.addState(g)
+    goals.setThreshold(goal_tolerance_m)
+    pdef = ob.ProblemDefinition(si)
+    pdef.addStartState(start)
+    pdef.setGoal(goals)
+    pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    planner = og.RRTstar(si)
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+    status = planner.solve(budget_s)
+    exact = pdef.hasExactSolution() if hasattr(pdef, "hasExactSolution") else "Exact" in str(status)
+    length = float(pdef.getSolutionPath().length()) if exact else None
+    return CarReference(world.name, length, budget_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rover_iba.bench.car_reference", description=__doc__.split("\n\n")[0])
+    p.add_argument("--vehicle", type=Path, default=Path("configs/rover-car.toml"))
+    p.add_argument("--worlds", type=Path, nargs="+", required=True, help="world files or folders of them")
+    p.add_argument("--budget-s", type=float, default=DEFAULT_BUDGET_S, help="RRT* time per world")
+    p.add_argument("--json", type=Path, required=True)
+    args = p.parse_args(argv)
+    if not ompl_available():
+        p.error("the ompl package is not installed (pip install -e '.[car]')")
+    vehicle = load_rover_config(args.vehicle).vehicle
+    files = sorted(f for w in args.worlds for f in ([w] if w.is_file() else w.glob("*.toml")))
+    out = []
+    for f in files:
+        w = load_world(f)
+        t0 = time.process_time()
+        ref = car_reference(w, vehicle, args.budget_s) if w.reachable else CarReference(w.name, None, 0.0)
+        out.append({**asdict(ref), "cpu_s": round(time.process_time() - t0, 2)})
+        print(f"car_reference: {w.name}: {ref.length_m}", file=sys.stderr)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({"vehicle": str(args.vehicle), "references": out}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

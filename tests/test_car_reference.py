@@ -1,0 +1,57 @@
+"""The car benchmark's Reeds-Shepp reference (rover_iba/bench/car_reference.py, OMPL's RRT*).
+
+Skipped with a one-line reason where the optional ``car`` extra (the ``ompl`` package) is absent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rover_iba.bench.car_reference import car_reference
+from rover_iba.config import load_rover_config
+from rover_iba.world import load_world
+
+pytest.importorskip("ompl", reason="the car extra (ompl) is not installed")
+
+ROOT = Path(__file__).resolve().parent.parent
+CAR = load_rover_config(ROOT / "configs" / "rover-car.toml").vehicle
+
+
+def world(tmp_path: Path, goal: tuple[float, float], wall: str = "") -> Path:
+    path = tmp_path / "w.toml"
+    path.write_text(f"""name = "ref"
+reachable = true
+[start]
+x_m = 0.0
+y_m = 0.0
+yaw_deg = 0.0
+[goal]
+x_m = {goal[0]}
+y_m = {goal[1]}
+[boundary]
+points = [[-8.0, -8.0], [8.0, -8.0], [8.0, 8.0], [-8.0, 8.0]]
+{wall}
+""")
+    return path
+
+
+def test_a_goal_behind_the_car_is_reached_by_reversing_not_by_a_loop(tmp_path: Path) -> None:
+    ref = car_reference(load_world(world(tmp_path, (-3.0, 0.0))), CAR, budget_s=2.0)
+    # straight back is 3 m less the goal tolerance; driving forward, the car must turn half a
+    # circle of radius 0.9 m (2.8 m) and come back 3 m besides, more than 5 m in all
+    assert ref.length_m is not None and 2.6 <= ref.length_m < 5.0
+
+
+def test_a_wall_in_the_way_makes_the_reference_longer_than_the_straight_line(tmp_path: Path) -> None:
+    wall = "[[obstacles]]\nkind = \"polygon\"\npoints = [[2.0, -3.0], [2.5, -3.0], [2.5, 3.0], [2.0, 3.0]]\n"
+    ref = car_reference(load_world(world(tmp_path, (5.0, 0.0), wall)), CAR, budget_s=2.0)
+    # round the wall's end at 3 m with the car's half width: at least 2 * hypot(2.5, 3.2) - 0.3
+    assert ref.length_m is not None and ref.length_m > 7.5
+
+
+def test_a_disc_rover_has_no_car_reference(tmp_path: Path) -> None:
+    disc = load_rover_config(ROOT / "configs" / "rover.toml").vehicle
+    with pytest.raises(ValueError, match="needs a car"):
+        car_reference(load_world(world(tmp_path, (3.0, 0.0))), disc, budget_s=0.1)
