@@ -17,6 +17,8 @@
 #                    memory, in headless Chromium -> out/fleet-map-bench/
 #   make bench-scale --cluster local:2 against --jobs 2 on 100 generated worlds, the runner's
 #                    speed on one core (BEFORE=REV: against that commit) -> out/bench-scale/
+#   make bench-car   every planner on the car (configs/rover-car.toml), lidar72, and the
+#                    Reeds-Shepp reference paths (OMPL, the car extra) -> out/bench-car/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -27,12 +29,13 @@ PY := $(BIN)/python
 BENCH := $(BIN)/rover-iba-bench
 STAMP := $(VENV)/.installed-stamp
 ALGORITHMS := bug1,bug2,distbug,tangentbug,iba,iba-paper,distbug-paper
+CAR_ALGORITHMS ?= iba
 LAYOUTS := configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml
 BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -46,7 +49,7 @@ $(STAMP): pyproject.toml
 	  "; try: make PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web,cluster]'
+	$(PY) -m pip install --quiet -e '.[dev,plot,mavsdk,gcs,mqtt,web,cluster,car]'
 	@touch $@
 
 demo: venv
@@ -116,6 +119,16 @@ bench-map: venv
 bench-scale: venv
 	$(PY) -m sitl.rigs.bench_scale --out out/bench-scale $(if $(BEFORE),--before $(BEFORE))
 
+# A car: the shortest path for a disc as wide as the car is the lower yardstick, OMPL's
+# Reeds-Shepp RRT* (10 s a world) the upper one.
+bench-car: venv
+	$(BENCH) run --worlds configs/worlds --algorithms $(CAR_ALGORITHMS) \
+	  --sensors configs/sensors/lidar72.toml --vehicle configs/rover-car.toml $(JOBS_ARG) \
+	  --json out/bench-car/results.json --summary out/bench-car/summary.md
+	$(PY) -m rover_iba.bench.car_reference --worlds configs/worlds --vehicle configs/rover-car.toml \
+	  --budget-s 10 --json out/bench-car/reference.json --results out/bench-car/results.json \
+	  --markdown out/bench-car/reference.md
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
 	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
@@ -123,10 +136,13 @@ bench-docs: venv
 	@test -f out/bench-timing/results.json || $(MAKE) --no-print-directory bench-timing
 	@test -f out/bench-sitl/sitl.md || $(MAKE) --no-print-directory bench-sitl
 	@test -f out/bench-scale/scale.md || $(MAKE) --no-print-directory bench-scale
+	@test -f out/bench-car/reference.md || $(MAKE) --no-print-directory bench-car
 	$(BENCH) report --json $(BENCH_OUT)/results.json --plots $(BENCH_OUT)/plots \
 	  --extra "200 generated worlds (seed 1)=out/bench-gen/results.json" \
 	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
 	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
+	  --extra "Car (Ackermann): configs/rover-car.toml=out/bench-car/results.json" \
+	  --section out/bench-car/reference.md \
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  --out docs/benchmarks.md --img docs/img
 

@@ -121,13 +121,56 @@ def car_reference(world: World, vehicle: VehicleLimits, budget_s: float = DEFAUL
     return CarReference(world.name, length, budget_s)
 
 
+def reference_markdown(results: dict[str, Any], references: list[dict[str, Any]]) -> str:
+    """A "Car (Ackermann)" section: every reached run's path against the disc optimum with the
+    car's width (a lower bound on the car's optimum) and against the Reeds-Shepp RRT* path (an
+    upper bound on it), per world; ``results`` is a benchmark results.json of the car."""
+    ref = {r["world"]: r["length_m"] for r in references}
+    budget = max((float(r["budget_s"]) for r in references), default=0.0)
+    runs = [r for r in results["runs"] if r["reachable"]]
+    algorithms = sorted({r["algorithm"] for r in runs})
+    lines = ["## Car (Ackermann): path against both yardsticks", "",
+             f"Disc optimum: the shortest path of a disc as wide as the car (rover_iba/bench/optimal.py),"
+             f" a lower bound. Reeds-Shepp: the shortest path OMPL's RRT* found for the car's rectangle"
+             f" and turning radius in {budget:g} s per world (rover_iba/bench/car_reference.py), an upper"
+             " bound on the car's optimum; – where it found none in that time. A ratio under 1 against"
+             " it means the planner beat the search, not the car's optimum.", ""]
+    head = ["world", "sensors", "disc optimum (m)", "Reeds-Shepp (m)"]
+    for a in algorithms:
+        head += [f"{a} (m)", f"{a} / disc", f"{a} / RS"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys = sorted({(r["world"], r["sensors"]) for r in runs})
+    for world, sensors in keys:
+        optimum = next((r["optimal_length_m"] for r in runs if r["world"] == world), None)
+        rs = ref.get(world)
+        row = [world, sensors, f"{optimum:.1f}" if optimum else "–", f"{rs:.1f}" if rs else "–"]
+        for a in algorithms:
+            run = next((r for r in runs if (r["world"], r["sensors"], r["algorithm"]) == (world, sensors, a)), None)
+            if run is None or run["outcome"] != "reached":
+                row += [run["outcome"] if run else "–", "–", "–"]
+                continue
+            length = float(run["path_length_m"])
+            row += [f"{length:.1f}", f"{length / optimum:.2f}" if optimum else "–",
+                    f"{length / rs:.2f}" if rs else "–"]
+        lines.append("| " + " | ".join(row) + " |")
+    wrong = [f"{r['world']} ({r['algorithm']}, {r['sensors']}: {r['outcome']})" for r in results["runs"]
+             if r["outcome"] != ("reached" if r["reachable"] else "unreachable")]
+    lines += ["", "Short of the target (every reachable goal reached, every unreachable one reported): "
+              + (", ".join(wrong) if wrong else "none") + "."]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rover_iba.bench.car_reference", description=__doc__.split("\n\n")[0])
     p.add_argument("--vehicle", type=Path, default=Path("configs/rover-car.toml"))
     p.add_argument("--worlds", type=Path, nargs="+", required=True, help="world files or folders of them")
     p.add_argument("--budget-s", type=float, default=DEFAULT_BUDGET_S, help="RRT* time per world")
     p.add_argument("--json", type=Path, required=True)
+    p.add_argument("--results", type=Path, help="a car benchmark's results.json, for --markdown")
+    p.add_argument("--markdown", type=Path, help="write the paths against both yardsticks here")
     args = p.parse_args(argv)
+    if (args.results is None) != (args.markdown is None):
+        p.error("--results and --markdown go together")
     if not ompl_available():
         p.error("the ompl package is not installed (pip install -e '.[car]')")
     vehicle = load_rover_config(args.vehicle).vehicle
@@ -141,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"car_reference: {w.name}: {ref.length_m}", file=sys.stderr)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"vehicle": str(args.vehicle), "references": out}, indent=1) + "\n")
+    if args.results is not None and args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(reference_markdown(json.loads(args.results.read_text()), out), encoding="utf-8")
     return 0
 
 
