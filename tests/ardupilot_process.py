@@ -133,12 +133,5 @@ def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = 
         return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))
 
 
-def drive_all_car(tmp_path: Path, cases: Sequence[tuple[str, Path]], vehicle: Path,
-                  at_once: int = 2) -> list[GenuineRun]:
-    """Like :func:`drive_all`, on ArduPilot's car model (``--model rover``) with ``vehicle``'s body."""
-    with ThreadPoolExecutor(at_once) as pool:
-        return list(pool.map(lambda c: drive(tmp_path, c[0], c[1], model="rover", vehicle=vehicle), cases))
-
-
 __all__ = ["BUILD", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
-           "drive_all", "drive_all_car", "ekf_goal", "genuine", "need_ardupilot"]
+           "drive_all", "ekf_goal", "genuine", "need_ardupilot"]

@@ -1,0 +1,82 @@
+"""A car (configs/rover-car.toml) end to end: the service driving the bundled SITL's car, and
+ArduPilot's own SITL car (``--model rover``) through ``rover-iba-sitl --attach``.
+
+The worlds are the ones a new user tried (the slalom arena where the skid-steer assumptions left
+the car touching the first wall), a U trap and a cluttered world. Ground truth is the simulator's
+trajectory (the attached sensors' SIMSTATE for ArduPilot), checked with the car's rectangle: any
+overlap fails the test whatever the service reported. The genuine runs are skipped with a
+one-line reason where ``ARDUPILOT_ROVER_SITL`` names no binary.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import load_rover_config
+from rover_iba.world import load_world
+from tests.ardupilot_process import drive, need_ardupilot
+from tests.conftest import LIDAR72, WORLDS
+from tests.sitl_process import free_udp_port, run_sitl, start_service
+from tests.timing import speedup_for
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parent.parent
+CAR_TOML = ROOT / "configs" / "rover-car.toml"
+CAR_WORLDS = ("slalom", "u-trap", "clutter")
+GENUINE_WORLDS = CAR_WORLDS
+PATH_TOLERANCE = 0.20     # the issue's target: within 20 % of the offline car run
+NOMINAL_SPEEDUP = 4.0     # u-trap alone at 2x on a machine loaded 7.7: reached, 51.3 m (offline 51.2 m)
+
+
+def offline(world: str) -> tuple[str, float]:
+    r = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(CAR_TOML, LIDAR72), record=False)
+    return r.outcome, r.path_length_m
+
+
+def drive_bundled_car(tmp_path: Path, world: str) -> tuple[int, Path, Path, str]:
+    """One world on the bundled SITL's car, alone, at the speed-up the machine gives now: three
+    pairs at once at 4.6x on a machine loaded 7-9 (other sessions' work) fell behind real time
+    ("stale pose", "pose jumped") and touched walls in all three worlds (measured)."""
+    speedup = speedup_for(NOMINAL_SPEEDUP)
+    port = free_udp_port()
+    traj, stats = tmp_path / f"{world}.csv", tmp_path / f"{world}.json"
+    goal = load_world(WORLDS / f"{world}.toml").goal
+    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--vehicle", str(CAR_TOML),
+                  "--trajectory", str(traj), "--lidar-hz", "20", world=world, speedup=speedup):
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", f"{goal.x_m},{goal.y_m}", "--arm",
+                            "--config", str(CAR_TOML), "--stats", str(stats), speedup=speedup)
+        try:
+            code = svc.wait(900)
+        finally:
+            svc.stop()
+    return code, traj, stats, svc.log()
+
+
+@pytest.mark.parametrize("world", CAR_WORLDS)
+def test_the_service_drives_the_bundled_sitls_car_to_the_goal(tmp_path: Path, world: str) -> None:
+    expected, length = offline(world)
+    assert expected == "reached", f"offline the car does not reach {world}: {expected}"
+    code, traj, stats, log = drive_bundled_car(tmp_path, world)
+    touched = [r for r in csv.DictReader(traj.open()) if float(r["collided"]) != 0.0]
+    assert code == 0 and not touched, f"{world}: exit {code}, {len(touched)} samples in contact\n{log[-1500:]}"
+    path = json.loads(stats.read_text())["path_length_m"]
+    assert abs(path - length) <= PATH_TOLERANCE * length, f"{world}: path {path:.1f} m vs offline {length:.1f} m"
+
+
+@need_ardupilot
+@pytest.mark.parametrize("world", GENUINE_WORLDS)
+def test_the_service_drives_ardupilots_own_car_to_the_goal(tmp_path: Path, world: str) -> None:
+    """ArduPilot's SITL with its default car model: reached, nothing touched, the path near offline."""
+    expected, length = offline(world)
+    assert expected == "reached", f"offline the car does not reach {world}: {expected}"
+    run = drive(tmp_path, world, LIDAR72, model="rover", vehicle=CAR_TOML)
+    assert not run.collided_rows and run.attach.get("collisions", 1) == 0, \
+        f"{run.collided_rows} ground-truth samples in contact\n{run.why()}"
+    assert run.code == 0, run.why()
+    path = run.stats["path_length_m"]
+    assert abs(path - length) <= PATH_TOLERANCE * length, f"path {path:.1f} m vs offline {length:.1f} m\n{run.why()}"
