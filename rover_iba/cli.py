@@ -5,6 +5,8 @@
     rover-iba --connect /dev/serial0:921600 --mission       # the waypoints stored on the vehicle
     rover-iba --connect udp:14550 --serve --mqtt mqtt://127.0.0.1:1883 --vehicle-id rover1
                                                             # goals from an MQTT broker
+    rover-iba --connect udp:14540 --goal 20,5               # a PX4 rover (OFFBOARD), recognised
+                                                            # from its HEARTBEAT (--autopilot px4)
 
 Exit codes: 0 goal reached, 1 vehicle not ready or refused, 2 bad usage or config,
 3 goal unreachable, 4 link lost, 5 the pilot took control, 130 interrupted. Each ends with one
@@ -23,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rover_iba.autopilot import AUTOPILOT_NAMES
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig, load_rover_config, parse_system_id
 from rover_iba.errors import ConfigError, LinkError
@@ -59,7 +62,7 @@ def _pair(text: str) -> tuple[float, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rover-iba", description="Bug-family obstacle avoidance for an ArduPilot "
-                                "rover, as a companion computer service over MAVLink.")
+                                "or PX4 rover, as a companion computer service over MAVLink.")
     p.add_argument("--connect", help="udp:PORT, udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, DEVICE:BAUD "
                    "(default: [link] connect of the config)")
     goal = p.add_mutually_exclusive_group(required=True)
@@ -77,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-system", metavar="N|auto",
                    help="the autopilot's MAVLink system id (default: [link] autopilot_system, 1); frames from any "
                         "other system are dropped; auto: the one autopilot heard, refused if there are several")
+    p.add_argument("--autopilot", choices=AUTOPILOT_NAMES,
+                   help="which autopilot drives the rover (default: [link] autopilot, auto: from its HEARTBEAT, "
+                        "MAV_AUTOPILOT 12 = PX4, anything else ArduPilot); docs/px4.md")
     p.add_argument("--config", type=Path, help=f"vehicle and service config (default {DEFAULT_CONFIG} if present)")
     p.add_argument("--planner", choices=PLANNER_NAMES, help="planner (default: the config's, iba)")
     p.add_argument("--rate", type=float, help="control rate in Hz (1-50; default: the config's, 10)")
@@ -97,6 +103,8 @@ def load_config(args: argparse.Namespace) -> RoverConfig:
     if args.target_system is not None:
         config = replace(config, service=replace(config.service, autopilot_system=parse_system_id(
             args.target_system, "--target-system", "target-system")))
+    if args.autopilot:
+        config = replace(config, service=replace(config.service, autopilot=args.autopilot))
     if args.signing_key:
         config = replace(config, service=replace(config.service, signing_key_file=str(args.signing_key)))
     if args.rate is not None:
@@ -164,7 +172,7 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
     vehicle = Vehicle(make_transport(endpoint), clock, component_id=config.service.component_id,
                       range_max_age_s=config.service.stale_s, signing=signing,
                       range_components=frozenset(config.service.range_components),
-                      autopilot_system=config.service.autopilot_system)
+                      autopilot_system=config.service.autopilot_system, autopilot=config.service.autopilot)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

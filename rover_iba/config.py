@@ -66,12 +66,16 @@ class PlannerSettings:
     max_travel_factor: float = 0.0  # 0 = no cap beyond the planner's own termination rules
 
 
+ARDUPILOT_LIFETIME_S = 3.0   # Rover/mode_guided.cpp (rover_iba.autopilot.ardupilot.GUIDED_TIMEOUT_S)
+
+
 @dataclass(frozen=True)
 class ServiceSettings:
     """The companion service's link, rates and safety limits (``[link]`` and ``[safety]``)."""
 
     connect: str = "udp:14550"
     autopilot_system: int | None = 1   # the autopilot's system id (ArduPilot's MAV_SYSID default); None = auto
+    autopilot: str = "auto"            # "auto" (from the HEARTBEAT), "ardupilot" or "px4" (rover_iba/autopilot/)
     component_id: int = 191            # MAV_COMP_ID_ONBOARD_COMPUTER
     stream_rate_hz: float = 20.0       # pose, attitude and ranges asked of the autopilot
     autopilot_timeout_s: float = 30.0  # no autopilot HEARTBEAT by then: give up (exit 4)
@@ -84,8 +88,16 @@ class ServiceSettings:
     range_memory_s: float = 0.0        # range guard: obstacles seen this recently stay (0 = off, the default)
     pose_jump_margin_m: float = 0.5    # a pose this much farther than drivable is a jump
     pose_freeze_s: float = 1.5         # position unchanged this long while driving: frozen
-    setpoint_lifetime_s: float = 3.0   # the autopilot runs a setpoint this long without a new one (Rover: fixed 3 s)
+    # how long the autopilot runs a setpoint on its own: None ("auto") = its own timeout (ArduPilot
+    # Rover a fixed 3 s, PX4 COM_OF_LOSS_T + its failsafe's reaction); a number: at least this
+    setpoint_lifetime_s: float | None = None
     hold_vanished: bool = True         # a reading that jumps from an obstacle to "nothing" is held (vanish.py)
+
+    @property
+    def offline_lifetime_s(self) -> float:
+        """The setpoint lifetime where no autopilot is asked (the offline benchmark): the config's,
+        or ArduPilot Rover's fixed 3 s under "auto"."""
+        return ARDUPILOT_LIFETIME_S if self.setpoint_lifetime_s is None else self.setpoint_lifetime_s
 
 
 @dataclass(frozen=True)
@@ -266,8 +278,11 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     )
     if planner.min_margin_m >= planner.follow_margin_m:
         raise ConfigError(src, "planner.min_margin_m", "expected less than planner.follow_margin_m")
-    ln = top.sub("link", {"connect", "autopilot_system", "component_id", "stream_rate_hz", "autopilot_timeout_s",
-                          "ready_timeout_s", "signing_key_file", "range_components"})
+    ln = top.sub("link", {"connect", "autopilot_system", "autopilot", "component_id", "stream_rate_hz",
+                          "autopilot_timeout_s", "ready_timeout_s", "signing_key_file", "range_components"})
+    autopilot = ln.data.get("autopilot", "auto")
+    if autopilot not in AUTOPILOTS:
+        raise ConfigError(src, "link.autopilot", f"expected one of {', '.join(AUTOPILOTS)}, got {autopilot!r}")
     comps = ln.data.get("range_components", [])
     if not isinstance(comps, list) or not all(isinstance(c, int) and not isinstance(c, bool) and 1 <= c <= 255
                                               for c in comps):
@@ -277,6 +292,7 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
     service = ServiceSettings(
         connect=ln.str_("connect", "udp:14550"),
         autopilot_system=parse_system_id(ln.data.get("autopilot_system", 1), src, "link.autopilot_system"),
+        autopilot=autopilot,
         component_id=ln.int_("component_id", 191, 1, 255),
         stream_rate_hz=ln.num("stream_rate_hz", 20.0, 1.0, 100.0),
         autopilot_timeout_s=ln.num("autopilot_timeout_s", 30.0, 1.0, 3600.0),
@@ -289,10 +305,14 @@ def load_rover_config(path: str | Path, sensors_override: str | Path | None = No
         range_memory_s=sf.num("range_memory_s", 0.0, 0.0, 10.0),
         pose_jump_margin_m=sf.num("pose_jump_margin_m", 0.5, 0.05, 100.0),
         pose_freeze_s=sf.num("pose_freeze_s", 1.5, 0.2, 60.0),
-        setpoint_lifetime_s=sf.num("setpoint_lifetime_s", 3.0, 0.0, 60.0),
+        setpoint_lifetime_s=None if sf.data.get("setpoint_lifetime_s", "auto") == "auto"
+        else sf.num("setpoint_lifetime_s", 3.0, 0.0, 60.0),
         hold_vanished=sf.bool_("hold_vanished", True),
     )
     return RoverConfig(vehicle, sensors, planner, src, service, _mqtt_settings(top, p.parent))
+
+
+AUTOPILOTS = ("auto", "ardupilot", "px4")   # rover_iba.autopilot.AUTOPILOT_NAMES (config stays import-light)
 
 
 def parse_system_id(value: object, source: str, key: str) -> int | None:

@@ -1,18 +1,21 @@
-"""The companion service: one fixed-rate control loop from MAVLink state to GUIDED setpoints.
+"""The companion service: one fixed-rate control loop from MAVLink state to setpoints.
 
-Start-up (each step bounded and announced): find the autopilot, ask for pose, attitude and
-ranges at ``stream_rate_hz``, wait for the EKF origin and an absolute position, resolve the
-goal (local NED, lat/lon through the EKF origin, or the vehicle's mission), switch to GUIDED
+Start-up (each step bounded and announced): find the autopilot and learn which it is
+(``rover_iba.autopilot``: ArduPilot Rover or PX4), ask for pose, attitude and ranges at
+``stream_rate_hz``, read what the setpoint rule needs from its parameters (PX4), wait for an
+absolute position, resolve the goal (local NED, lat/lon through the EKF origin, or the vehicle's
+mission), switch to the autopilot's drive mode (GUIDED; OFFBOARD after a second of setpoints)
 and, only when asked (``--arm``), arm.
 
 The loop runs at the planner's control rate. Each tick is released by the first range message
 after three quarters of the period (or at one and a quarter periods if none comes), so the
 setpoint follows the data that causes it within a few milliseconds. Safety lives here, not in
 the planners: stale pose or ranges give zero-velocity setpoints; a silent autopilot is a lost
-link (nothing but stops is sent, and only fresh data resumes); a mode other than GUIDED means
-the pilot has taken over and the service stops commanding at once and never switches back; a
-signal sends zero velocity and HOLD. Events go to the log and, as STATUSTEXT, to the ground
-station.
+link (nothing but stops is sent, and only fresh data resumes); a mode other than the drive
+mode means the pilot has taken over and the service stops commanding at once and never switches
+back; a signal sends zero velocity and HOLD (PX4: AUTO.LOITER). Nothing in the loop depends on
+the autopilot but through its :class:`~rover_iba.autopilot.Autopilot`. Events go to the log and,
+as STATUSTEXT, to the ground station.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from rover_iba.autopilot import Autopilot
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
@@ -53,7 +57,7 @@ from rover_iba.gates import (
     Tick,
 )
 from rover_iba.link.vehicle import Vehicle
-from rover_iba.mavlink.dialect import RoverMode, mavlink
+from rover_iba.mavlink.dialect import mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
 from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
@@ -75,11 +79,11 @@ class Outcome(enum.IntEnum):
     """The process exit code of each way a run can end."""
 
     REACHED = 0
-    NOT_READY = 1        # the vehicle never became ready, or refused GUIDED / arming
+    NOT_READY = 1        # the vehicle never became ready, or refused the drive mode / arming
     USAGE = 2            # bad command line or configuration
     UNREACHABLE = 3
     LINK_LOST = 4
-    PILOT_OVERRIDE = 5   # the mode left GUIDED (or the rover was disarmed) under us
+    PILOT_OVERRIDE = 5   # the mode left the drive mode (or the rover was disarmed) under us
     INTERRUPTED = 130    # SIGINT / SIGTERM
 
 
@@ -111,6 +115,7 @@ class RunStats:
     held_beams: int = 0     # readings that jumped to "nothing" and were held at the obstacle
     lifetime_limited: int = 0  # setpoints slowed so they are safe to run to the autopilot's timeout
     lifetime_pivoted: int = 0  # of those, turned into a turn on the spot
+    unrunnable: int = 0        # commands the autopilot cannot run (PX4 rover: reverse, on the spot), sent as stops
     stops: dict[str, int] = field(default_factory=dict)   # ticks the gates stopped the rover, by reason
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
@@ -177,6 +182,33 @@ class Service:
         self.planner_mode = "idle"
         self.stop_reason = ""            # why the gates hold the rover still right now ("" = they don't)
         self._stream_check = (0, -math.inf)   # (poses heard, when) at the last stream check
+        self.vehicle_params: dict[str, float] = {}   # what the autopilot needed read from the vehicle
+        self._lifetime_s: float | None = None   # decided by prepare(): see setpoint_lifetime_s
+        self._stop_stream: asyncio.Task[None] | None = None   # stop setpoints while engaging (PX4)
+
+    @property
+    def autopilot(self) -> Autopilot:
+        """The vehicle's autopilot (known from its first HEARTBEAT, before anything is asked)."""
+        ap = self.vehicle.autopilot
+        if ap is None:
+            raise RunEnded(Outcome.NOT_READY, self.vehicle.autopilot_error or "no autopilot yet")
+        return ap
+
+    @property
+    def setpoint_lifetime_s(self) -> float:
+        """How long every setpoint must be safe to run: the autopilot's own timeout (ArduPilot
+        Rover 3 s, PX4 COM_OF_LOSS_T and its failsafe's reaction), or the config's if longer."""
+        if self._lifetime_s is None:
+            own = self.autopilot.setpoint_lifetime_s(self.vehicle_params)
+            asked = self.config.service.setpoint_lifetime_s
+            self._lifetime_s = own if asked is None else max(asked, own)
+        return self._lifetime_s
+
+    def mode_name(self, mode: int | None) -> str:
+        ap = self.vehicle.autopilot
+        if ap is not None:
+            return ap.mode_name(mode)
+        return "unknown" if mode is None else str(mode)
 
     # --- reporting ------------------------------------------------------------------------------
 
@@ -249,22 +281,27 @@ class Service:
                                "name the rover's with --target-system or [link] autopilot_system")
         assert self.vehicle.target is not None
         sysid, compid = self.vehicle.target
-        log.info("autopilot %d/%d on %s", sysid, compid, self.vehicle.transport.name)
+        ap = self.autopilot
+        log.info("autopilot %d/%d on %s: %s", sysid, compid, self.vehicle.transport.name, ap.label)
         # ArduPilot sends HEARTBEATs (mode INITIALISING) before its main loop runs and answers
-        # commands only from "ArduPilot Ready" on (~2.4 s after power-up, recorded)
-        await self._wait("the autopilot to finish initialising", lambda: self.vehicle.mode != RoverMode.INITIALISING,
+        # commands only from "ArduPilot Ready" on (~2.4 s after power-up, recorded); PX4 says
+        # MAV_STATE_UNINIT first (measured)
+        await self._wait("the autopilot to finish initialising", lambda: not ap.initialising(self.vehicle.status),
                          svc.ready_timeout_s)
         try:
             ok = await self.vehicle.request_streams(self.stream_rates())
         except LinkError as exc:
             raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
         if not ok:
-            log.warning("SET_MESSAGE_INTERVAL refused; asked with REQUEST_DATA_STREAM instead")
-        # HEARTBEAT at 5 Hz, so a pilot's mode change is seen within 0.2 s (not fatal if refused)
-        with contextlib.suppress(LinkError):
-            await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 200_000)
-        await self._wait("EKF origin and absolute position (EKF_STATUS_REPORT)",
-                         lambda: self.vehicle.ekf_ready, svc.ready_timeout_s)
+            log.warning("SET_MESSAGE_INTERVAL refused%s", "; asked with REQUEST_DATA_STREAM instead"
+                        if ap.stream_fallback else "")
+        # ArduPilot: HEARTBEAT at 5 Hz, so a pilot's mode change is seen within 0.2 s (not fatal if refused)
+        if ap.heartbeat_interval_us is not None:
+            with contextlib.suppress(LinkError):
+                await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT,
+                                           ap.heartbeat_interval_us)
+        await self._read_vehicle_params(ap)
+        await self._wait(ap.ready_wait, lambda: self.vehicle.ready, svc.ready_timeout_s)
         await self._wait("LOCAL_POSITION_NED and ATTITUDE",
                          lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
         await self._wait("range messages (DISTANCE_SENSOR or OBSTACLE_DISTANCE)",
@@ -274,10 +311,28 @@ class Service:
         await self.clock.sleep(svc.stale_s)
         self.vehicle.ranges.seal()
 
+    async def _read_vehicle_params(self, ap: Autopilot) -> None:
+        """The parameters the autopilot's setpoint rule and encoding need (none for ArduPilot),
+        then the setpoint lifetime: the autopilot's own, or the config's when that is longer."""
+        for name in ap.vehicle_params:
+            try:
+                self.vehicle_params[name] = await self.vehicle.read_param(name)
+            except LinkError as exc:
+                raise RunEnded(Outcome.NOT_READY, f"could not read {name} from the {ap.label} vehicle: {exc}") from None
+        for warning in ap.configure(self.vehicle_params):
+            self.event(warning, M.MAV_SEVERITY_WARNING)
+        own = ap.setpoint_lifetime_s(self.vehicle_params)
+        asked = self.config.service.setpoint_lifetime_s
+        if asked is not None and asked < own:
+            log.warning("[safety] setpoint_lifetime_s %g s is shorter than what %s runs a setpoint for (%g s): "
+                        "using %g s", asked, ap.label, own, own)
+        self._lifetime_s = None
+        if ap.vehicle_params:
+            log.info("%s: %s; every setpoint safe for %g s", ap.label,
+                     ", ".join(f"{k} {v:g}" for k, v in self.vehicle_params.items()), self.setpoint_lifetime_s)
+
     def stream_rates(self) -> dict[int, float]:
-        rate = self.config.service.stream_rate_hz
-        return {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: rate, M.MAVLINK_MSG_ID_ATTITUDE: rate,
-                M.MAVLINK_MSG_ID_DISTANCE_SENSOR: rate, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0}
+        return self.autopilot.stream_rates(self.config.service.stream_rate_hz)
 
     def keep_streams(self, now: float) -> None:
         """A ground station's REQUEST_DATA_STREAM on a shared channel (mavlink-router) resets the
@@ -290,9 +345,10 @@ class Service:
         self._stream_check = (heard, now)
         rate = (heard - count) / (now - since)
         if count and rate < 0.5 * self.config.service.stream_rate_hz and not self.vehicle.closed:
+            hint = ("(a ground station's stream request? ArduPilot's MAVn_OPTIONS bit 2 ignores them)"
+                    if self.autopilot.stream_fallback else "(a busy link?)")
             self.event(f"pose arriving at {rate:.1f} Hz, asked {self.config.service.stream_rate_hz:g}: asking again "
-                       "(a ground station's stream request? ArduPilot's MAVn_OPTIONS bit 2 ignores them)",
-                       M.MAV_SEVERITY_WARNING, once="streams")
+                       + hint, M.MAV_SEVERITY_WARNING, once="streams")
             task = asyncio.create_task(self.vehicle.request_streams(self.stream_rates()), name="streams again")
             task.add_done_callback(lambda t: None if t.cancelled() else t.exception())   # a lost link says so elsewhere
 
@@ -322,19 +378,33 @@ class Service:
         return self.vehicle.origin
 
     async def engage(self, confirm: bool = False) -> None:
-        """GUIDED (and armed with --arm). ``confirm``: ask for GUIDED even if the last HEARTBEAT
-        says so and wait for a HEARTBEAT received after the request: when serving, the HOLD that
-        ended the previous goal may not be in the HEARTBEAT yet, and a stale "GUIDED" would let
-        the next goal start and then read that HOLD as the pilot taking over."""
-        v = self.vehicle
+        """The drive mode (and armed with --arm). ``confirm``: ask for it even if the last
+        HEARTBEAT says so and wait for a HEARTBEAT received after the request: when serving, the
+        HOLD that ended the previous goal may not be in the HEARTBEAT yet, and a stale "GUIDED"
+        would let the next goal start and then read that HOLD as the pilot taking over.
+        An autopilot that takes its drive mode only while setpoints stream (PX4's OFFBOARD) gets
+        stops for ``prestream_s`` first, and on until the control loop sends its own."""
         try:
-            if confirm or v.mode != RoverMode.GUIDED:
-                await v.set_mode(RoverMode.GUIDED)
+            await self._engage(confirm)
+        except BaseException:
+            self.end_stop_stream()
+            raise
+
+    async def _engage(self, confirm: bool) -> None:
+        v, ap = self.vehicle, self.autopilot
+        drive = ap.drive_mode
+        label = ap.mode_name(drive)
+        try:
+            if confirm or v.mode != drive:
+                if ap.prestream_s > 0:
+                    self._start_stop_stream()
+                    await self.clock.sleep(ap.prestream_s)
+                await v.set_mode(drive)
                 if confirm:
                     deadline_s = self.clock.now() + 5.0
-                    while not (await v.fresh_heartbeat() and v.mode == RoverMode.GUIDED):
+                    while not (await v.fresh_heartbeat() and v.mode == drive):
                         if self.clock.now() > deadline_s:
-                            raise RunEnded(Outcome.NOT_READY, "GUIDED not shown in the HEARTBEAT within 5 s")
+                            raise RunEnded(Outcome.NOT_READY, f"{label} not shown in the HEARTBEAT within 5 s")
         except CommandRejectedError as exc:
             raise RunEnded(Outcome.NOT_READY, str(exc)) from None
         except LinkError as exc:
@@ -353,10 +423,25 @@ class Service:
                 await self.clock.sleep(2.0)
             except LinkError as exc:
                 raise RunEnded(Outcome.LINK_LOST, str(exc)) from None
-        await self._wait("GUIDED mode in the HEARTBEAT", lambda: v.mode == RoverMode.GUIDED, 5.0)
+        await self._wait(f"{label} mode in the HEARTBEAT", lambda: v.mode == drive, 5.0)
         if not v.armed:
             log.info("the rover is disarmed: arm it from the ground station (or run with --arm)")
         await self._wait("the rover to be armed", lambda: v.armed, self.config.service.ready_timeout_s)
+
+    def _start_stop_stream(self) -> None:
+        if self._stop_stream is None or self._stop_stream.done():
+            self._stop_stream = asyncio.create_task(self._stream_stops(), name="stop setpoints")
+
+    async def _stream_stops(self) -> None:
+        dt = 1.0 / self.config.planner.control_rate_hz
+        while not self.vehicle.closed:
+            self.vehicle.send_setpoint(STOP)
+            await self.clock.sleep(dt)
+
+    def end_stop_stream(self) -> None:
+        if self._stop_stream is not None:
+            self._stop_stream.cancel()
+            self._stop_stream = None
 
     # --- the loop -------------------------------------------------------------------------------
 
@@ -378,14 +463,14 @@ class Service:
         gates: list[Gate] = [
             OrdersGate(self.orders, version, self),
             LinkGate(svc.link_timeout_s, svc.link_lost_exit_s, svc.stale_s, self),
-            PilotGate(),
+            PilotGate(self.autopilot),
             StallGate(svc.link_timeout_s, svc.stale_s, self),
             StaleGate(svc.stale_s, self),
             PauseGate(self.orders, self),
             PoseGate(PoseCheck(vehicle.max_speed_mps, svc.pose_jump_margin_m, svc.pose_freeze_s), self),
             RangeGate(self, guard, VanishGuard() if svc.hold_vanished else None),
         ]
-        lifetime = LifetimeGate(svc.setpoint_lifetime_s, vehicle.radius_m, planner.min_margin_m,
+        lifetime = LifetimeGate(self.setpoint_lifetime_s, vehicle.radius_m, planner.min_margin_m,
                                 vehicle.max_decel_mps2)
         return Pipeline(gates), lifetime
 
@@ -399,9 +484,9 @@ class Service:
         Each tick: one :class:`Tick` of the vehicle's state, the gates (rover_iba/gates/), the
         planner, the command-lifetime bound, one setpoint. The planner's clock runs only while it
         drives: time the gates held the rover still is not the planner's to count as a stall."""
-        v = self.vehicle
+        v, ap = self.vehicle, self.autopilot
         planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner,
-                               setpoint_lifetime_s=self.config.service.setpoint_lifetime_s)
+                               setpoint_lifetime_s=self.setpoint_lifetime_s)
         now = self.clock.now()
         pose, _ = v.pose(now)
         assert pose is not None
@@ -419,6 +504,7 @@ class Service:
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
+                self.end_stop_stream()                    # from here on the loop streams its own
                 now = self.clock.now()
                 late_s, last_t = now - last_t, now
                 self.stats.ticks += 1
@@ -457,6 +543,10 @@ class Service:
                 cmd = planner.step(Observation(now - held_s, pose, scan))
                 if cmd.status is PlanStatus.RUNNING:
                     cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.newest_t_s))
+                    runnable = ap.runnable(cmd)
+                    if runnable != cmd:
+                        self.stats.unrunnable += 1
+                        cmd = runnable
                     v.send_setpoint(cmd)
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
@@ -515,7 +605,7 @@ class Service:
         outcome = Outcome.REACHED
         try:
             make_planner(self.planner_name, self.config.vehicle, self.config.planner,
-                               setpoint_lifetime_s=self.config.service.setpoint_lifetime_s)  # fails before GUIDED
+                         setpoint_lifetime_s=self.config.service.setpoint_lifetime_s or 0.0)  # fails early
             await self.unless_stopped(self.prepare())
             goals = await self.unless_stopped(self.resolve_goals(spec))
             await self.unless_stopped(self.engage())
@@ -562,21 +652,29 @@ class Service:
         return float(finite.min()) if finite.size else None
 
     async def finish(self, outcome: Outcome) -> None:
-        """Zero velocity, and HOLD unless the pilot chose a mode or the link is gone. The mode is
-        checked on a fresh HEARTBEAT first, so a pilot's last-moment change is never overridden."""
+        """Zero velocity, and HOLD (PX4: AUTO.LOITER) unless the pilot chose a mode or the link is
+        gone. The mode is checked on a fresh HEARTBEAT first, so a pilot's last-moment change is
+        never overridden."""
         v = self.vehicle
-        if v.closed or v.target is None or outcome in (Outcome.PILOT_OVERRIDE, Outcome.LINK_LOST):
+        ap = v.autopilot
+        if v.closed or v.target is None or ap is None or outcome in (Outcome.PILOT_OVERRIDE, Outcome.LINK_LOST):
+            self.end_stop_stream()
             return
-        if v.mode != RoverMode.GUIDED:
+        if v.mode != ap.drive_mode:
+            self.end_stop_stream()
             return
         v.send_setpoint(STOP)
-        if outcome is Outcome.USAGE or not await v.fresh_heartbeat() or v.mode != RoverMode.GUIDED:
-            return
+        if ap.prestream_s > 0:
+            self._start_stop_stream()   # PX4 leaves OFFBOARD by its failsafe if the stream stops first
         try:
-            await asyncio.wait_for(v.set_mode(RoverMode.HOLD), self.clock.wall(3.0))
-            log.info("mode HOLD")
+            if outcome is Outcome.USAGE or not await v.fresh_heartbeat() or v.mode != ap.drive_mode:
+                return
+            await asyncio.wait_for(v.set_mode(ap.hold_mode), self.clock.wall(3.0))
+            log.info("mode %s", ap.mode_name(ap.hold_mode))
         except (LinkError, CommandRejectedError, TimeoutError) as exc:
-            log.warning("could not switch to HOLD: %s", exc)
+            log.warning("could not switch to %s: %s", ap.mode_name(ap.hold_mode), exc)
+        finally:
+            self.end_stop_stream()
 
 
 def write_stats(path: Path, stats: RunStats) -> None:

@@ -6,10 +6,11 @@ refused at once with a reason (docs/mqtt.md), and an accepted one lands in the s
 tick. Nothing here talks to the broker: the bridge is an observer (``Service.listeners``) and a
 reader of :meth:`Serving.snapshot`.
 
-Policy: a goal switches the rover to GUIDED (and arms it only with ``--arm``), like a goal given
-on the command line. A pilot's mode change, a lost link or a refused mode ends the goal: it is
-reported (``pilot_override`` / ``failsafe``) and dropped, never resumed on its own; the next goal
-is the operator's call. Reached or unreachable: zero velocity and HOLD, then wait for the next.
+Policy: a goal switches the rover to the autopilot's drive mode (GUIDED, or PX4's OFFBOARD; it
+arms it only with ``--arm``), like a goal given on the command line. A pilot's mode change, a
+lost link or a refused mode ends the goal: it is reported (``pilot_override`` / ``failsafe``)
+and dropped, never resumed on its own; the next goal is the operator's call. Reached or
+unreachable: zero velocity and HOLD (PX4: AUTO.LOITER), then wait for the next.
 """
 
 from __future__ import annotations
@@ -22,8 +23,7 @@ from collections.abc import Awaitable
 from typing import Any
 
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
-from rover_iba.gates import mode_name
-from rover_iba.mavlink.dialect import RoverMode, mavlink
+from rover_iba.mavlink.dialect import mavlink
 from rover_iba.mavlink.geodesy import latlon_from_ned, ned_from_latlon
 from rover_iba.orders import Geofence, Goal
 from rover_iba.planners import make_planner
@@ -34,9 +34,9 @@ log = logging.getLogger("rover_iba.serving")
 M = mavlink
 
 
-# Modes a goal may start from, and a hold may switch away from: the rover is parked or already
-# ours. Any other mode means a pilot (or a mission) has the rover, and MQTT never overrides that.
-PARKED = (RoverMode.HOLD, RoverMode.GUIDED)
+# Modes a goal may start from, and a hold may switch away from (the autopilot's parked_modes:
+# HOLD or GUIDED; PX4's AUTO.LOITER or OFFBOARD): the rover is parked or already ours. Any other
+# mode means a pilot (or a mission) has the rover, and MQTT never overrides that.
 
 
 class Serving:
@@ -63,9 +63,10 @@ class Serving:
         if not self.svc.link_ok():
             return "link to the autopilot lost"
         v = self.svc.vehicle
-        if v.mode not in PARKED:
-            return (f"mode {mode_name(v.mode)}: a pilot has the rover; switch it to HOLD (or GUIDED) "
-                    "to take goals")
+        if not self._parked(v.mode):
+            ap = self.svc.autopilot
+            return (f"mode {ap.mode_name(v.mode)}: a pilot has the rover; switch it to {ap.mode_name(ap.hold_mode)} "
+                    f"(or {ap.mode_name(ap.drive_mode)}) to take goals")
         if spec.north_m is not None and spec.east_m is not None:
             point = Point2D(spec.north_m, spec.east_m)
         elif spec.lat_deg is not None and spec.lon_deg is not None:
@@ -91,12 +92,17 @@ class Serving:
         if not self.ready:
             return "not ready: the vehicle is still starting up"
         mode = self.svc.vehicle.mode
-        if command == "hold" and self.svc.orders.goal is None and mode not in PARKED:
-            return f"mode {mode_name(mode)}: a pilot has the rover; not switching it to HOLD"
+        if command == "hold" and self.svc.orders.goal is None and not self._parked(mode):
+            return (f"mode {self.svc.mode_name(mode)}: a pilot has the rover; not switching it to "
+                    f"{self.svc.mode_name(self.svc.autopilot.hold_mode)}")
         # hold while the link is lost is kept: the goal is dropped now, HOLD sent when it returns
         reason = self.svc.orders.command(command)
         log.info("command %s %s", command, "accepted" if reason is None else f"refused: {reason}")
         return reason
+
+    def _parked(self, mode: int | None) -> bool:
+        ap = self.svc.vehicle.autopilot
+        return ap is not None and mode in ap.parked_modes
 
     def _home_ned(self) -> Point2D:
         """Home in local NED (the geofence's centre); the EKF origin when home is not known."""
@@ -120,7 +126,7 @@ class Serving:
             "lat_deg": lat, "lon_deg": lon,
             "heading_deg": None if pose is None else round(math.degrees(pose.yaw_rad) % 360.0, 2),
             "speed_mps": v.ground_speed_mps(),
-            "mode": mode_name(v.mode), "armed": v.armed,
+            "mode": self.svc.mode_name(v.mode), "armed": v.armed,
             "planner": self.svc.planner_name, "planner_mode": self.svc.planner_mode,
             "goal": None if goal is None else {"id": goal.id, "x_m": goal.point.x_m, "y_m": goal.point.y_m},
             "paused": self.svc.orders.paused,
@@ -191,9 +197,9 @@ class Serving:
         self.svc.goal_id, self.svc.goal_point = goal.id, goal.point
         t_drive = self.svc.clock.now()
         try:
-            if self.svc.vehicle.mode not in PARKED:  # the pilot took it between accept and engage
-                raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode {mode_name(self.svc.vehicle.mode)}) "
-                               "before the goal started")
+            if not self._parked(self.svc.vehicle.mode):  # the pilot took it between accept and engage
+                raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode "
+                               f"{self.svc.mode_name(self.svc.vehicle.mode)}) before the goal started")
             if not await self._unless_superseded(self.svc.engage(confirm=True), version):
                 return                               # a new goal or hold came in while engaging
             # with the goal's own version: a change during the last moments of engaging is seen
@@ -204,7 +210,8 @@ class Serving:
                 raise
             if end.outcome is Outcome.PILOT_OVERRIDE:
                 self.svc.event(end.message, M.MAV_SEVERITY_WARNING)
-                self.svc.notify("pilot_override", mode=mode_name(self.svc.vehicle.mode), armed=self.svc.vehicle.armed)
+                self.svc.notify("pilot_override", mode=self.svc.mode_name(self.svc.vehicle.mode),
+                                armed=self.svc.vehicle.armed)
             else:
                 self.svc.event(f"goal abandoned: {end.message}", M.MAV_SEVERITY_WARNING)
                 self.svc.notify("failsafe", reason=end.message, goal_kept=False)
@@ -244,14 +251,15 @@ class Serving:
         v = self.svc.vehicle
         if v.closed:
             return
-        if v.mode not in PARKED:
-            log.warning("hold: mode %s, a pilot has the rover; not switching it", mode_name(v.mode))
+        if not self._parked(v.mode):
+            log.warning("hold: mode %s, a pilot has the rover; not switching it", self.svc.mode_name(v.mode))
             return
+        ap = self.svc.autopilot
         v.send_setpoint(STOP)
         # asked even when the last HEARTBEAT says HOLD: a GUIDED request may still be in flight
         # (hold during engage), and ArduPilot accepts a switch to the mode it is in
         try:
-            await asyncio.wait_for(v.set_mode(RoverMode.HOLD), self.svc.clock.wall(3.0))
-            self.svc.event("HOLD on the operator's command")
+            await asyncio.wait_for(v.set_mode(ap.hold_mode), self.svc.clock.wall(3.0))
+            self.svc.event(f"{ap.mode_name(ap.hold_mode)} on the operator's command")
         except (LinkError, CommandRejectedError, TimeoutError) as exc:
             log.warning("could not switch to HOLD: %s", exc)

@@ -12,11 +12,22 @@ send, from component 158 (MAV_COMP_ID_PERIPHERAL), as a lidar bridge or a proxim
   orientation = its 45-degree sector), which ArduPilot takes with ``PRX1_TYPE 2`` and re-streams
   as its own 8 sectors (DISTANCE_SENSOR ids 10-17), the picture the service reads.
 
-Pose: SIMSTATE (ArduPilot's true simulated attitude and position, ``ardupilotmega`` message 164),
-asked for with SET_MESSAGE_INTERVAL. A SITL that never sends it is followed by its estimate
-(GLOBAL_POSITION_INT and ATTITUDE) instead, and the run says so: ground truth is then only as
-true as the EKF. The world's start is put where the SITL's vehicle is first seen, so start the
-SITL at the place and heading ``--print-home`` gives (its ``--home``), before the rover moves.
+Pose: SIMSTATE (ArduPilot's true simulated attitude and position, ``ardupilotmega`` message 164)
+or, from a PX4 SITL (HEARTBEAT autopilot 12), HIL_STATE_QUATERNION (115), which PX4 fills from
+its simulator's ground truth (``vehicle_attitude_groundtruth``, ``vehicle_global_position_
+groundtruth``: SIH publishes them) and stamps with time_usec 0, so its time is the newest
+time_boot_ms of the same link; both asked for with SET_MESSAGE_INTERVAL. A SITL that sends
+neither is followed by its estimate (GLOBAL_POSITION_INT and ATTITUDE) instead, and the run says
+so: ground truth is then only as true as the EKF. The estimate is kept beside the truth either
+way, and how far it strays from it is in the stats (``estimate_error_*``).
+
+Where the ranges go: to the attached SITL (ArduPilot takes them as its proximity sensor and
+forwards or re-streams them to the companion), or, with ``ranges_to``, straight to the
+companion's own UDP port, as a lidar bridge behind mavlink-router reaches it on a PX4 rover
+(PX4 neither forwards nor re-streams them).
+
+The world's start is put where the SITL's vehicle is first seen, so start the SITL at the place
+and heading ``--print-home`` gives (its ``--home``), before the rover moves.
 
 Time is the SITL's: every rate and every trajectory stamp follows the autopilot's time_boot_ms,
 so the attachment keeps pace with a SITL at any ``--speedup`` and with one that falls behind.
@@ -65,7 +76,8 @@ ANCHOR_WARN_RAD = math.radians(5.0)
 
 
 class PoseSource(enum.Enum):
-    SIMSTATE = "simstate"   # the simulator's truth
+    SIMSTATE = "simstate"   # the simulator's truth (ArduPilot)
+    HIL_STATE = "hil_state_quaternion"   # the simulator's truth (PX4)
     ESTIMATE = "estimate"   # GLOBAL_POSITION_INT + ATTITUDE: the autopilot's EKF
 
 
@@ -85,6 +97,9 @@ class AttachStats:
     anchor_offset_m: float = 0.0        # first pose seen vs. the place --print-home gives
     anchor_yaw_error_deg: float = 0.0
     bad_frames: int = 0
+    estimate_error_max_m: float = 0.0   # the autopilot's estimate (GLOBAL_POSITION_INT) from the truth
+    estimate_error_p95_m: float = 0.0
+    estimate_yaw_error_max_deg: float = 0.0
 
 
 def sitl_home(world: World) -> tuple[float, float, float, float]:
@@ -123,6 +138,7 @@ class Attachment:
         self.period_ms = max(1, round(1000.0 / range_rate_hz))
         self.system_id: int | None = None
         self.autopilot_component = 1
+        self.px4 = False                      # a PX4 SITL: its truth is HIL_STATE_QUATERNION
         self.t_ms: int | None = None          # the SITL's time_boot_ms, newest seen
         self._t0_ms: int | None = None        # its value at the first pose (t = 0 of the run)
         self.source: PoseSource | None = None
@@ -137,6 +153,8 @@ class Attachment:
         self.rows: list[tuple[float, float, float, float, float, int, float]] = []  # since last drain
         self._last_row: tuple[float, float, float] | None = None
         self.events: list[str] = []
+        self._truth_latlon: tuple[float, float, float] | None = None   # (lat, lon, yaw) of the latest truth
+        self._estimate_errors: list[float] = []
 
     # --- incoming -------------------------------------------------------------------------------
 
@@ -146,6 +164,7 @@ class Attachment:
         if self.system_id is None:
             if kind == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 self.system_id, self.autopilot_component = src_sys, src_comp
+                self.px4 = msg.autopilot == M.MAV_AUTOPILOT_PX4
                 self.stats.autopilot = f"{src_sys}/{src_comp} autopilot {msg.autopilot} type {msg.type}"
                 self.events.append(f"autopilot {self.stats.autopilot}")
             return
@@ -165,9 +184,17 @@ class Attachment:
                     self.events.append("SIMSTATE arrived late: ground truth from now on")
                 self.source = PoseSource.SIMSTATE
             self._pose_at(msg.lat * 1e-7, msg.lng * 1e-7, float(msg.yaw))
+        elif kind == "HIL_STATE_QUATERNION" and self.px4:
+            if self.source is not PoseSource.HIL_STATE:
+                if self.source is PoseSource.ESTIMATE:
+                    self.events.append("HIL_STATE_QUATERNION arrived late: ground truth from now on")
+                self.source = PoseSource.HIL_STATE
+            self._pose_at(msg.lat * 1e-7, msg.lon * 1e-7, yaw_from_quaternion(msg.attitude_quaternion))
         elif kind == "ATTITUDE":
             self._yaw_est = float(msg.yaw)
-        elif kind == "GLOBAL_POSITION_INT" and self.source is not PoseSource.SIMSTATE:
+        elif kind == "GLOBAL_POSITION_INT" and self.source in TRUTH:
+            self._compare_estimate(msg.lat * 1e-7, msg.lon * 1e-7)
+        elif kind == "GLOBAL_POSITION_INT" and self.source not in TRUTH:
             if self.source is None and self.sim_s() < SIMSTATE_WAIT_S:
                 return
             if self.source is None:
@@ -177,6 +204,21 @@ class Attachment:
             if self._yaw_est is not None:
                 self._pose_at(msg.lat * 1e-7, msg.lon * 1e-7, self._yaw_est)
 
+    def _compare_estimate(self, lat: float, lon: float) -> None:
+        """How far the autopilot's estimate is from the truth (both at the latest time seen)."""
+        if self._truth_latlon is None or (lat, lon) == (0.0, 0.0) or not (math.isfinite(lat) and math.isfinite(lon)):
+            return
+        t_lat, t_lon, t_yaw = self._truth_latlon
+        north, east = ned_from_latlon(t_lat, t_lon, lat, lon)
+        self._estimate_errors.append(math.hypot(north, east))
+        s = self.stats
+        s.estimate_error_max_m = max(s.estimate_error_max_m, self._estimate_errors[-1])
+        if self._yaw_est is not None:
+            s.estimate_yaw_error_max_deg = max(s.estimate_yaw_error_max_deg,
+                                               math.degrees(abs(wrap_angle(self._yaw_est - t_yaw))))
+        if len(self._estimate_errors) % 25 == 0:
+            s.estimate_error_p95_m = float(np.percentile(self._estimate_errors, 95))
+
     def sim_s(self) -> float:
         if self.t_ms is None or self._t0_ms is None:
             return 0.0 if self.t_ms is None else self.t_ms / 1000.0
@@ -185,6 +227,8 @@ class Attachment:
     def _pose_at(self, lat: float, lon: float, yaw: float) -> None:
         if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(yaw)) or (lat, lon) == (0.0, 0.0):
             return
+        if self.source in TRUTH:
+            self._truth_latlon = (lat, lon, yaw)
         start = self.world.start
         if self.anchor is None:
             self.anchor = (lat, lon)
@@ -228,7 +272,8 @@ class Attachment:
             return []
         now = (self.t_ms or 0) / 1000.0
         out = []
-        for msg_id in (M.MAVLINK_MSG_ID_SIMSTATE, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_ATTITUDE,
+        truth = M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION if self.px4 else M.MAVLINK_MSG_ID_SIMSTATE
+        for msg_id in (truth, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_ATTITUDE,
                        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
             if msg_id in self._acked:
                 continue
@@ -256,6 +301,12 @@ class Attachment:
         self.stats.range_messages += len(out)
         return out
 
+    def finish(self) -> AttachStats:
+        """The stats with the estimate's error over the whole run."""
+        if self._estimate_errors:
+            self.stats.estimate_error_p95_m = float(np.percentile(self._estimate_errors, 95))
+        return self.stats
+
     def drain_rows(self) -> list[tuple[float, float, float, float, float, int, float]]:
         rows, self.rows = self.rows, []
         return rows
@@ -265,16 +316,31 @@ class Attachment:
         return events
 
 
+TRUTH = (PoseSource.SIMSTATE, PoseSource.HIL_STATE)
+
+
+def yaw_from_quaternion(q: tuple[float, float, float, float] | list[float]) -> float:
+    """Yaw (rad, clockwise from north) of a (w, x, y, z) NED attitude quaternion."""
+    w, x, y, z = (float(c) for c in q)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 TRAJECTORY_COLUMNS = ["t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "collided", "clearance_m"]
 
 
 async def run_attached(att: Attachment, connect: str, trajectory: Path | None, stop: asyncio.Event,
-                       duration_s: float | None = None, signing: Signing | None = None) -> AttachStats:
+                       duration_s: float | None = None, signing: Signing | None = None,
+                       ranges_to: str | None = None) -> AttachStats:
     """Connect (tcp:HOST:PORT to a SITL's serial port, or udp:PORT for its ``udpclient``), feed
-    the SITL ranges until ``stop`` or ``duration_s`` SITL seconds, write the ground truth."""
+    the SITL ranges until ``stop`` or ``duration_s`` SITL seconds, write the ground truth.
+    ``ranges_to`` (udpout:HOST:PORT): send the ranges there instead, to the companion itself."""
     transport: Transport = make_transport(parse_endpoint(connect, "--attach"))
     codec = FrameCodec(1, COMPONENT, signing)   # a signed link: ArduPilot drops unsigned frames but on channel 0
     await transport.open()
+    out: Transport = transport
+    if ranges_to is not None:
+        out = make_transport(parse_endpoint(ranges_to, "--ranges-to"))
+        await out.open()
     out_file: TextIO | None = None
     writer = None
     if trajectory is not None:
@@ -316,8 +382,10 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
                 transport.confirm_source()   # a listening UDP link replies to the SITL from now on
             if att.system_id is not None:
                 codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
-            for msg in att.requests() + att.due():
+            for msg in att.requests():
                 send(msg)
+            for msg in att.due():
+                out.send(codec.encode(msg))
             for text in att.drain_events():
                 log.warning("attach: %s", text)
             rows = att.drain_rows()
@@ -334,9 +402,11 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
             with contextlib.suppress(asyncio.CancelledError, LinkError):
                 await task
         transport.close()
+        if out is not transport:
+            out.close()
         if out_file is not None:
             out_file.close()
-    s = att.stats
+    s = att.finish()
     s.wall_s = time.monotonic() - wall0
     s.sim_s = att.sim_s()
     s.speedup_achieved = s.sim_s / s.wall_s if s.wall_s > 0 else 0.0

@@ -86,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attach", metavar="ENDPOINT",
                    help="be the range sensors of another SITL (ArduPilot's own): tcp:HOST:PORT of one of its "
                         "serial ports, or udp:PORT where its udpclient sends (sitl/attach.py, docs/sitl.md)")
+    p.add_argument("--ranges-to", type=_udp_address, metavar="udp:HOST:PORT",
+                   help="with --attach: send the ranges to this UDP address (the companion's port, as a lidar "
+                        "bridge behind mavlink-router reaches it) instead of to the attached SITL; for PX4, which "
+                        "neither forwards nor re-streams them")
     p.add_argument("--print-home", action="store_true",
                    help="print the --home LAT,LON,ALT,HEADING that puts another SITL at the world's start, and exit")
     return p
@@ -150,10 +154,12 @@ def _attach(world: World, config: RoverConfig, faults: SensorFaults, args: argpa
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
+        where = f", ranges to udp:{args.ranges_to[0]}:{args.ranges_to[1]}" if args.ranges_to else ""
         print(f"rover-iba-sitl: attached to {args.attach}: world {world.name}, sensors {config.sensors.name} "
-              f"({att.kind})", flush=True)
+              f"({att.kind}){where}", flush=True)
         signing = Signing(key, link_id=0) if key is not None else None
-        return await run_attached(att, args.attach, args.trajectory, stop, args.duration, signing)
+        ranges_to = f"udpout:{args.ranges_to[0]}:{args.ranges_to[1]}" if args.ranges_to else None
+        return await run_attached(att, args.attach, args.trajectory, stop, args.duration, signing, ranges_to)
 
     try:
         stats = asyncio.run(attached())

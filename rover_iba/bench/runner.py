@@ -86,7 +86,7 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     planner.reset(world.start, world.goal)
     # the service's gates that shape what the planner sees and what it may command (rover_iba/gates/)
     vanish = VanishGuard() if config.service.hold_vanished else None
-    lifetime = LifetimeGate(config.service.setpoint_lifetime_s, limits.radius_m, config.planner.min_margin_m,
+    lifetime = LifetimeGate(config.service.offline_lifetime_s, limits.radius_m, config.planner.min_margin_m,
                             limits.max_decel_mps2)
     state = VehicleState(world.start, clearance_m=solids.clearance(world.start.x_m, world.start.y_m))
     t = 0.0

@@ -92,7 +92,7 @@ def param_grid(options: Sequence[str]) -> list[ParamPoint]:
 
 def planner_params(config: RoverConfig, overrides: Mapping[str, ParamValue]) -> PlannerParams:
     """The parameters a planner runs with: the config's, then the sweep point's."""
-    base = PlannerParams.from_config(config.vehicle, config.planner, config.service.setpoint_lifetime_s)
+    base = PlannerParams.from_config(config.vehicle, config.planner, config.service.offline_lifetime_s)
     values: dict[str, Any] = dict(overrides)  # names and types were checked by parse_param
     return replace(base, **values) if values else base
 

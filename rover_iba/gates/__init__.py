@@ -5,7 +5,7 @@ with a reason (the STATUSTEXT and MQTT event). Adding a failsafe means adding a 
 
 1. :class:`OrdersGate`: goals and commands from outside, before anything needs fresh data
 2. :class:`LinkGate`: nothing heard from the autopilot
-3. :class:`PilotGate`: the pilot took the rover (mode or arming)
+3. :class:`PilotGate`: the pilot took the rover (out of the autopilot's drive mode, or disarmed)
 4. :class:`StallGate`: this process was stopped or starved
 5. :class:`StaleGate`: pose or ranges too old
 6. :class:`PauseGate`: the operator's stop / resume
@@ -19,7 +19,7 @@ from rover_iba.gates.lifetime import LifetimeGate
 from rover_iba.gates.link import LinkGate
 from rover_iba.gates.orders import OrdersGate
 from rover_iba.gates.pause import PauseGate
-from rover_iba.gates.pilot import PilotGate, mode_name
+from rover_iba.gates.pilot import PilotGate
 from rover_iba.gates.pipeline import Pipeline
 from rover_iba.gates.pose import PoseGate
 from rover_iba.gates.ranges import RangeGate
@@ -29,4 +29,4 @@ from rover_iba.gates.tick import PASS, Announcer, End, Gate, NewGoal, Pass, Stop
 
 __all__ = ["PASS", "Announcer", "End", "Gate", "LifetimeGate", "LinkGate", "NewGoal", "OrdersGate", "Pass",
            "PauseGate", "PilotGate", "Pipeline", "PoseGate", "RangeGate", "StaleGate", "StallGate", "Stop", "Tick",
-           "Verdict", "mode_name"]
+           "Verdict"]

@@ -2,7 +2,8 @@
 
 The planners already choose speeds that are safe to run until the autopilot's own timeout
 (``rover_iba/setpoint_safety.py``: ArduPilot Rover keeps a GUIDED speed + turn-rate target for a
-fixed 3 s); this gate enforces it again on the raw scan the service has (a wide sector taken as
+fixed 3 s, PX4 an offboard setpoint for ``COM_OF_LOSS_T`` and its failsafe's reaction;
+``Autopilot.setpoint_lifetime_s``); this gate enforces it again on the raw scan the service has (a wide sector taken as
 an obstacle anywhere in its arc), whatever the planner, so no setpoint leaves that could carry a
 frozen companion's rover into something it has seen.
 """

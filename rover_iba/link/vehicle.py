@@ -7,6 +7,10 @@ autopilot type other than MAV_AUTOPILOT_INVALID, so ground stations and other co
 ignored) and from then on takes vehicle state only from that system: pose and mode from the
 autopilot component, range messages from any component of the same system (a lidar bridge).
 Its own HEARTBEAT goes out at 1 Hz as MAV_TYPE_ONBOARD_CONTROLLER, component 191.
+
+Which autopilot it is (ArduPilot or PX4, ``rover_iba.autopilot``) is decided at that first
+HEARTBEAT; from then on modes are asked for, setpoints built and parameters decoded the way that
+autopilot wants them. The vehicle itself only keeps what the autopilot reports.
 """
 
 from __future__ import annotations
@@ -20,12 +24,12 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from rover_iba.autopilot import Autopilot, VehicleStatus, autopilot_for
 from rover_iba.clock import Clock
 from rover_iba.errors import CommandRejectedError, LinkError
 from rover_iba.link.transport import Transport
-from rover_iba.mavlink import dialect as d
-from rover_iba.mavlink.codec import pose_from_local_position_ned, setpoint_message
-from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
+from rover_iba.mavlink.codec import pose_from_local_position_ned
+from rover_iba.mavlink.dialect import MAVMessage, mavlink
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.signing import Signing
 from rover_iba.range_picture import RangePicture, RangeSnapshot
@@ -53,7 +57,8 @@ class Vehicle:
     def __init__(self, transport: Transport, clock: Clock, system_id: int = 1,
                  component_id: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, range_max_age_s: float = 0.5,
                  on_statustext: Callable[[int, str], None] | None = None, signing: Signing | None = None,
-                 range_components: frozenset[int] = frozenset(), autopilot_system: int | None = 1) -> None:
+                 range_components: frozenset[int] = frozenset(), autopilot_system: int | None = 1,
+                 autopilot: str = "auto") -> None:
         self.transport = transport
         self.clock = clock
         self.codec = FrameCodec(system_id, component_id, signing)
@@ -63,9 +68,15 @@ class Vehicle:
         self.target: tuple[int, int] | None = None   # the autopilot (system, component)
         self.autopilot_system = autopilot_system     # who the user says it is; None: the first heard
         self.autopilots: dict[int, tuple[int, int]] = {}   # every autopilot HEARTBEAT heard: system -> (comp, type)
+        self.autopilot_named = autopilot             # "auto", "ardupilot" or "px4" (--autopilot)
+        self.autopilot: Autopilot | None = None      # decided at the first HEARTBEAT of the target
+        self.autopilot_error: str | None = None      # the HEARTBEAT contradicted --autopilot
         self.mode: int | None = None
         self.armed = False
-        self.ekf_flags: int | None = None
+        self.system_status: int | None = None
+        self.ekf_flags: int | None = None            # EKF_STATUS_REPORT (ArduPilot)
+        self.estimator_flags: int | None = None      # ESTIMATOR_STATUS (PX4)
+        self.sensors_health: int | None = None       # SYS_STATUS.onboard_control_sensors_health
         self.origin: tuple[float, float] | None = None
         self.home: tuple[float, float] | None = None
         self.yaw_rad: float | None = None
@@ -78,6 +89,7 @@ class Vehicle:
         self.last_heard_t_s = -math.inf
         self.dropped: Counter[str] = Counter()
         self._acks: dict[int, asyncio.Future[int]] = {}
+        self._params: dict[str, asyncio.Future[tuple[float, int]]] = {}
         self._mission: asyncio.Queue[MAVMessage] = asyncio.Queue(maxsize=MISSION_QUEUE)
         self.outcomes: Counter[str] = Counter()  # every message dispatched: applied, dropped or unused
         self.range_components = range_components  # components whose ranges count; empty: any of the system
@@ -156,7 +168,13 @@ class Vehicle:
             if is_autopilot:
                 self.target = src
                 self.codec.system_id = src[0]  # a companion shares its autopilot's system id
-                log.info("autopilot found: system %d component %d (type %d)", src[0], src[1], msg.type)
+                choice = autopilot_for(int(msg.autopilot), self.autopilot_named)
+                if isinstance(choice, str):
+                    self.autopilot_error = choice
+                else:
+                    self.autopilot = choice
+                log.info("autopilot found: system %d component %d (type %d, MAV_AUTOPILOT %d: %s)", src[0], src[1],
+                         msg.type, msg.autopilot, self.autopilot.label if self.autopilot else "refused")
                 self._found.set()
             else:
                 self.dropped["before the autopilot"] += 1
@@ -189,6 +207,7 @@ class Vehicle:
     def _on_heartbeat(self, msg: MAVMessage, now: float) -> None:
         self.mode = int(msg.custom_mode) if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
         self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.system_status = int(msg.system_status)
         self.heartbeat_t_s = now
         self.heartbeat_seen.set()
 
@@ -214,6 +233,18 @@ class Vehicle:
 
     def _on_ekf(self, msg: MAVMessage, now: float) -> None:
         self.ekf_flags = int(msg.flags)
+
+    def _on_estimator(self, msg: MAVMessage, now: float) -> None:
+        self.estimator_flags = int(msg.flags)
+
+    def _on_sys_status(self, msg: MAVMessage, now: float) -> None:
+        self.sensors_health = int(msg.onboard_control_sensors_health)
+
+    def _on_param(self, msg: MAVMessage, now: float) -> None:
+        name = str(msg.param_id).rstrip("\x00")
+        future = self._params.get(name)
+        if future is not None and not future.done():
+            future.set_result((float(msg.param_value), int(msg.param_type)))
 
     def _on_origin(self, msg: MAVMessage, now: float) -> None:
         if (where := _latlon(msg)) is None:
@@ -249,9 +280,14 @@ class Vehicle:
     # --- state ----------------------------------------------------------------------------------
 
     @property
-    def ekf_ready(self) -> bool:
-        f = self.ekf_flags
-        return f is not None and bool(f & d.EKF_POS_HORIZ_ABS) and not f & d.EKF_UNINITIALIZED
+    def status(self) -> VehicleStatus:
+        return VehicleStatus(self.mode, self.armed, self.system_status, self.ekf_flags, self.estimator_flags,
+                             self.sensors_health)
+
+    @property
+    def ready(self) -> bool:
+        """The autopilot's estimator has an absolute position (``Autopilot.ready``)."""
+        return self.autopilot is not None and self.autopilot.ready(self.status)
 
     def pose(self, now: float) -> tuple[Pose2D | None, float]:
         """The latest pose and its age (the older of position and attitude)."""
@@ -322,7 +358,7 @@ class Vehicle:
             except LinkError:
                 result = -1
             ok = ok and result == M.MAV_RESULT_ACCEPTED
-        if not ok and self.target is not None:
+        if not ok and self.target is not None and self.autopilot is not None and self.autopilot.stream_fallback:
             fastest = int(max(rates_hz.values()))
             for stream in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1, M.MAV_DATA_STREAM_EXTRA3,
                            M.MAV_DATA_STREAM_EXTENDED_STATUS):
@@ -342,18 +378,37 @@ class Vehicle:
         with contextlib.suppress(LinkError):
             await self.command(M.MAV_CMD_REQUEST_MESSAGE, msg_id)
 
-    async def set_mode(self, mode: RoverMode) -> None:
-        await self.command_ok(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode),
-                              text=f"mode {mode.name} refused")
+    async def set_mode(self, mode: int) -> None:
+        if self.autopilot is None:
+            raise LinkError("no autopilot yet")
+        await self.command_ok(M.MAV_CMD_DO_SET_MODE, *self.autopilot.mode_request(mode).params(),
+                              text=f"mode {self.autopilot.mode_name(mode)} refused")
+
+    async def read_param(self, name: str, timeout_s: float = 1.0, attempts: int = 3) -> float:
+        """A parameter's value (PARAM_REQUEST_READ by name), decoded as the autopilot encodes it."""
+        if self.target is None or self.autopilot is None:
+            raise LinkError("no autopilot yet")
+        for _ in range(attempts):
+            future: asyncio.Future[tuple[float, int]] = asyncio.get_running_loop().create_future()
+            self._params[name] = future
+            self.send(M.MAVLink_param_request_read_message(self.target[0], self.target[1], name.encode(), -1))
+            try:
+                value, kind = await asyncio.wait_for(future, self.clock.reply_timeout(timeout_s))
+                return self.autopilot.decode_param(value, kind)
+            except TimeoutError:
+                continue
+            finally:
+                self._params.pop(name, None)
+        raise LinkError(f"no PARAM_VALUE for {name} after {attempts} tries")
 
     async def arm(self) -> None:
         await self.command_ok(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0, text="arming refused")
 
     def send_setpoint(self, command: VelocityCommand) -> None:
-        if self.target is None:
+        if self.target is None or self.autopilot is None:
             return
         t_ms = int(self.clock.now() * 1000) & 0xFFFFFFFF
-        self.send(setpoint_message(command, t_ms, self.target[0], self.target[1]))
+        self.send(self.autopilot.setpoint(command, t_ms, self.target[0], self.target[1]))
 
     def say(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
         """A STATUSTEXT for the ground station (Mission Planner / QGC show it)."""
@@ -405,6 +460,9 @@ _HANDLERS: dict[str, Callable[[Vehicle, MAVMessage, float], None]] = {
     "LOCAL_POSITION_NED": Vehicle._on_local,
     "ATTITUDE": Vehicle._on_attitude,
     "EKF_STATUS_REPORT": Vehicle._on_ekf,
+    "ESTIMATOR_STATUS": Vehicle._on_estimator,
+    "SYS_STATUS": Vehicle._on_sys_status,
+    "PARAM_VALUE": Vehicle._on_param,
     "GPS_GLOBAL_ORIGIN": Vehicle._on_origin,
     "HOME_POSITION": Vehicle._on_home,
     "COMMAND_ACK": Vehicle._on_ack,
