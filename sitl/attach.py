@@ -148,6 +148,8 @@ class Attachment:
         self._next_range_ms: int | None = None
         self._asked: dict[int, float] = {}    # message id -> SITL seconds it was last asked for
         self._acked: set[int] = set()
+        self._outstanding: list[int] = []      # ids asked for, in order, not yet answered
+        self._first_ask_ms: int | None = None  # SITL time of the first request: SIMSTATE's wait starts there
         self.in_contact = False
         self.stats = AttachStats()
         self.rows: list[tuple[float, float, float, float, float, int, float]] = []  # since last drain
@@ -173,9 +175,15 @@ class Attachment:
         t_ms = getattr(msg, "time_boot_ms", None)
         if isinstance(t_ms, int) and kind in ("SYSTEM_TIME", "ATTITUDE", "GLOBAL_POSITION_INT"):
             self.t_ms = t_ms if self.t_ms is None else max(self.t_ms, t_ms)
+            if self._asked and self._first_ask_ms is None:
+                self._first_ask_ms = self.t_ms
         if kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            # an ACK does not say which message id it answers: ArduPilot answers commands in the
+            # order they came, so it answers the oldest request still outstanding
+            answered = self._outstanding.pop(0) if self._outstanding else None
             if msg.result == M.MAV_RESULT_ACCEPTED:
-                self._acked |= set(self._asked)
+                if answered is not None:
+                    self._acked.add(answered)
             else:
                 self.events.append(f"SET_MESSAGE_INTERVAL refused (MAV_RESULT {msg.result}); asking again")
         elif kind == "SIMSTATE":
@@ -195,7 +203,7 @@ class Attachment:
         elif kind == "GLOBAL_POSITION_INT" and self.source in TRUTH:
             self._compare_estimate(msg.lat * 1e-7, msg.lon * 1e-7)
         elif kind == "GLOBAL_POSITION_INT" and self.source not in TRUTH:
-            if self.source is None and self.sim_s() < SIMSTATE_WAIT_S:
+            if self.source is None and not self._simstate_overdue():
                 return
             if self.source is None:
                 self.source = PoseSource.ESTIMATE
@@ -218,6 +226,13 @@ class Attachment:
                                                math.degrees(abs(wrap_angle(self._yaw_est - t_yaw))))
         if len(self._estimate_errors) % 25 == 0:
             s.estimate_error_p95_m = float(np.percentile(self._estimate_errors, 95))
+
+    def _simstate_overdue(self) -> bool:
+        """SIMSTATE_WAIT_S of SITL time since it was first asked for (a SITL that booted long ago
+        still gets its chance to answer)."""
+        if self.t_ms is None or self._first_ask_ms is None:
+            return False
+        return self.t_ms - self._first_ask_ms >= SIMSTATE_WAIT_S * 1000.0
 
     def sim_s(self) -> float:
         if self.t_ms is None or self._t0_ms is None:
@@ -281,6 +296,11 @@ class Attachment:
             if last is not None and abs(now - last) < REQUEST_RETRY_S:
                 continue
             self._asked[msg_id] = now
+            if msg_id in self._outstanding:
+                self._outstanding.remove(msg_id)
+            self._outstanding.append(msg_id)
+            if self._first_ask_ms is None:
+                self._first_ask_ms = self.t_ms   # None before any time: the first one heard
             out.append(M.MAVLink_command_long_message(self.system_id, self.autopilot_component,
                                                       M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
                                                       1e6 / POSE_RATE_HZ, 0, 0, 0, 0, 0))
@@ -292,7 +312,9 @@ class Attachment:
             return []
         if self._next_range_ms is not None and self.t_ms < self._next_range_ms:
             return []
-        self._next_range_ms = self.t_ms + self.period_ms
+        if self._next_range_ms is None or self.t_ms - self._next_range_ms > self.period_ms:
+            self._next_range_ms = self.t_ms    # first, or far behind: no burst to catch up
+        self._next_range_ms += self.period_ms  # on the period's grid, not drifting by each late call
         t = self.sim_s()
         if self.faults.ranges_stopped(t):
             return []
