@@ -1,0 +1,200 @@
+"""The service against PX4's own SITL (SIH, the Ackermann rover), the world attached.
+
+Skipped with a one-line reason unless ``PX4_SITL`` names a PX4 build laid out as
+``../shared/px4/`` (or that folder exists beside the checkout). Each PX4 runs in its own working
+directory and ``-i`` instance on loopback ports chosen by ``sitl/rigs/px4.py``, never PX4's fixed
+14540/14580, so two can run at once. ``rover-iba-sitl --attach`` reads PX4's
+HIL_STATE_QUATERNION (SIH's truth) and sends the world's lidar straight to the service's port.
+Ground truth is the attached sensors' trajectory: a body overlap there fails the test whatever
+the service reported. The pilot is a ground station driven through MAVSDK on PX4's GCS link
+(docs/px4.md says why the service itself keeps pymavlink). ``make px4-e2e`` runs this file alone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import os
+import select
+import socket
+import threading
+import time
+from contextlib import aclosing
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rover_iba.autopilot import px4 as p
+from rover_iba.mavlink.framing import FrameCodec
+from rover_iba.world import load_world
+from sitl.rigs.px4 import ENV, Px4Process, find_px4, start_px4
+from tests.ardupilot_process import collided_rows, ekf_goal
+from tests.conftest import LIDAR72, WORLDS
+from tests.sitl_process import start_service
+from tests.timing import speedup_for
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _find() -> tuple[Any, str]:
+    if os.environ.get(ENV):
+        return find_px4()
+    for cand in (ROOT.parent / "shared" / "px4", ROOT.parent.parent / "shared" / "px4"):
+        if (cand / "bin" / "px4").is_file():
+            return find_px4({ENV: str(cand)})
+    return find_px4({})
+
+
+BUILD, WHY_NOT = _find()
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BUILD is None, reason=f"genuine PX4 SITL: {WHY_NOT}")]
+SPEEDUP = speedup_for(3.0)   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at load 6 (docs/px4.md)
+
+
+class Relay:
+    """Between PX4's onboard link (and the attached sensors) and the service: forwards both ways
+    and records each frame with the wall-clock time it passed."""
+
+    def __init__(self, px4: Px4Process) -> None:
+        self.outer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.outer.bind(("127.0.0.1", px4.service_port))      # where PX4 and the sensors send
+        self.inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.inner.bind(("127.0.0.1", 0))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            self.service_port = int(s.getsockname()[1])
+        self.px4_addr = ("127.0.0.1", px4.px4_service_port)
+        self.from_service: list[tuple[float, Any]] = []
+        self.from_px4: list[tuple[float, Any]] = []
+        self._rx_px4, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
+        self._run = True
+        self._thread = threading.Thread(target=self._pump, daemon=True, name="px4 relay")
+        self._thread.start()
+
+    def _pump(self) -> None:
+        while self._run:
+            ready, _, _ = select.select([self.outer, self.inner], [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65536)
+                now = time.monotonic()
+                if s is self.outer:
+                    if addr[1] == self.px4_addr[1]:
+                        self.from_px4 += [(now, m) for m in self._rx_px4.feed(data, datagram=True)]
+                    self.inner.sendto(data, ("127.0.0.1", self.service_port))
+                else:
+                    self.from_service += [(now, m) for m in self._rx_svc.feed(data, datagram=True)]
+                    self.outer.sendto(data, self.px4_addr)
+
+    def close(self) -> None:
+        self._run = False
+        self._thread.join(2)
+        self.outer.close()
+        self.inner.close()
+
+
+def _start(tmp_path: Path, world: str) -> Px4Process:
+    assert BUILD is not None
+    w = load_world(WORLDS / f"{world}.toml")
+    return start_px4(BUILD, w, speedup=SPEEDUP, workdir=tmp_path / "px4", world_path=WORLDS / f"{world}.toml",
+                     trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72)
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="measured: 1 reached of 3 (x2.7, 191 s simulated, path 68.9 m, nothing touched); "
+    "twice the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
+    "cannot run (sent as a stop), held it there 100-200 s while SIH's stopped rover crept 0.5-6 mm/s, "
+    "once into the block; needs the car config (docs/px4.md)")
+def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path: Path) -> None:
+    w = load_world(WORLDS / "paper.toml")
+    wall0 = time.monotonic()
+    px4 = _start(tmp_path, "paper")
+    try:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
+                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm",
+                            "--stats", str(tmp_path / "stats.json"), speedup=SPEEDUP)
+        try:
+            code = svc.wait(200)
+        finally:
+            svc.stop()
+    finally:
+        px4.stop()
+    wall = time.monotonic() - wall0
+    log = svc.log()
+    attach = json.loads((tmp_path / "attach.json").read_text()) if (tmp_path / "attach.json").exists() else {}
+    assert attach.get("pose_source") == "hil_state_quaternion", attach
+    assert collided_rows(tmp_path / "truth.csv") == 0 and attach.get("collisions") == 0, attach
+    assert "PX4: COM_OF_LOSS_T 1" in log, log[-3000:]
+    assert code == 0, f"exit {code} after {wall:.0f} s\n{log[-3000:]}"
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["path_length_m"] >= 52.4 - 0.3
+
+
+async def _pilot_takes_over(gcs_port: int, timeout_s: float) -> tuple[str, float]:
+    """MAVSDK as the pilot's ground station: wait for OFFBOARD and armed, let it drive, then
+    HOLD (PX4's AUTO.LOITER). Returns the mode MAVSDK saw and when the HOLD was asked."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{gcs_port}")
+        system = await mavsdk.first_autopilot(timeout_s=30.0)
+        assert system is not None, "MAVSDK discovered no PX4"
+        telemetry, action = TelemetryAsync(system), ActionAsync(system)
+
+        async def offboard_and_armed() -> None:
+            async with aclosing(telemetry.subscribe_flight_mode()) as modes:
+                async for mode in modes:
+                    if mode is FlightMode.OFFBOARD and await telemetry.armed():
+                        return
+
+        await asyncio.wait_for(offboard_and_armed(), timeout_s)
+        await asyncio.sleep(3.0)               # driving for a while
+        asked = time.monotonic()
+        await action.hold()
+        await asyncio.sleep(1.0)
+        return FlightMode(await telemetry.flight_mode()).name, asked
+
+
+def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    w = load_world(WORLDS / "paper.toml")
+    px4 = _start(tmp_path, "paper")
+    relay = Relay(px4)
+    try:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_port}", "--autopilot", "px4",
+                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=SPEEDUP)
+        try:
+            mode, asked = asyncio.run(asyncio.wait_for(_pilot_takes_over(px4.gcs_port, 60.0), 90.0))
+            code = svc.wait(30)
+            time.sleep(1.0)                     # anything the service still sent would arrive by now
+        finally:
+            svc.stop()
+    finally:
+        relay.close()
+        px4.stop()
+    log = svc.log()
+    assert code == 5, log[-3000:]
+    assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
+    assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
+    # PX4 forwards the ground station's own HEARTBEATs on this link (-f): the autopilot's only
+    heartbeats = [(t, m) for t, m in relay.from_px4 if m.get_type() == "HEARTBEAT"
+                  and (m.get_srcSystem(), m.get_srcComponent()) == (px4.system_id, 1)]
+    offboard = [t for t, m in heartbeats if m.custom_mode == p.OFFBOARD]
+    assert offboard, "PX4 never reported OFFBOARD"
+    left = next(t for t, m in heartbeats if t > offboard[0] and m.custom_mode != p.OFFBOARD)
+    seq = [(round(t - asked, 2), p.mode_name(m.custom_mode), m.get_srcSystem(), m.get_srcComponent(), m.type)
+           for t, m in heartbeats]
+    assert left >= asked - 0.1, seq
+    setpoints = [t for t, m in relay.from_service if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert setpoints and setpoints[0] < left
+    late = [t for t in setpoints if t > left + 0.3]      # three ticks after PX4 said so
+    modes = [t for t, m in relay.from_service if m.get_type() == "COMMAND_LONG" and m.command == 176 and t > left]
+    assert not late, f"{len(late)} setpoints after PX4 left OFFBOARD, the last {late[-1] - left:.2f} s after"
+    assert not modes, "the service asked for a mode after the pilot took the rover"
+    before = [t for t in setpoints if t <= left]
+    print(f"PX4 left OFFBOARD {left - asked:.2f} s after the HOLD was asked; last setpoint {before[-1] - left:+.3f} s; "
+          f"setpoint gap max {max(b - a for a, b in itertools.pairwise(before)):.3f} s")
