@@ -8,6 +8,7 @@
 #                    live fleet map in the browser (its URL and a login are printed)
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make ardupilot-e2e  the service against ArduPilot's own SITL alone (needs ARDUPILOT_ROVER_SITL)
+#   make px4-e2e     the service against PX4's own SIH rover alone (needs PX4_SITL or ../shared/px4)
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
@@ -32,7 +33,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-docs clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -71,6 +72,9 @@ E2E_TESTS := $(sort $(wildcard tests/test_*e2e.py)) tests/test_sitl_mavsdk.py te
 # ArduPilot's own SITL (ARDUPILOT_ROVER_SITL; docs/ardupilot.md): the genuine layer alone
 ardupilot-e2e: venv
 	$(PY) -m pytest -q tests/test_ardupilot_e2e.py
+
+px4-e2e: venv
+	$(PY) -m pytest -q tests/test_px4_e2e.py
 
 test: venv
 	$(PY) -m pytest -q -n 2 $(addprefix --ignore=,$(E2E_TESTS)) tests/
