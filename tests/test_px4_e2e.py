@@ -102,10 +102,10 @@ def _start(tmp_path: Path, world: str) -> Px4Process:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured: 1 reached of 3 (x2.7, 191 s simulated, path 68.9 m, nothing touched); "
-    "twice the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
+    reason="measured: 1 reached of 4 (x2.7, 191 s simulated, path 68.9 m, nothing touched); "
+    "3 times the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
     "cannot run (sent as a stop: 3462 of ~4300 ticks), held it there while the stopped rover crept "
-    "0.5-4.4 mm/s, once into the block and, blind inside it, through it; needs the car config (docs/px4.md)")
+    "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md)")
 def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path: Path) -> None:
     w = load_world(WORLDS / "paper.toml")
     wall0 = time.monotonic()
