@@ -102,7 +102,7 @@ def _start(tmp_path: Path, world: str) -> Px4Process:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured: 1 reached of 4 (x2.7, 191 s simulated, path 68.9 m, nothing touched); "
+    reason="measured: 2 reached of 5 (x2.7, 177-191 s simulated, path 66-69 m, nothing touched); "
     "3 times the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
     "cannot run (sent as a stop: 3462 of ~4300 ticks), held it there while the stopped rover crept "
     "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md)")
@@ -198,3 +198,53 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     before = [t for t in setpoints if t <= left]
     print(f"PX4 left OFFBOARD {left - asked:.2f} s after the HOLD was asked; last setpoint {before[-1] - left:+.3f} s; "
           f"setpoint gap max {max(b - a for a, b in itertools.pairwise(before)):.3f} s")
+
+
+def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) -> None:
+    """SIGKILL while driving: PX4 leaves OFFBOARD once COM_OF_LOSS_T has passed without a
+    setpoint and brakes (COM_OBL_RC_ACT 0, Position mode), seen from its ground-station link."""
+    from pymavlink import mavutil
+
+    w = load_world(WORLDS / "paper.toml")
+    px4 = _start(tmp_path, "paper")
+    os.environ.setdefault("MAVLINK20", "1")
+    gcs: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255,
+                                          source_component=190)
+    try:
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
+                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=SPEEDUP)
+        try:
+            speed = 0.0
+            deadline = time.monotonic() + 60.0
+            while speed < 0.3 and time.monotonic() < deadline:   # OFFBOARD, armed and moving
+                m = gcs.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                    speed = (m.vx ** 2 + m.vy ** 2) ** 0.5
+            assert speed >= 0.3, svc.log()[-3000:]
+            os.kill(svc.proc.pid, 9)
+            killed = time.monotonic()
+            left = stopped = None
+            texts = []
+            while time.monotonic() < killed + 20.0 and stopped is None:
+                m = gcs.recv_match(blocking=True, timeout=0.5)
+                if m is None:
+                    continue
+                kind = m.get_type()
+                if kind == "STATUSTEXT":
+                    texts.append(m.text)
+                elif kind == "HEARTBEAT" and m.get_srcSystem() == px4.system_id and m.get_srcComponent() == 1:
+                    if left is None and m.custom_mode != p.OFFBOARD:
+                        left = (time.monotonic() - killed, p.mode_name(m.custom_mode))
+                elif kind == "LOCAL_POSITION_NED" and left is not None and (m.vx ** 2 + m.vy ** 2) ** 0.5 < 0.1:
+                    stopped = time.monotonic() - killed
+        finally:
+            svc.stop()
+    finally:
+        gcs.close()
+        px4.stop()
+    assert left is not None, texts
+    # COM_OF_LOSS_T (1 s simulated) and PX4's 1 Hz HEARTBEAT, with room for a loaded machine
+    assert left[0] < 5.0 and left[1] != "OFFBOARD", (left, texts)
+    assert stopped is not None and stopped < left[0] + 5.0, (left, stopped, texts)
+    print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.2f} s later (wall, x{SPEEDUP:g}), below 0.1 m/s "
+          f"{stopped:.2f} s later; {[t for t in texts if 'ailsafe' in t]}")
