@@ -66,7 +66,7 @@ def test_the_grid_is_the_product_in_the_order_asked() -> None:
 def test_a_point_overrides_the_config_for_the_planner_only(lidar_config: RoverConfig) -> None:
     base = planner_params(lidar_config, {})
     assert base == PlannerParams.from_config(lidar_config.vehicle, lidar_config.planner,
-                                          lidar_config.service.setpoint_lifetime_s)
+                                          lidar_config.service.offline_lifetime_s)
     swept = planner_params(lidar_config, {"follow_margin_m": 0.2, "carve_history": 4})
     assert (swept.follow_margin_m, swept.carve_history) == (0.2, 4)
     assert swept.radius_m == base.radius_m
