@@ -102,7 +102,7 @@ def _start(tmp_path: Path, world: str) -> Px4Process:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured: 2 reached of 5 (x2.7, 177-191 s simulated, path 66-69 m, nothing touched); "
+    reason="measured: 3 reached of 6 (x1.9-2.7, 177-254 s simulated, path 66-74 m, nothing touched); "
     "3 times the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
     "cannot run (sent as a stop: 3462 of ~4300 ticks), held it there while the stopped rover crept "
     "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md)")
