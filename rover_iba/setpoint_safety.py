@@ -11,12 +11,8 @@ so the planner's path is kept, only slower) until it does. Where no forward spee
 safe, the planner's turn rate is kept alone: a disc turning on the spot sweeps nothing.
 
 Rule per command (speed v, turn rate w; curvature k = w / v held fixed):
-``v * (lifetime_s + reaction_s) + v**2 / (2 * decel) <= free length along the path``, the path
-being ``v * (lifetime_s + reaction_s)`` along the arc and then the braking distance straight on
-along the arc's end tangent: ArduPilot Rover brakes with no turn ("do not turn while slowing
-down", ``Mode::stop_vehicle`` in Rover/mode.cpp). Where the command turns, the speed that meets
-the rule is found by bisection (the braking line starts where the speed puts the arc's end).
-The free length ends at the first point of the path closer than ``radius + min_margin`` to a sensed
+``v * (lifetime_s + reaction_s) + v**2 / (2 * decel) <= free length along the arc``, where the
+free length ends at the first point of the arc closer than ``radius + min_margin`` to a sensed
 obstacle point (and closer than where the rover is now, so a rover already squeezing through a
 doorway at the margin may still move along it). Obstacle points are every finite reading,
 spread across its field of view (a wide sector is taken as an obstacle anywhere in its arc).
@@ -46,7 +42,6 @@ SAMPLE_M = 0.05
 SPREAD_RAD = math.radians(5.0)   # points across a wide field of view
 MIN_USEFUL_MPS = 0.03            # slower than this: turn on the spot instead
 SQUEEZE_TOLERANCE_M = 0.01
-SPEED_SEARCH_STEPS = 10        # bisection steps: the speed to within 1/1024 of the command's
 
 
 def obstacle_points(scan: RangeScan) -> FloatArray:
@@ -66,6 +61,17 @@ def obstacle_points(scan: RangeScan) -> FloatArray:
     return pts
 
 
+def arc_samples(curvature_per_m: float, direction: float, length_m: float) -> tuple[FloatArray, FloatArray]:
+    """Body-frame points (x, y) every SAMPLE_M along an arc from the rover (at most one turn)."""
+    if abs(curvature_per_m) > 1e-9:
+        length_m = min(length_m, math.tau / abs(curvature_per_m))
+    s = np.linspace(0.0, length_m, max(2, math.ceil(length_m / SAMPLE_M) + 1))
+    if abs(curvature_per_m) < 1e-9:
+        return direction * s, np.zeros_like(s)
+    k = curvature_per_m
+    return direction * np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k
+
+
 def box_distances(points: FloatArray, x: FloatArray, y: FloatArray, yaw: FloatArray, body: Body) -> FloatArray:
     """Per pose (body-frame x, y, yaw of the rear axle): distance from the rectangle to the nearest point."""
     front, rear, half_width = body
@@ -76,54 +82,29 @@ def box_distances(points: FloatArray, x: FloatArray, y: FloatArray, yaw: FloatAr
     return result
 
 
-def path_samples(curvature_per_m: float, direction: float, arc_m: float,
-                 straight_m: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Body-frame poses (x, y, yaw) every SAMPLE_M along the path a command traces when the
-    autopilot is left alone with it: ``arc_m`` along its arc, then ``straight_m`` straight on along
-    the arc's end tangent (ArduPilot Rover brakes with no turn: ``Mode::stop_vehicle``, "do not
-    turn while slowing down"), with the distance along the path of each. The arc is sampled for
-    at most one turn (past that it retraces itself); the straight part starts from the true end."""
-    k = curvature_per_m
-    turn = abs(k) > 1e-9
-    drawn = min(arc_m, math.tau / abs(k)) if turn else arc_m
-    s = np.linspace(0.0, drawn, max(2, math.ceil(drawn / SAMPLE_M) + 1))
-    if turn:
-        x, y, yaw = direction * np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k, direction * k * s
-        end_yaw = direction * k * arc_m
-        ex, ey = direction * math.sin(k * arc_m) / k, (1.0 - math.cos(k * arc_m)) / k
-    else:
-        x, y, yaw = direction * s, np.zeros_like(s), np.zeros_like(s)
-        end_yaw, ex, ey = 0.0, direction * arc_m, 0.0
-    if straight_m <= 0.0:
-        return x, y, yaw, s
-    t = np.linspace(0.0, straight_m, max(2, math.ceil(straight_m / SAMPLE_M) + 1))[1:]
-    heading = end_yaw + (0.0 if direction > 0 else math.pi)   # the way the rover moves
-    return (np.concatenate((x, ex + t * math.cos(heading))), np.concatenate((y, ey + t * math.sin(heading))),
-            np.concatenate((yaw, np.full_like(t, end_yaw))), np.concatenate((s, arc_m + t)))
-
-
 def free_length_m(points: FloatArray, curvature_per_m: float, direction: float, length_m: float,
-                  clearance_m: float, body: Body | None = None, straight_m: float = 0.0) -> float:
-    """Path length the body can travel (``length_m`` on the arc, then ``straight_m`` straight on,
-    see :func:`path_samples`) before it comes closer than ``clearance_m`` to a point (and closer
-    than it is now). With ``body`` the clearance is the rectangle's gap (the margin)."""
-    total = length_m + straight_m
+                  clearance_m: float, body: Body | None = None) -> float:
+    """Arc length the body can travel before it comes closer than ``clearance_m`` to a point
+    (and closer than it is now). With ``body`` the clearance is the rectangle's gap (the margin)."""
     if not len(points):
-        return total
-    x, y, yaw, s = path_samples(curvature_per_m, direction, length_m, straight_m)
+        return length_m
+    x, y = arc_samples(curvature_per_m, direction, length_m)
     if body is not None:
-        reach = math.hypot(max(body[0], body[1]), body[2]) + clearance_m + float(np.hypot(x, y).max())
+        s = np.linspace(0.0, length_m if abs(curvature_per_m) < 1e-9 else
+                        min(length_m, math.tau / abs(curvature_per_m)), len(x))
+        reach = math.hypot(max(body[0], body[1]), body[2]) + clearance_m + float(s[-1])
         near = points[np.hypot(points[:, 0], points[:, 1]) <= reach]
         if not len(near):
-            return total
-        d = box_distances(near, x, y, yaw, body)
+            return length_m
+        d = box_distances(near, x, y, direction * curvature_per_m * s, body)
     else:
         d = np.sqrt((x[:, None] - points[None, :, 0]) ** 2 + (y[:, None] - points[None, :, 1]) ** 2).min(axis=1)
     limit = min(clearance_m, float(d[0]) - SQUEEZE_TOLERANCE_M)
     bad = np.nonzero(d < limit)[0]
     if not len(bad):
-        return total
-    return float(s[max(0, int(bad[0]) - 1)])
+        return length_m
+    i = int(bad[0])
+    return float(length_m * max(0, i - 1) / (len(d) - 1))
 
 
 def safe_speed_mps(free_m: float, horizon_s: float, decel_mps2: float) -> float:
@@ -147,29 +128,15 @@ def bounded_speed(speed_mps: float, yaw_rate_radps: float, points_body: FloatArr
     if lifetime_s <= 0.0 or abs(v) < 1e-6:
         return (0.0, 0.0, w != 0.0) if body is not None and abs(v) < 1e-6 else (v, w, False)
     horizon = lifetime_s + reaction_s + max(0.0, data_age_s)
+    need = abs(v) * horizon + v * v / (2.0 * decel_mps2)
     curvature = w / v
     arcs = [curvature]
     if body is not None and previous_curvature is not None and abs(previous_curvature - curvature) > 1e-6:
         arcs += [previous_curvature, 0.5 * (previous_curvature + curvature)]
-    direction = math.copysign(1.0, v)
-
-    def clear(speed: float) -> bool:
-        run, brake = speed * horizon, speed * speed / (2.0 * decel_mps2)
-        return all(free_length_m(points_body, k, direction, run, clearance_m, body, brake) >= run + brake - 1e-9
-                   for k in arcs)
-
-    if clear(abs(v)):
+    free = min(free_length_m(points_body, k, math.copysign(1.0, v), need, clearance_m, body) for k in arcs)
+    if free >= need - 1e-9:
         return v, w, False
-    if all(abs(k) < 1e-9 for k in arcs):   # straight: the free length does not depend on the speed
-        free = free_length_m(points_body, 0.0, direction, abs(v) * horizon + v * v / (2.0 * decel_mps2),
-                             clearance_m, body)
-        allowed = safe_speed_mps(free, horizon, decel_mps2)
-    else:   # the braking line leaves the arc where the speed puts its end: search the speed
-        lo, hi = 0.0, abs(v)
-        for _ in range(SPEED_SEARCH_STEPS):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if clear(mid) else (lo, mid)
-        allowed = lo
+    allowed = safe_speed_mps(free, horizon, decel_mps2)
     if allowed < MIN_USEFUL_MPS:
         return 0.0, (0.0 if body is not None else w), True
     v2 = math.copysign(allowed, v)

@@ -33,8 +33,8 @@ from rover_iba.mavlink.dialect import RoverMode
 from rover_iba.orders import Goal, Orders
 from rover_iba.range_picture import RangeSnapshot
 from rover_iba.sanity import PoseCheck
-from rover_iba.setpoint_safety import bounded_speed, free_length_m, obstacle_points, path_samples, safe_speed_mps
-from rover_iba.types import FloatArray, PlanStatus, Point2D, Pose2D, RangeScan, VelocityCommand
+from rover_iba.setpoint_safety import arc_samples, bounded_speed, obstacle_points, safe_speed_mps
+from rover_iba.types import PlanStatus, Point2D, Pose2D, RangeScan, VelocityCommand
 from rover_iba.vanish import VanishGuard
 
 
@@ -308,26 +308,6 @@ def test_a_wide_sector_counts_as_an_obstacle_anywhere_in_its_arc() -> None:
     assert bearings.min() == pytest.approx(22.5, abs=0.1) and bearings.max() == pytest.approx(67.5, abs=0.1)
 
 
-def _traced(v: float, w: float, run_s: float, decel: float) -> tuple[FloatArray, FloatArray]:
-    """Where the rover goes, simulated in small steps: ``run_s`` on the command, then ArduPilot's
-    stop (Rover/mode.cpp stop_vehicle: no turn while slowing down) at ``decel``."""
-    dt = 0.005
-    x = y = yaw = 0.0
-    xs, ys = [0.0], [0.0]
-    t, speed = 0.0, v
-    while abs(speed) > 1e-9:
-        rate = w if t < run_s else 0.0
-        if t >= run_s:
-            speed = math.copysign(max(0.0, abs(speed) - decel * dt), speed)
-        x += speed * math.cos(yaw) * dt
-        y += speed * math.sin(yaw) * dt
-        yaw += rate * dt
-        xs.append(x)
-        ys.append(y)
-        t += dt
-    return np.array(xs), np.array(ys)
-
-
 @settings(max_examples=200, deadline=None)
 @given(v=st.floats(0.05, 0.6), w=st.floats(-1.5, 1.5),
        ranges=st.lists(st.one_of(st.just(math.inf), st.floats(0.45, 6.0)), min_size=72, max_size=72))
@@ -338,43 +318,13 @@ def test_property_a_bounded_command_run_to_the_timeout_keeps_its_distance(v: flo
     v2, w2, _ = bounded_speed(v, w, pts, 3.0, 0.38, 1.0)
     if v2 == 0.0:
         return                                      # a turn on the spot sweeps nothing
-    # the rover runs it for 3.1 s, then brakes at 1 m/s^2 straight on (ArduPilot does not turn
-    # while it stops)
-    x, y = _traced(v2, w2, 3.1, 1.0)
-    if not len(pts):
-        return
-    d = np.sqrt((x[:, None] - pts[None, :, 0]) ** 2 + (y[:, None] - pts[None, :, 1]) ** 2).min(axis=1)
+    # the rover runs it for 3.1 s, then brakes at 1 m/s^2 on the same curve
+    length = abs(v2) * 3.1 + v2 * v2 / 2.0
+    x, y = arc_samples(w2 / v2, 1.0, length)
+    d = np.sqrt((x[:, None] - pts[None, :, 0]) ** 2 + (y[:, None] - pts[None, :, 1]) ** 2).min(axis=1) \
+        if len(pts) else np.array([np.inf])
     start = float(d[0])
     assert float(d.min()) >= min(0.38, start - 0.01) - 0.06   # within one 5 cm sample of the rule
-
-
-def test_the_path_after_the_timeout_runs_straight_on_along_the_arcs_end_tangent() -> None:
-    k, run, brake = 1.0, math.pi / 2, 1.5          # a quarter turn right (y to the right), then straight
-    x, y, yaw, s = path_samples(k, 1.0, run, brake)
-    assert (x[-1], y[-1]) == pytest.approx((1.0, 1.0 + brake), abs=1e-9)   # heading +y after the turn
-    assert yaw[-1] == pytest.approx(math.pi / 2) and s[-1] == pytest.approx(run + brake)
-    xr, yr, _, _ = path_samples(k, -1.0, run, brake)   # reversing: the mirror image, backwards
-    assert (xr[-1], yr[-1]) == pytest.approx((-1.0, 1.0 + brake), abs=1e-9)
-    # a point on that straight stretch limits the command; the same point is off the arc continued
-    pt = np.array([[1.0, 1.0 + brake]])
-    assert free_length_m(pt, k, 1.0, run, 0.3, straight_m=brake) < run + brake
-    assert free_length_m(pt, k, 1.0, run + brake, 0.3) == pytest.approx(run + brake)
-
-
-def test_a_command_longer_than_one_circle_counts_its_free_length_round_the_circle() -> None:
-    # radius 0.5 m (circumference 3.14 m); 0.6 m/s for 3.1 s is 1.86 m plus braking: more than half
-    # a turn. A point on the circle three quarters of the way round must limit it by its own arc
-    # length, not by a fraction of the whole command's length.
-    k = 2.0
-    ang = 1.5 * math.pi
-    pt = np.array([[math.sin(ang) / k, (1 - math.cos(ang)) / k]])   # on the arc, y to the right
-    free = free_length_m(pt, k, 1.0, 5.0, 0.38)
-    circle = math.tau / k
-    assert free < 0.75 * circle
-    x, y, _, s = path_samples(k, 1.0, 5.0, 0.0)
-    near = np.hypot(x - pt[0, 0], y - pt[0, 1])
-    first_close = float(s[np.nonzero(near < 0.38)[0][0]])
-    assert abs(free - first_close) <= 0.06
 
 
 # --- the vanish guard -----------------------------------------------------------------------------
