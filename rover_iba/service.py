@@ -37,7 +37,6 @@ from typing import Any, TypeVar
 import numpy as np
 
 from rover_iba.autopilot import Autopilot
-from rover_iba.car_steering import wire_command
 from rover_iba.clock import Clock
 from rover_iba.config import RoverConfig
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
@@ -567,7 +566,7 @@ class Service:
                     if runnable != cmd:
                         self.stats.unrunnable += 1
                         cmd = runnable
-                    v.send_setpoint(wire_command(self.config.vehicle, cmd))   # a car: the rate ArduPilot needs
+                    v.send_setpoint(ap.wire(self.config.vehicle, cmd))   # e.g. ArduPilot's car: the rate it needs
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
                 else:

@@ -178,8 +178,8 @@ class Attachment:
             self.t_ms = t_ms if self.t_ms is None else max(self.t_ms, t_ms)
             if self._asked and self._first_ask_ms is None:
                 self._first_ask_ms = self.t_ms
-        if kind == "HEARTBEAT" and msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and self.t_ms is not None:
-            self.faults.armed(self.sim_s())    # faults given ``since=arm`` count from here
+        if kind == "HEARTBEAT" and msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and self._t0_ms is not None:
+            self.faults.armed(self.sim_s())    # faults given ``since=arm`` count from here (the sensors' clock)
         if kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             # an ACK does not say which message id it answers: ArduPilot answers commands in the
             # order they came, so it answers the oldest request still outstanding

@@ -145,3 +145,19 @@ def test_px4_takes_its_yaw_gain_from_the_vehicle_and_warns_of_a_failsafe_that_dr
     warnings = px4.configure({"RO_YAW_P": 0.0, "COM_OBL_RC_ACT": 3.0})
     assert px4.yaw_gain == 5.0 and len(warnings) == 2
     assert any("Return mode" in w for w in warnings) and any("RO_YAW_P" in w for w in warnings)
+
+
+def test_only_ardupilot_gets_its_car_steering_correction_on_the_wire() -> None:
+    from pathlib import Path
+
+    from rover_iba.car_steering import wire_command
+    from rover_iba.config import load_rover_config
+    root = Path(__file__).resolve().parent.parent
+    car = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
+    skid = load_rover_config(root / "configs" / "rover.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
+    cmd = VelocityCommand(0.44, 0.3)
+    ardupilot, px4 = ArduPilotRover(), Px4Rover()
+    assert ardupilot.wire(car, cmd) == wire_command(car, cmd)
+    assert ardupilot.wire(car, cmd).yaw_rate_radps != cmd.yaw_rate_radps   # the correction is there
+    assert ardupilot.wire(skid, cmd) == cmd
+    assert px4.wire(car, cmd) == cmd and px4.wire(skid, cmd) == cmd        # PX4 converts rates itself

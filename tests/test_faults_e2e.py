@@ -46,7 +46,7 @@ def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collis
 
 
 def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
-    speedup = speedup_for(5.0)   # 5 on an idle machine, scaled by the CPU share there is (tests/timing.py)
+    speedup = speedup_for(5.0, runs=len(worlds))   # 5 idle, scaled by the CPU share and the rovers (tests/timing.py)
     runs: list[Any] = []
     with ExitStack() as stack:
         for world in worlds:

@@ -169,9 +169,9 @@ async def _drive_through_the_page(broker: Broker, url: str, tmp_path: Path) -> N
 
             await _wait("both rovers drawn", lambda: page.evaluate(
                 "Object.keys(window.fleetMap.drawn).length === 2"), 30.0)
-            speedup = _measured_speedup(op, "rover1")
-            assert speedup > 1.0, f"the SITL ran at {speedup:.2f}x of the {speedup():g}x asked: the machine is too busy"
-            sim = 1.0 / speedup   # wall seconds per simulated second, as measured
+            achieved = _measured_speedup(op, "rover1")
+            assert achieved > 1.0, f"the SITL ran at {achieved:.2f}x of the {speedup():g}x asked: machine too busy"
+            sim = 1.0 / achieved   # wall seconds per simulated second, as measured
 
             # 1. where each rover is drawn matches its MQTT state, within one update (state_rate_hz 4)
             for _ in range(5):

@@ -13,6 +13,7 @@ the service reported. The pilot is a ground station driven through MAVSDK on PX4
 from __future__ import annotations
 
 import asyncio
+import functools
 import itertools
 import json
 import os
@@ -49,7 +50,13 @@ def _find() -> tuple[Any, str]:
 
 BUILD, WHY_NOT = _find()
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(BUILD is None, reason=f"genuine PX4 SITL: {WHY_NOT}")]
-SPEEDUP = speedup_for(3.0)   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at load 6 (docs/px4.md)
+NOMINAL = 3.0   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at load 6 (docs/px4.md)
+
+
+@functools.cache
+def speedup() -> float:
+    """Measured when the module's first test starts (not at import: collection is earlier)."""
+    return speedup_for(NOMINAL)
 
 
 class Relay:
@@ -96,7 +103,7 @@ class Relay:
 def _start(tmp_path: Path, world: str) -> Px4Process:
     assert BUILD is not None
     w = load_world(WORLDS / f"{world}.toml")
-    return start_px4(BUILD, w, speedup=SPEEDUP, workdir=tmp_path / "px4", world_path=WORLDS / f"{world}.toml",
+    return start_px4(BUILD, w, speedup=speedup(), workdir=tmp_path / "px4", world_path=WORLDS / f"{world}.toml",
                      trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72)
 
 
@@ -113,7 +120,7 @@ def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm",
-                            "--stats", str(tmp_path / "stats.json"), speedup=SPEEDUP)
+                            "--stats", str(tmp_path / "stats.json"), speedup=speedup())
         try:
             code = svc.wait(200)
         finally:
@@ -166,7 +173,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     relay = Relay(px4)
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_port}", "--autopilot", "px4",
-                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=SPEEDUP)
+                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
         try:
             mode, asked = asyncio.run(asyncio.wait_for(_pilot_takes_over(px4.gcs_port, 60.0), 90.0))
             code = svc.wait(30)
@@ -212,7 +219,7 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
                                           source_component=190)
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
-                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=SPEEDUP)
+                            "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
         try:
             speed = 0.0
             deadline = time.monotonic() + 60.0
@@ -246,5 +253,5 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
     # COM_OF_LOSS_T (1 s simulated) and PX4's 1 Hz HEARTBEAT, with room for a loaded machine
     assert left[0] < 5.0 and left[1] != "OFFBOARD", (left, texts)
     assert stopped is not None and stopped < left[0] + 5.0, (left, stopped, texts)
-    print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.2f} s later (wall, x{SPEEDUP:g}), below 0.1 m/s "
+    print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.2f} s later (wall, x{speedup():g}), below 0.1 m/s "
           f"{stopped:.2f} s later; {[t for t in texts if 'ailsafe' in t]}")

@@ -66,7 +66,7 @@ def _run_batch(tmp_path: Path,
                 deadline = time.monotonic() + 40
                 while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:
                     time.sleep(0.1)
-                time.sleep(2.0)
+                time.sleep(max(2.0, 12.0 / speedup))   # >10 simulated s of standing still to look at
                 svc.proc.send_signal(signal.SIGTERM)
                 code = svc.wait(10)
             rows = list(csv.DictReader(traj.open()))

@@ -17,7 +17,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from rover_iba.autopilot.base import Autopilot, ModeRequest, VehicleStatus
-from rover_iba.config import ARDUPILOT_LIFETIME_S
+from rover_iba.car_steering import wire_command
+from rover_iba.config import ARDUPILOT_LIFETIME_S, VehicleLimits
 from rover_iba.mavlink import dialect as d
 from rover_iba.mavlink.codec import setpoint_message
 from rover_iba.mavlink.dialect import MAVMessage, RoverMode, mavlink
@@ -65,6 +66,10 @@ class ArduPilotRover(Autopilot):
     def setpoint(self, command: VelocityCommand, time_boot_ms: int, target_system: int,
                  target_component: int) -> MAVMessage:
         return setpoint_message(command, time_boot_ms, target_system, target_component)
+
+    def wire(self, vehicle: VehicleLimits, command: VelocityCommand) -> VelocityCommand:
+        """A car: the turn-rate field ArduPilot's steering needs to make the command's arc."""
+        return wire_command(vehicle, command)
 
     def setpoint_lifetime_s(self, params: Mapping[str, float]) -> float:
         return GUIDED_TIMEOUT_S

@@ -17,9 +17,13 @@ from __future__ import annotations
 import abc
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rover_iba.mavlink.dialect import MAVMessage
 from rover_iba.types import VelocityCommand
+
+if TYPE_CHECKING:
+    from rover_iba.config import VehicleLimits
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,11 @@ class Autopilot(abc.ABC):
 
     def runnable(self, command: VelocityCommand) -> VelocityCommand:
         """What the autopilot will actually do with ``command`` (the same, unless it cannot)."""
+        return command
+
+    def wire(self, vehicle: VehicleLimits, command: VelocityCommand) -> VelocityCommand:
+        """The command as it must be written for this autopilot to make the planner's path (the
+        same unless its controller needs a correction, e.g. ArduPilot's car steering)."""
         return command
 
     @abc.abstractmethod
