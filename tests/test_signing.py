@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -153,3 +154,22 @@ def test_a_datagram_of_junk_headers_costs_a_bounded_number_of_hashes() -> None:
     rx.signing.signature = counting  # type: ignore[union-attr,method-assign]
     assert rx.feed(b"\xfd" * 65_000, datagram=True) == []
     assert calls <= 32
+
+
+def test_a_companion_whose_clock_is_behind_signs_at_the_autopilots_time_once_it_has_heard_it() -> None:
+    """A Pi without a real-time clock (or a SITL at a speed-up) is more than a minute behind the
+    GPS-timed autopilot: its new stream would be refused until it takes the newest genuine
+    timestamp it heard as its own."""
+    now = time.time()
+
+    def companion(component: int) -> FrameCodec:
+        c = FrameCodec(255, component, Signing(KEY, wall=lambda: now))
+        c.signing.timestamp = signing_timestamp(now)  # type: ignore[union-attr]
+        return c
+    autopilot = signed_sender(timestamp=signing_timestamp(now) + 10 * NEW_STREAM_WINDOW)   # ten minutes ahead
+    heard = companion(191)
+    assert len(heard.feed(autopilot.encode(heartbeat()), datagram=True)) == 1   # ahead: accepted
+    assert len(autopilot.feed(heard.encode(heartbeat()), datagram=True)) == 1   # and it is heard back
+    deaf = companion(190)                                                       # never heard the autopilot
+    assert autopilot.feed(deaf.encode(heartbeat()), datagram=True) == []
+    assert autopilot.counters.stale_streams == 1

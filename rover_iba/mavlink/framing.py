@@ -123,9 +123,12 @@ class FrameCodec:
         return out
 
     def encode(self, msg: MAVMessage) -> bytes:
-        if self.signing is not None:  # signing timestamps follow the wall clock (and only grow)
+        if self.signing is not None:
+            # signing timestamps only grow: the wall clock, or the newest genuine one heard if the
+            # other end is ahead (a GPS-timed autopilot beside a companion without a real-time
+            # clock; a SITL at a speed-up): the autopilot refuses a new stream >1 min behind its own
             sig = self._mav.signing
-            sig.timestamp = max(sig.timestamp, signing_timestamp(self.signing.wall()))
+            sig.timestamp = max(sig.timestamp, signing_timestamp(self.signing.wall()), self.signing.timestamp)
         buf: bytes = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.counters.sent += 1
