@@ -69,19 +69,21 @@ fleet-demo: venv
 	$(PY) -m sitl.rigs.fleet_demo --speedup 5 --out out/fleet-demo
 
 # The unit, property and planner layers run on both cores; the end-to-end layer (real processes
-# on loopback, whose timing is part of what is tested) runs alone after them.
+# on loopback, whose timing is part of what is tested) runs after them, two tests at a time: each
+# test's speed-up is measured when it starts and shares the machine with the other worker's
+# (tests/timing.py), and every run checks the real-time factor it got.
 E2E_TESTS := $(sort $(wildcard tests/test_*e2e.py)) tests/test_sitl_mavsdk.py tests/test_sitl_mavproxy.py
 
 # ArduPilot's own SITL (ARDUPILOT_ROVER_SITL; docs/ardupilot.md): the genuine layer alone
 ardupilot-e2e: venv
-	$(PY) -m pytest -q tests/test_ardupilot_e2e.py
+	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q tests/test_ardupilot_e2e.py
 
 px4-e2e: venv
-	$(PY) -m pytest -q tests/test_px4_e2e.py
+	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q tests/test_px4_e2e.py
 
 test: venv
-	$(PY) -m pytest -q -n 2 $(addprefix --ignore=,$(E2E_TESTS)) tests/
-	$(PY) -m pytest -q $(E2E_TESTS)
+	$(PY) -m pytest -q -n 2 --dist worksteal $(addprefix --ignore=,$(E2E_TESTS)) tests/
+	$(PY) -m pytest -q -n 2 --dist worksteal $(E2E_TESTS)
 	@$(MAKE) --no-print-directory lint
 
 lint: venv

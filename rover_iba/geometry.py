@@ -114,6 +114,8 @@ class Solids:
         self.circle_c = np.array([[c[0], c[1]] for c in circles], dtype=np.float64).reshape(-1, 2)
         self.circle_r = np.array([c[2] for c in circles], dtype=np.float64)
         self._seg_e = self.seg_b - self.seg_a
+        self._seg_lo = np.minimum(self.seg_a, self.seg_b)
+        self._seg_hi = np.maximum(self.seg_a, self.seg_b)
 
     # ------------------------------------------------------------------ ray casting
     def ray_cast(self, x: float, y: float, angles_rad: FloatArray, max_range_m: float) -> FloatArray:
@@ -122,10 +124,15 @@ class Solids:
         dy = np.sin(angles_rad)
         best = np.full(angles_rad.shape, np.inf)
         if len(self.seg_a):
-            ex = self._seg_e[None, :, 0]
-            ey = self._seg_e[None, :, 1]
-            ax = self.seg_a[None, :, 0] - x
-            ay = self.seg_a[None, :, 1] - y
+            # only the segments whose bounding box comes within range can be hit
+            gap_x = np.maximum(0.0, np.maximum(self._seg_lo[:, 0] - x, x - self._seg_hi[:, 0]))
+            gap_y = np.maximum(0.0, np.maximum(self._seg_lo[:, 1] - y, y - self._seg_hi[:, 1]))
+            near = gap_x * gap_x + gap_y * gap_y <= max_range_m * max_range_m
+            e, a = self._seg_e[near], self.seg_a[near]
+            ex = e[None, :, 0]
+            ey = e[None, :, 1]
+            ax = a[None, :, 0] - x
+            ay = a[None, :, 1] - y
             ddx = dx[:, None]
             ddy = dy[:, None]
             denom = ddx * ey - ddy * ex
@@ -134,7 +141,8 @@ class Solids:
                 u = (ax * ddy - ay * ddx) / denom
             hit = (np.abs(denom) > _EPS) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
             t = np.where(hit, t, np.inf)
-            best = np.minimum(best, t.min(axis=1))
+            if t.shape[1]:
+                best = np.minimum(best, t.min(axis=1))
         if len(self.circle_r):
             ox = x - self.circle_c[None, :, 0]
             oy = y - self.circle_c[None, :, 1]

@@ -45,6 +45,16 @@ class VanishGuard:
         self._last: dict[Beam, tuple[float, Pose2D]] = {}   # beam -> its last raw range and the pose then
         self._held: dict[Beam, FloatArray] = {}             # beam -> remembered world points (k x 2)
         self.held_readings = 0                               # beam readings held, in all
+        self._layout: tuple[FloatArray, FloatArray, list[Beam]] | None = None   # the last scan's keys
+
+    def _keys(self, scan: RangeScan) -> list[Beam]:
+        bearing, fov = np.asarray(scan.bearing_rad), np.asarray(scan.fov_rad)
+        if self._layout is not None and np.array_equal(self._layout[0], bearing) \
+                and np.array_equal(self._layout[1], fov):
+            return self._layout[2]        # the same layout as last time (almost always)
+        keys = _beam_keys(scan)
+        self._layout = (bearing.copy(), fov.copy(), keys)
+        return keys
 
     def clear(self) -> None:
         """Forget everything (the pose itself jumped: old world points mean nothing)."""
@@ -54,15 +64,15 @@ class VanishGuard:
     def filter(self, pose: Pose2D, scan: RangeScan) -> tuple[RangeScan, int]:
         """The scan to plan with, and how many beams it held."""
         r = np.array(scan.range_m, dtype=float)
-        keys = _beam_keys(scan)
+        keys = self._keys(scan)
         bearing = np.asarray(scan.bearing_rad)
         fov = np.asarray(scan.fov_rad)
         max_range = np.asarray(scan.max_range_m)
         held = 0
-        for i, key in enumerate(keys):
+        for i, (key, raw) in enumerate(zip(keys, r.tolist(), strict=True)):
             before = self._last.get(key)
-            self._last[key] = (float(r[i]), pose)   # raw: a held beam reads inf, so it is not re-anchored
-            if not np.isposinf(r[i]):
+            self._last[key] = (raw, pose)   # raw: a held beam reads inf, so it is not re-anchored
+            if raw != math.inf:
                 self._held.pop(key, None)          # a reading again (an obstacle, or unknown): it speaks for itself
                 continue
             if key not in self._held:

@@ -14,7 +14,6 @@ import json
 import subprocess
 import time
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +31,6 @@ WORLDS = ROOT / "configs" / "worlds"
 BUILD, WHY_NOT = find_ardupilot()
 need_ardupilot = pytest.mark.skipif(BUILD is None, reason=f"genuine ArduPilot SITL: {WHY_NOT}")
 NOMINAL_SPEEDUP = 10.0   # on an idle machine; tests.timing scales it by the CPU share available
-AT_ONCE = 2              # genuine runs side by side (drive_all); every run's speed-up leaves room for both
 GENUINE_COST_PER_X = 0.07   # cores per x1 for ardurover + attached sensors + service (an estimate: the
                             # bundled pair's measured 0.06, tests/timing.py, plus ardurover's own)
 # What the service's rover needs of ArduPilot beyond the defaults (docs/ardupilot.md): GUIDED
@@ -76,11 +74,12 @@ def collided_rows(trajectory: Path) -> int:
 def genuine(tmp_path: Path, world: str, sensors: Path, *, params: dict[str, float] | None = None,
             faults: Sequence[str] = (), signing_key: Path | None = None,
             speedup: float | None = None, model: str = "rover-skid",
-            vehicle: Path | None = None) -> Iterator[ArduPilotProcess]:
+            vehicle: Path | None = None, runs: int = 1) -> Iterator[ArduPilotProcess]:
     """ArduPilot's SITL at the world's start with the world attached; stopped on exit. The
-    speed-up is what the machine can give now (tests/timing.py) unless one is asked for."""
+    speed-up is what the machine can give now (tests/timing.py), for ``runs`` such rovers at
+    once, unless one is asked for."""
     assert BUILD is not None
-    speedup = speedup if speedup is not None else speedup_for(NOMINAL_SPEEDUP, runs=AT_ONCE,
+    speedup = speedup if speedup is not None else speedup_for(NOMINAL_SPEEDUP, runs=runs,
                                                               cost_per_x=GENUINE_COST_PER_X)
     work = tmp_path / f"ap-{world}-{sensors.stem}-{time.monotonic_ns()}"
     ap = start_ardupilot(BUILD, load_world(WORLDS / f"{world}.toml"), speedup=speedup,
@@ -101,14 +100,15 @@ def attach_stats(ap: ArduPilotProcess) -> dict[str, Any]:
 
 def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: float = 600.0,
           params: dict[str, float] | None = None, faults: Sequence[str] = (),
-          speedup: float | None = None, model: str = "rover-skid", vehicle: Path | None = None) -> GenuineRun:
+          speedup: float | None = None, model: str = "rover-skid", vehicle: Path | None = None,
+          runs: int = 1) -> GenuineRun:
     """The service to the world's goal on a fresh genuine SITL, to the end. ``model`` "rover" is
     ArduPilot's car; ``vehicle`` the service's and the attached sensors' config (its body)."""
     run = GenuineRun(world, sensors.stem)
     t0 = time.monotonic()
     w = load_world(WORLDS / f"{world}.toml")
     with genuine(tmp_path, world, sensors, params=params, faults=faults, speedup=speedup, model=model,
-                 vehicle=vehicle) as ap:
+                 vehicle=vehicle, runs=runs) as ap:
         run.speedup = ap.speedup
         stats = ap.workdir / "service.json"
         config = ("--config", str(vehicle)) if vehicle is not None else ()
@@ -131,11 +131,5 @@ def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: floa
     return run
 
 
-def drive_all(tmp_path: Path, cases: Sequence[tuple[str, Path]], at_once: int = AT_ONCE) -> list[GenuineRun]:
-    """Several runs, ``at_once`` at a time (each is three processes)."""
-    with ThreadPoolExecutor(at_once) as pool:
-        return list(pool.map(lambda c: drive(tmp_path, c[0], c[1]), cases))
-
-
 __all__ = ["BUILD", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
-           "drive_all", "ekf_goal", "genuine", "need_ardupilot"]
+           "ekf_goal", "genuine", "need_ardupilot"]

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import os
-import socket
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -26,13 +24,15 @@ from rover_iba.world import load_world
 from sitl.attach import sitl_home
 from tests.ardupilot_process import (
     attach_stats,
-    drive_all,
+    drive,
     ekf_goal,
     genuine,
     need_ardupilot,
 )
 from tests.broker_process import Operator, run_broker
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
+from tests.known_misses import known_miss
+from tests.relay import SETPOINTS_IN_FLIGHT, Relay
 from tests.sitl_process import start_service
 
 pytestmark = [pytest.mark.slow, need_ardupilot]
@@ -71,47 +71,64 @@ class Gcs:
         self.conn.close()
 
 
-@pytest.mark.parametrize("sensors", [
-    # a fresh-clone CI run here (2026-12-16, another job beside it): all six outcomes and paths as
-    # offline, but 2 ground-truth contact samples in u-trap; not explained yet (docs/ardupilot.md)
-    pytest.param(LIDAR72, id="lidar72", marks=pytest.mark.xfail(
-        strict=False, reason="2 contact samples in u-trap in one loaded CI run (docs/ardupilot.md)")),
-    # measured in a fresh-clone CI run here (2026-12-16): h-shape 68.5 m against 46.5 m offline,
-    # clutter 74.5 against 57.4, rooms a false "unreachable" after 410 m (the circuit proof that
-    # small speed changes flip, docs/planners.md); no contact in any. Kept running, not hidden.
-    pytest.param(ARDUPILOT8, id="ardupilot8", marks=pytest.mark.xfail(
-        strict=False, reason="8 sectors through ArduPilot's proximity: 3 of 6 worlds off the offline "
-        "path or outcome (docs/ardupilot.md)")),
-])
-def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Path, sensors: Path) -> None:
+# Measured misses on genuine ArduPilot, each in docs/ardupilot.md (tests/known_misses.py: they
+# run with ROVER_IBA_KNOWN_MISSES=1, as make ardupilot-e2e does).
+KNOWN_MISSES: dict[tuple[str, str], str] = {
+    ("ardupilot8", "h-shape"): "measured 68.5 m against 46.5 m offline (a fresh-clone CI run here, 2026-12-16)",
+    ("ardupilot8", "clutter"): "measured 74.5 m against 57.4 m offline (the same run)",
+    ("ardupilot8", "rooms"): "measured a false 'unreachable' after 410 m: the circuit proof that small "
+                             "speed changes flip (docs/planners.md)",
+}
+
+
+def _outcome_cases() -> list[object]:
+    cases: list[object] = []
+    for sensors in (LIDAR72, ARDUPILOT8):
+        for world in WORLD_NAMES:
+            miss = KNOWN_MISSES.get((sensors.stem, world))
+            marks: list[pytest.MarkDecorator] = []
+            if miss:
+                marks.append(known_miss(miss))
+            elif (sensors.stem, world) == ("lidar72", "u-trap"):
+                # a fresh-clone CI run here (2026-12-16, another job beside it): outcome and path as
+                # offline, but 2 ground-truth contact samples; not explained yet (docs/ardupilot.md)
+                marks.append(pytest.mark.xfail(strict=False, reason="2 contact samples in one loaded CI run"))
+            cases.append(pytest.param(sensors, world, id=f"{sensors.stem}-{world}", marks=marks))
+    return cases
+
+
+@pytest.mark.parametrize(("sensors", "world"), _outcome_cases())
+def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Path, sensors: Path,
+                                                                    world: str) -> None:
     """Six public worlds, per layout: ArduPilot's outcome is the offline one and the world's
-    truth, nothing touched, the path within 15 % of offline."""
-    cases = [(w, sensors) for w in WORLD_NAMES]
-    runs = drive_all(tmp_path, cases)
-    failures = []
-    for run, (world, sensors) in zip(runs, cases, strict=True):
-        w = load_world(WORLDS / f"{world}.toml")
-        offline = run_episode(w, "iba", load_rover_config(ROVER_TOML, sensors), record=False)
-        truth = "reached" if w.reachable else "unreachable"
-        problems = []
-        if run.collided_rows or run.attach.get("collisions", 1):
-            problems.append(f"{run.collided_rows} ground-truth samples in contact")
-        if run.code != EXIT[truth] or offline.outcome != truth:
-            problems.append(f"exit {run.code}, offline {offline.outcome}, truth {truth}")
-        if truth == "reached" and run.stats and \
-                abs(run.stats["path_length_m"] - offline.path_length_m) > 0.15 * offline.path_length_m:
-            problems.append(f"path {run.stats['path_length_m']:.1f} m vs offline {offline.path_length_m:.1f} m")
-        if problems:
-            failures.append(f"{'; '.join(problems)}\n{run.why()}")
-    assert not failures, "\n\n".join(failures)
+    truth, nothing touched, the path within 15 % of offline (with the 8 sectors a longer path is
+    reported as xfail: not met yet, and not hidden)."""
+    run = drive(tmp_path, world, sensors)
+    w = load_world(WORLDS / f"{world}.toml")
+    offline = run_episode(w, "iba", load_rover_config(ROVER_TOML, sensors), record=False)
+    truth = "reached" if w.reachable else "unreachable"
+    problems = []
+    if run.collided_rows or run.attach.get("collisions", 1):
+        problems.append(f"{run.collided_rows} ground-truth samples in contact")
+    if run.code != EXIT[truth] or offline.outcome != truth:
+        problems.append(f"exit {run.code}, offline {offline.outcome}, truth {truth}")
+    assert not problems, f"{'; '.join(problems)}\n{run.why()}"
+    if truth == "reached" and run.stats and \
+            abs(run.stats["path_length_m"] - offline.path_length_m) > 0.15 * offline.path_length_m:
+        longer = f"path {run.stats['path_length_m']:.1f} m vs offline {offline.path_length_m:.1f} m"
+        if sensors == ARDUPILOT8:
+            # outcome and safety held (asserted above); the 8 sectors' path on ArduPilot varies
+            # from run to run (paper: 62.4 m in one run, 74.3 m in the next; docs/ardupilot.md)
+            pytest.xfail(f"{longer}: 8 sectors, path within 15 % not met on genuine ArduPilot")
+        pytest.fail(f"{longer}\n{run.why()}")
 
 
 def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Path) -> None:
     w = load_world(WORLDS / "long-wall.toml")
     with genuine(tmp_path, "long-wall", LIDAR72) as ap:
-        relay = RecordingRelay(ap.service_port)
+        relay = Relay(ap.service_port)
         gcs = Gcs(ap.gcs_port)
-        svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_side}", "--goal", ekf_goal(w), "--arm",
+        svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_port}", "--goal", ekf_goal(w), "--arm",
                             speedup=ap.speedup)
         try:
             assert gcs.pump(120, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15
@@ -127,16 +144,20 @@ def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Pa
             relay.close()
             gcs.close()
     assert "pilot took control" in svc.log()
-    manual_ms = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0)
-    assert manual_ms is not None
-    grace_ms = max(300.0, 300.0 * ap.speedup)
-    late = [ms for ms, m in relay.from_service if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-            and ms > manual_ms + grace_ms]   # three ticks of SITL time, or 0.3 s of wall time at this speed-up
-    # after the service heard it (a loaded machine may not schedule it sooner: the grace is the
-    # timing this run got, not the one an idle machine would give)
-    modes = [m for ms, m in relay.from_service if m.get_type() == "COMMAND_LONG"
-             and m.command == M.MAV_CMD_DO_SET_MODE and ms > manual_ms]
-    assert not late and not modes
+    manual = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0,
+                                        after=lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15)
+    assert manual is not None
+    # counted from the moment the MANUAL heartbeat was handed to the service, by the kernel's
+    # stamps: a load that delays the service delays its setpoints too, it cannot add any
+    late = relay.service_sent_after(manual.forwarded_s, "SET_POSITION_TARGET_LOCAL_NED")
+    modes = [p for p in relay.service_sent_after(manual.forwarded_s, "COMMAND_LONG")
+             if p.msg.command == M.MAV_CMD_DO_SET_MODE]
+    assert len(late) <= SETPOINTS_IN_FLIGHT, \
+        f"{len(late)} setpoints after MANUAL reached the service, " \
+        f"the last {late[-1].arrived_s - manual.forwarded_s:.2f} s after\n{svc.log()[-1500:]}"
+    assert not modes, "the service asked for a mode after the pilot took the rover"
+    print(f"setpoints after MANUAL reached the service: {len(late)}",
+          [round(p.arrived_s - manual.forwarded_s, 4) for p in late])
 
 
 def test_mission_latlon_goal_and_signing_on_genuine_ardupilot(tmp_path: Path) -> None:
@@ -264,65 +285,6 @@ async def _one_goal(broker: Any, x_m: float, y_m: float, hand_over: Any) -> None
         ack = await op.wait_for("rover-iba/rover1/ack", lambda d: d.get("id") == "g1", 30)
         assert ack.doc["accepted"], ack.doc
         await op.wait_for("rover-iba/rover1/event", lambda d: d.get("event") == "reached", 150)
-
-
-class RecordingRelay:
-    """Between ArduPilot's SERIAL1 udpclient and the service: forwards both ways and records every
-    frame with the newest SITL time (time_boot_ms) seen from the autopilot when it passed."""
-
-    def __init__(self, ardupilot_sends_to: int) -> None:
-        from rover_iba.mavlink.framing import FrameCodec
-        self.ap_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.ap_side.bind(("127.0.0.1", ardupilot_sends_to))
-        self.svc_side_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.svc_side_sock.bind(("127.0.0.1", 0))
-        self.service_side = _free_port()
-        self.ap_peer: tuple[str, int] | None = None
-        self.from_service: list[tuple[int, Any]] = []
-        self.from_autopilot: list[tuple[int, Any]] = []
-        self._rx_ap, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
-        self.sitl_ms = 0
-        self._run = True
-        self._thread = threading.Thread(target=self._pump, daemon=True)
-        self._thread.start()
-
-    def _pump(self) -> None:
-        import select
-        while self._run:
-            ready, _, _ = select.select([self.ap_side, self.svc_side_sock], [], [], 0.05)
-            for s in ready:
-                data, addr = s.recvfrom(65536)
-                if s is self.ap_side:
-                    self.ap_peer = addr
-                    for m in self._rx_ap.feed(data, datagram=True):
-                        self.sitl_ms = max(self.sitl_ms, int(getattr(m, "time_boot_ms", 0) or 0))
-                        self.from_autopilot.append((self.sitl_ms, m))
-                    self.svc_side_sock.sendto(data, ("127.0.0.1", self.service_side))
-                elif self.ap_peer is not None:
-                    for m in self._rx_svc.feed(data, datagram=True):
-                        self.from_service.append((self.sitl_ms, m))
-                    self.ap_side.sendto(data, self.ap_peer)
-
-    def first_from_autopilot(self, match: Any) -> int | None:
-        seen_guided = False
-        for ms, m in self.from_autopilot:
-            if m.get_type() == "HEARTBEAT" and m.custom_mode == 15:
-                seen_guided = True
-            elif seen_guided and match(m):
-                return ms
-        return None
-
-    def close(self) -> None:
-        self._run = False
-        self._thread.join(2)
-        self.ap_side.close()
-        self.svc_side_sock.close()
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_a_blanked_proximity_sector_is_not_taken_for_free_space(tmp_path: Path) -> None:

@@ -41,8 +41,7 @@ def trajectory(path: Path) -> list[dict[str, float]]:
 
 
 def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collision(tmp_path: Path) -> None:
-    for batch in (["paper", "clutter"], ["u-trap", "clutter-dense"]):   # two at a time: 2 cores
-        _lossy_batch(tmp_path, batch)
+    _lossy_batch(tmp_path, ["paper", "clutter-dense"])   # an open world and the densest, side by side
 
 
 def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:

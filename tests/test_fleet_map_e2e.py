@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
 import io
 import json
 import math
@@ -33,16 +32,13 @@ from sitl.rigs.web_map import browser_missing, launch_chromium, log_in, new_page
 from sitl.rigs.web_map import write_passwd as make_passwd
 from tests.broker_process import ROOT, Broker, Operator, run_broker
 from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_service
-from tests.timing import speedup_for
+from tests.timing import measured_once
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(browser_missing() is not None, reason=str(browser_missing()))]
 NOMINAL = 5.0   # x5.0 on an idle machine, for 2 rover(s) at once (tests/timing.py)
 
 
-@functools.cache
-def speedup() -> float:
-    """Measured when the module's first test starts (not at import: collection is earlier)."""
-    return speedup_for(NOMINAL, runs=2)
+speedup = measured_once(NOMINAL, runs=2)
 USER, PASSWORD = "alice", "fleet map test password"
 STATUS_RGB = {"to_goal": (0x2E, 0x9E, 0x44), "follow_left": (0xE0, 0x7B, 0x00), "follow_right": (0x8E, 0x44, 0xAD),
               "leaving": (0x17, 0xA2, 0xB8), "idle": (0x7F, 0x8C, 0x8D), "stopped": (0xC0, 0x39, 0x2B),

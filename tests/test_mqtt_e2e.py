@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
-import functools
 import itertools
 import json
 import signal
@@ -24,16 +23,13 @@ from rover_iba.mqtt.scan import SCAN_MAX_BYTES
 from rover_iba.world import load_world
 from tests.broker_process import ROOT, Broker, Operator, need_mosquitto, run_broker
 from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_sitl, start_service
-from tests.timing import speedup_for
+from tests.timing import measured_once
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # x10.0 on an idle machine, for 3 rover(s) at once (tests/timing.py)
 
 
-@functools.cache
-def speedup() -> float:
-    """Measured when the module's first test starts (not at import: collection is earlier)."""
-    return speedup_for(NOMINAL, runs=3)
+speedup = measured_once(NOMINAL, runs=3)
 # a fleet rover boots in HOLD (ArduPilot's INITIAL_MODE = 4): MQTT goals never take a rover
 # out of MANUAL, where a pilot may be driving it (docs/mqtt.md)
 PARKED_AT_BOOT = ("--param", "INITIAL_MODE=4")

@@ -13,13 +13,9 @@ the service reported. The pilot is a ground station driven through MAVSDK on PX4
 from __future__ import annotations
 
 import asyncio
-import functools
 import itertools
 import json
 import os
-import select
-import socket
-import threading
 import time
 from contextlib import aclosing
 from pathlib import Path
@@ -28,13 +24,13 @@ from typing import Any
 import pytest
 
 from rover_iba.autopilot import px4 as p
-from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.world import load_world
 from sitl.rigs.px4 import ENV, Px4Process, find_px4, start_px4
 from tests.ardupilot_process import collided_rows, ekf_goal
 from tests.conftest import LIDAR72, WORLDS
+from tests.relay import SETPOINTS_IN_FLIGHT, Relay
 from tests.sitl_process import start_service
-from tests.timing import speedup_for
+from tests.timing import measured_once
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,51 +49,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(BUILD is None, reason=f"genui
 NOMINAL = 3.0   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at load 6 (docs/px4.md)
 
 
-@functools.cache
-def speedup() -> float:
-    """Measured when the module's first test starts (not at import: collection is earlier)."""
-    return speedup_for(NOMINAL)
-
-
-class Relay:
-    """Between PX4's onboard link (and the attached sensors) and the service: forwards both ways
-    and records each frame with the wall-clock time it passed."""
-
-    def __init__(self, px4: Px4Process) -> None:
-        self.outer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.outer.bind(("127.0.0.1", px4.service_port))      # where PX4 and the sensors send
-        self.inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.inner.bind(("127.0.0.1", 0))
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            self.service_port = int(s.getsockname()[1])
-        self.px4_addr = ("127.0.0.1", px4.px4_service_port)
-        self.from_service: list[tuple[float, Any]] = []
-        self.from_px4: list[tuple[float, Any]] = []
-        self._rx_px4, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
-        self._run = True
-        self._thread = threading.Thread(target=self._pump, daemon=True, name="px4 relay")
-        self._thread.start()
-
-    def _pump(self) -> None:
-        while self._run:
-            ready, _, _ = select.select([self.outer, self.inner], [], [], 0.05)
-            for s in ready:
-                data, addr = s.recvfrom(65536)
-                now = time.monotonic()
-                if s is self.outer:
-                    if addr[1] == self.px4_addr[1]:
-                        self.from_px4 += [(now, m) for m in self._rx_px4.feed(data, datagram=True)]
-                    self.inner.sendto(data, ("127.0.0.1", self.service_port))
-                else:
-                    self.from_service += [(now, m) for m in self._rx_svc.feed(data, datagram=True)]
-                    self.outer.sendto(data, self.px4_addr)
-
-    def close(self) -> None:
-        self._run = False
-        self._thread.join(2)
-        self.outer.close()
-        self.inner.close()
+speedup = measured_once(NOMINAL)
 
 
 def _start(tmp_path: Path, world: str) -> Px4Process:
@@ -160,7 +112,7 @@ async def _pilot_takes_over(gcs_port: int, timeout_s: float) -> tuple[str, float
 
         await asyncio.wait_for(offboard_and_armed(), timeout_s)
         await asyncio.sleep(3.0)               # driving for a while
-        asked = time.monotonic()
+        asked = time.time()   # the relay's clock (CLOCK_REALTIME)
         await action.hold()
         await asyncio.sleep(1.0)
         return FlightMode(await telemetry.flight_mode()).name, asked
@@ -170,7 +122,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     pytest.importorskip("mavsdk")
     w = load_world(WORLDS / "paper.toml")
     px4 = _start(tmp_path, "paper")
-    relay = Relay(px4)
+    relay = Relay(px4.service_port, ("127.0.0.1", px4.px4_service_port))
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
@@ -188,19 +140,23 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
     # PX4 forwards the ground station's own HEARTBEATs on this link (-f): the autopilot's only
-    heartbeats = [(t, m) for t, m in relay.from_px4 if m.get_type() == "HEARTBEAT"
-                  and (m.get_srcSystem(), m.get_srcComponent()) == (px4.system_id, 1)]
+    heartbeats = [(p_.forwarded_s, p_.msg) for p_ in relay.from_outer if p_.source_port == px4.px4_service_port
+                  and p_.msg.get_type() == "HEARTBEAT"
+                  and (p_.msg.get_srcSystem(), p_.msg.get_srcComponent()) == (px4.system_id, 1)]
     offboard = [t for t, m in heartbeats if m.custom_mode == p.OFFBOARD]
     assert offboard, "PX4 never reported OFFBOARD"
     left = next(t for t, m in heartbeats if t > offboard[0] and m.custom_mode != p.OFFBOARD)
     seq = [(round(t - asked, 2), p.mode_name(m.custom_mode), m.get_srcSystem(), m.get_srcComponent(), m.type)
            for t, m in heartbeats]
     assert left >= asked - 0.1, seq
-    setpoints = [t for t, m in relay.from_service if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    setpoints = [p_.arrived_s for p_ in relay.from_service if p_.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert setpoints and setpoints[0] < left
-    late = [t for t in setpoints if t > left + 0.3]      # three ticks after PX4 said so
-    modes = [t for t, m in relay.from_service if m.get_type() == "COMMAND_LONG" and m.command == 176 and t > left]
-    assert not late, f"{len(late)} setpoints after PX4 left OFFBOARD, the last {late[-1] - left:.2f} s after"
+    # counted from the moment PX4's non-OFFBOARD heartbeat was handed to the service, by the
+    # kernel's stamps: a load that delays the service delays its setpoints too, it cannot add any
+    late = [t for t in setpoints if t > left]
+    modes = [p_ for p_ in relay.service_sent_after(left, "COMMAND_LONG") if p_.msg.command == 176]
+    assert len(late) <= SETPOINTS_IN_FLIGHT, \
+        f"{len(late)} setpoints after PX4 left OFFBOARD, the last {late[-1] - left:.2f} s after"
     assert not modes, "the service asked for a mode after the pilot took the rover"
     before = [t for t in setpoints if t <= left]
     print(f"PX4 left OFFBOARD {left - asked:.2f} s after the HOLD was asked; last setpoint {before[-1] - left:+.3f} s; "

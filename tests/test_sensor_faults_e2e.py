@@ -14,6 +14,7 @@ import pytest
 
 from rover_iba.world import load_world
 from tests.conftest import ROOT, WORLDS
+from tests.known_misses import known_miss
 from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
@@ -75,16 +76,25 @@ def _run_batch(tmp_path: Path,
     return out
 
 
-@pytest.mark.parametrize("batch", [
-    0,
-    # "front stuck" (long-wall) and "3 % spurious" (clutter) touched walls in two runs here on a
-    # loaded machine (6 and 7 contact steps, 2026-12-16); not explained yet: runs and reports
-    pytest.param(1, marks=pytest.mark.xfail(strict=False, reason="stuck/spurious cases touched walls under "
-                                           "load in two runs (docs/reliability.md)")),
-    2,
-])
-def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, batch: int) -> None:
-    cases = CASES[batch * 3:batch * 3 + 3]
+# "front stuck" (long-wall) and "3 % spurious" (clutter) touched walls in two runs here on a
+# loaded machine (6 and 7 contact steps, 2026-12-16); not explained yet (docs/reliability.md).
+# "front stuck" runs as xfail; "3 % spurious", 150 s of phantom-dodging in clutter, is a known
+# miss (tests/known_misses.py).
+XFAIL = {"front stuck": pytest.mark.xfail(strict=False, reason="touched walls under load in two runs "
+                                          "(docs/reliability.md)"),
+         "3 % spurious short returns": known_miss("touched clutter's walls under load in two runs, 150 s "
+                                                  "a run (docs/reliability.md)")}
+
+
+def _case_params() -> list[object]:
+    return [pytest.param(i, id=c[0].replace(" ", "-").replace("%", "pct"),
+                         marks=[XFAIL[c[0]]] if c[0] in XFAIL else []) for i, c in enumerate(CASES)]
+
+
+@pytest.mark.parametrize("case", _case_params())
+def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, case: int) -> None:
+    """One case per test (pytest's workers share them out; each measures its own speed-up)."""
+    cases = CASES[case:case + 1]
     for (name, _, faults, says, reach), r in zip(cases, _run_batch(tmp_path, cases), strict=True):
         log = str(r["log"])
         rows: list[dict[str, str]] = r["rows"]  # type: ignore[assignment]

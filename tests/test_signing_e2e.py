@@ -3,7 +3,6 @@ service's UDP port cannot stop or steer the rover. Without signing, the same att
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -18,16 +17,13 @@ from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.signing import Signing
 from tests.sitl_process import free_udp_port, run_sitl, start_service
-from tests.timing import speedup_for
+from tests.timing import measured_once
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # x10.0 on an idle machine, for 1 rover(s) at once (tests/timing.py)
 
 
-@functools.cache
-def speedup() -> float:
-    """Measured when the module's first test starts (not at import: collection is earlier)."""
-    return speedup_for(NOMINAL, runs=1)
+speedup = measured_once(NOMINAL, runs=1)
 
 
 class Attacker:

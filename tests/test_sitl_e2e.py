@@ -3,6 +3,7 @@ the serial pty, the tlog and trajectory files, restarts and hostile bytes."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -206,6 +207,22 @@ def test_hostile_bytes_do_not_crash_or_move_it(tmp_path: Path) -> None:
                 raw.sendall(M.MAVLink_set_position_target_local_ned_message(
                     0, 1, 1, 1, 0x0DC7, 0, 0, 0, v, v, 0, 0, 0, 0, 0, 0).pack(mav))
             raw.sendall(b"\xfd\xff" + os.urandom(300))  # a frame claiming 255 bytes, truncated
+            # then wait until the SITL has read all of it (TCP keeps order): zeros end any frame a
+            # random 0xFD began, and an intact request after them must be answered on this link.
+            # Without this a loaded machine could stop the SITL before it had read the bytes.
+            raw.sendall(bytes(300))
+            raw.settimeout(0.5)
+            answers = M.MAVLink(None, 255, 190)
+            answers.robust_parsing = True
+            answered, deadline = False, time.monotonic() + 30
+            while not answered and time.monotonic() < deadline:
+                raw.sendall(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                           M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                           0, 0, 0, 0, 0, 0).pack(mav))
+                with contextlib.suppress(TimeoutError):
+                    for m in answers.parse_buffer(raw.recv(65536)) or []:
+                        answered |= m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_REQUEST_MESSAGE
+            assert answered, "the SITL never answered on the hostile link"
         c.pump(1.0)
         beat = c.wait_for("HEARTBEAT", 5)
         assert not beat.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # no corrupted force-arm got through

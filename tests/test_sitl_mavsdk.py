@@ -10,7 +10,6 @@ then stopped (MAVSDK switches to HOLD). No MAVSDK thread may outlive the test.
 from __future__ import annotations
 
 import asyncio
-import functools
 import math
 import os
 import time
@@ -28,15 +27,12 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from tests.sitl_process import run_sitl
-from tests.timing import speedup_for
+from tests.timing import measured_once
 
 NOMINAL = 5.0   # x5.0 on an idle machine, for 1 rover(s) at once (tests/timing.py)
 
 
-@functools.cache
-def speedup() -> float:
-    """Measured when the module's first test starts (not at import: collection is earlier)."""
-    return speedup_for(NOMINAL, runs=1)
+speedup = measured_once(NOMINAL, runs=1)
 ACTIVE_WALL_S = 5.0  # how long offboard stays active, by the wall clock
 NORTH_MPS = 0.4  # below the rover's 0.44 m/s top speed
 EARTH_RADIUS_M = 6_378_137.0

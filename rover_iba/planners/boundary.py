@@ -110,11 +110,14 @@ class RangeView:
         if self._carvers is None or not len(wx):
             return keep
         ox, oy, ux, uy, cos_half, _, reach = self._carvers
-        dx = wx[:, None] - ox[None, :]
-        dy = wy[:, None] - oy[None, :]
-        dist = np.sqrt(dx * dx + dy * dy)
-        inside = ((dx * ux[None, :] + dy * uy[None, :]) >= dist * cos_half[None, :]) & (dist < reach[None, :])
-        keep &= ~inside.any(axis=1)
+        step = max(1, CARVE_CHUNK // max(1, len(ox)))    # points x cones at a time: memory stays bounded
+        for lo in range(0, len(wx), step):
+            px, py = wx[lo:lo + step, None], wy[lo:lo + step, None]
+            dx = px - ox[None, :]
+            dy = py - oy[None, :]
+            dist = np.sqrt(dx * dx + dy * dy)
+            inside = ((dx * ux[None, :] + dy * uy[None, :]) >= dist * cos_half[None, :]) & (dist < reach[None, :])
+            keep[lo:lo + step] = ~inside.any(axis=1)
         return keep
 
     def update(self, obs: Observation) -> None:
@@ -245,18 +248,25 @@ class RangeView:
         a = ang[:, None] + frac * fov[:, None]
         qx = (ox[:, None] + r[:, None] * np.cos(a)).ravel()
         qy = (oy[:, None] + r[:, None] * np.sin(a)).ravel()
-        if self._carvers is not None:
-            wide = np.broadcast_to(self._wide[idx][sel][:, None], a.shape).ravel()
-            keep = ~wide | self._carved(qx + self.x, qy + self.y)
-            qx, qy = qx[keep], qy[keep]
         c, s = math.cos(heading), math.sin(heading)
         along = qx * c + qy * s
         cross = -qx * s + qy * c
         inside = (np.abs(cross) < half_width_m) & (along > 0.0)
+        if self._carvers is not None:
+            # carving only ever removes points: carve just the ones in the corridor (a long wide
+            # sector is sampled finely, and every sample against every remembered cone is
+            # points x cones: 16 000 x 1 000 took 2.4 s in the fuzz rig)
+            wide = np.broadcast_to(self._wide[idx][sel][:, None], a.shape).ravel()
+            cand = np.nonzero(inside & wide)[0]
+            if len(cand):
+                inside[cand] = self._carved(qx[cand] + self.x, qy[cand] + self.y)
         if not np.any(inside):
             return limit
         travel = along[inside] - np.sqrt(half_width_m * half_width_m - cross[inside] ** 2)
         return float(min(limit, max(0.0, float(travel.min()))))
+
+
+CARVE_CHUNK = 262_144     # point-cone pairs per pass of the carving (a few MB of temporaries)
 
 
 def _wrap_array(a: FloatArray) -> FloatArray:

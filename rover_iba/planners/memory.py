@@ -241,7 +241,8 @@ class ObstacleMemory:
         if not len(hit_cells):
             return
         hi, hj = hit_cells // self.n, hit_cells % self.n
-        before = self.occupied(t_s)[hi, hj]
+        # occupied(), at these cells only (the whole grid each step cost more than the rest of sense())
+        before = (self.score[hi, hj] >= OCCUPIED) & (t_s - self.seen_t[hi, hj] <= self.max_age_s)
         self.score[hi, hj] = np.minimum(CAP, self.score[hi, hj] + gain).astype(np.int8)
         self.seen_t[hi, hj] = t_s
         new = ~before & (self.score[hi, hj] >= OCCUPIED)

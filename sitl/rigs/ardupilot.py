@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import os
 import random
-import signal
 import subprocess
 import sys
 import tempfile
@@ -39,6 +38,7 @@ from rover_iba.world import World
 from sitl.attach import sitl_home
 from sitl.autopilot import sensor_kind
 from sitl.links import free_udp_port
+from sitl.rigs.processes import end_all
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV_BINARY = "ARDUPILOT_ROVER_SITL"
@@ -98,17 +98,7 @@ class ArduPilotProcess:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
     def stop(self) -> None:
-        for proc in (self.attach, self.proc):
-            if proc is not None and proc.poll() is None:
-                os.kill(proc.pid, signal.SIGTERM)
-        for proc in (self.attach, self.proc):
-            if proc is None:
-                continue
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        end_all([p for p in (self.attach, self.proc) if p is not None], grace_s=10.0)
 
 
 def _instance() -> int:

@@ -46,6 +46,7 @@ from pathlib import Path
 from rover_iba.world import World
 from sitl.attach import sitl_home
 from sitl.links import free_udp_port
+from sitl.rigs.processes import end_all
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = "PX4_SITL"
@@ -115,17 +116,7 @@ class Px4Process:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
     def stop(self) -> None:
-        for proc in (self.attach, self.proc):
-            if proc is not None and proc.poll() is None:
-                os.kill(proc.pid, signal.SIGTERM)
-        for proc in (self.attach, self.proc):
-            if proc is None:
-                continue
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        end_all([p for p in (self.attach, self.proc) if p is not None], grace_s=15.0)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,6 @@ import json
 import os
 import random
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -35,6 +34,7 @@ from rover_iba.world import load_world
 from sitl.autopilot import BootTimes
 from sitl.rigs.fidelity_script import open_wire, run_script
 from sitl.rigs.lockstep import lockstep_wire
+from sitl.rigs.processes import end_all
 
 HOME = "-35.363261,149.165230,584,0"
 EXTRA_PARAMS = "PRX1_TYPE 2\n"        # proximity from MAVLink: the script is the lidar
@@ -74,20 +74,22 @@ def free_port() -> int:
 
 
 def _end(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+    end_all([proc])
 
 
 def default_files(binary: Path) -> list[Path]:
+    """The defaults for ``--model rover-skid``: $ARDUPILOT_ROVER_DEFAULTS (comma-separated) or
+    rover.parm beside the binary, and rover-skid.parm beside that file when it is not named.
+
+    Without rover-skid.parm ArduPilot's skid model runs on the car's servo functions and spins
+    (measured: -4.0 rad/s under a 0.3 rad/s target), so the skid file is never left out.
+    """
     env = os.environ.get("ARDUPILOT_ROVER_DEFAULTS")
-    if env:
-        return [Path(p) for p in env.split(",") if p]
-    return [binary.parent / "rover.parm", binary.parent / "rover-skid.parm"]
+    files = [Path(p) for p in env.split(",") if p] if env else [binary.parent / "rover.parm"]
+    skid = files[0].with_name("rover-skid.parm")
+    if not any(f.name == "rover-skid.parm" for f in files) and skid.is_file():
+        files.append(skid)
+    return files
 
 
 @contextlib.contextmanager

@@ -1,0 +1,125 @@
+"""A UDP relay between a genuine autopilot and the service that records what passed and when.
+
+Times are the kernel's receive stamps (SO_TIMESTAMPNS, CLOCK_REALTIME), not the moment this
+thread got round to reading, and a frame forwarded to the service is stamped when it was sent.
+On a loaded machine the test process (and this thread, which shares its GIL) can fall seconds
+behind; with the kernel's stamps the order "autopilot frame reached the service, then the
+service sent X" still holds, whatever the scheduler did to the relay.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from rover_iba.mavlink.framing import FrameCodec
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux
+
+
+@dataclass(frozen=True)
+class Passed:
+    arrived_s: float     # kernel receive time at the relay (CLOCK_REALTIME)
+    forwarded_s: float   # when the relay sent it on
+    sitl_ms: int         # newest time_boot_ms seen from the autopilot by then
+    source_port: int
+    msg: Any
+
+
+def _stamped_socket(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    s.bind(("127.0.0.1", port))
+    return s
+
+
+def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float]:
+    data, anc, _flags, addr = s.recvmsg(65536, socket.CMSG_SPACE(16))
+    stamp = time.time()
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
+            sec, nsec = struct.unpack("qq", raw[:16])
+            stamp = sec + nsec * 1e-9
+    return data, addr, stamp
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Relay:
+    """Listens on ``outer_port`` (where the autopilot, and any sensors, send), forwards to the
+    service at ``service_port``; the service's replies go to ``autopilot_addr``, or to whoever
+    last sent on the outer side when that is None."""
+
+    def __init__(self, outer_port: int, autopilot_addr: tuple[str, int] | None = None) -> None:
+        self.outer = _stamped_socket(outer_port)
+        self.inner = _stamped_socket(0)
+        self.service_port = free_udp_port()
+        self.autopilot_addr = autopilot_addr
+        self._peer = autopilot_addr
+        self.from_outer: list[Passed] = []
+        self.from_service: list[Passed] = []
+        self._rx_outer, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
+        self.sitl_ms = 0
+        self._run = True
+        self._thread = threading.Thread(target=self._pump, daemon=True, name="relay")
+        self._thread.start()
+
+    def _pump(self) -> None:
+        while self._run:
+            ready, _, _ = select.select([self.outer, self.inner], [], [], 0.05)
+            for s in ready:
+                data, addr, arrived = _recv(s)
+                if s is self.outer:
+                    if self.autopilot_addr is None:
+                        self._peer = addr
+                    self.inner.sendto(data, ("127.0.0.1", self.service_port))
+                    sent = time.time()
+                    for m in self._rx_outer.feed(data, datagram=True):
+                        self.sitl_ms = max(self.sitl_ms, int(getattr(m, "time_boot_ms", 0) or 0))
+                        self.from_outer.append(Passed(arrived, sent, self.sitl_ms, int(addr[1]), m))
+                elif self._peer is not None:
+                    self.outer.sendto(data, self._peer)
+                    sent = time.time()
+                    self.from_service += [Passed(arrived, sent, self.sitl_ms, int(addr[1]), m)
+                                          for m in self._rx_svc.feed(data, datagram=True)]
+
+    def first_from_autopilot(self, match: Callable[[Any], bool], after: Callable[[Any], bool] | None = None,
+                             system: int = 1, component: int = 1) -> Passed | None:
+        """The first frame from the autopilot (``system``, ``component``: not the ground
+        station's frames it routes here) that matches, after one that matches ``after`` if given."""
+        armed = after is None
+        for p in self.from_outer:
+            if (p.msg.get_srcSystem(), p.msg.get_srcComponent()) != (system, component):
+                continue
+            if not armed:
+                armed = bool(after is not None and after(p.msg))
+            elif match(p.msg):
+                return p
+        return None
+
+    def service_sent_after(self, t_s: float, kind: str) -> list[Passed]:
+        """Frames of ``kind`` from the service that reached the relay after wall time ``t_s``."""
+        return [p for p in self.from_service if p.msg.get_type() == kind and p.arrived_s > t_s]
+
+    def close(self) -> None:
+        self._run = False
+        self._thread.join(2)
+        self.outer.close()
+        self.inner.close()
+
+
+# A tick may be under way when the mode change reaches the service, and a second one can be
+# due in the same turn of its event loop: more than this many setpoints after the frame reached
+# it means the service did not act on the frame it had (whatever the machine's load: a starved
+# service sends nothing while it waits to run).
+SETPOINTS_IN_FLIGHT = 2
