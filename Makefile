@@ -9,6 +9,7 @@
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
 #   make ardupilot-e2e  the service against ArduPilot's own SITL alone (needs ARDUPILOT_ROVER_SITL)
 #   make px4-e2e     the service against PX4's own SIH rover alone (needs PX4_SITL or ../shared/px4)
+#   make known-misses  the measured misses make test skips for time, run as xfail
 #   make bench       the full suite: every world, algorithm and sensor layout -> out/bench/
 #   make bench-gen   IBA and DistBug on 200 generated worlds, both layouts -> out/bench-gen/
 #   make bench-noise the suite with 2 % range noise and 2 % dropouts -> out/bench-noise/
@@ -20,6 +21,7 @@
 #                    speed on one core (BEFORE=REV: against that commit) -> out/bench-scale/
 #   make bench-car   every planner on the car (configs/rover-car.toml), lidar72, and the
 #                    Reeds-Shepp reference paths (OMPL, the car extra) -> out/bench-car/
+#   make bench-ardupilot  rover-iba, BendyRuler and simple avoidance on ArduPilot's SITL -> out/ardupilot-h2h/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -36,7 +38,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-docs clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-docs known-misses clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -79,7 +81,12 @@ ardupilot-e2e: venv
 	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q tests/test_ardupilot_e2e.py
 
 px4-e2e: venv
-	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q tests/test_px4_e2e.py
+	$(PY) -m pytest -q tests/test_px4_e2e.py
+
+# The measured misses make test skips for time (tests/known_misses.py), run as xfail: they pass
+# when the planner or the service has got better
+known-misses: venv
+	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q -rxXs $(shell grep -l known_miss tests/test_*.py)
 
 test: venv
 	$(PY) -m pytest -q -n 2 --dist worksteal $(addprefix --ignore=,$(E2E_TESTS)) tests/
@@ -135,6 +142,13 @@ bench-car: venv
 	  --budget-s 10 --json out/bench-car/reference.json --results out/bench-car/results.json \
 	  --markdown out/bench-car/reference.md
 
+# rover-iba against ArduPilot's BendyRuler and simple avoidance on ArduPilot's own SITL (needs
+# ARDUPILOT_ROVER_SITL; sitl/rigs/head_to_head.py) -> out/ardupilot-h2h/
+bench-ardupilot: venv
+	$(PY) -m sitl.rigs.head_to_head --worlds paper,u-trap,h-shape,rooms,clutter,goal-enclosed \
+	  --sensors configs/sensors/lidar72.toml --controllers iba,bendyruler,simple --model rover-skid \
+	  --speedup 8 --out out/ardupilot-h2h
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
 	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
@@ -150,6 +164,7 @@ bench-docs: venv
 	  --extra "Car (Ackermann): configs/rover-car.toml=out/bench-car/results.json" \
 	  --section out/bench-car/reference.md \
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
+	  $(if $(wildcard out/ardupilot-h2h/summary.md),--section out/ardupilot-h2h/summary.md) \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

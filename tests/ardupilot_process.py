@@ -131,5 +131,5 @@ def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: floa
     return run
 
 
-__all__ = ["BUILD", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun", "attach_stats", "drive",
-           "ekf_goal", "genuine", "need_ardupilot"]
+__all__ = ["BUILD", "GENUINE_COST_PER_X", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun",
+           "attach_stats", "drive", "ekf_goal", "genuine", "need_ardupilot"]

@@ -2,8 +2,8 @@
 
 ``known_miss(reason)`` marks such a case: skipped in ``make test`` with the measured figure as
 the reason (so it is in every run's summary), and run as xfail (strict=False) when
-``ROVER_IBA_KNOWN_MISSES=1``, which ``make ardupilot-e2e`` and ``make px4-e2e`` set. Each one is
-written up in docs/ (the reason says where).
+``ROVER_IBA_KNOWN_MISSES=1``, which ``make known-misses`` (all of them) and ``make ardupilot-e2e``
+set. Each one is written up in docs/ (the reason says where).
 """
 
 from __future__ import annotations

@@ -39,14 +39,14 @@ def _stamped_socket(port: int) -> socket.socket:
     return s
 
 
-def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float]:
+def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float | None]:
+    """A datagram, its sender and the kernel's receive stamp (None if the kernel gave none)."""
     data, anc, _flags, addr = s.recvmsg(65536, socket.CMSG_SPACE(16))
-    stamp = time.time()
     for level, kind, raw in anc:
         if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
             sec, nsec = struct.unpack("qq", raw[:16])
-            stamp = sec + nsec * 1e-9
-    return data, addr, stamp
+            return data, addr, sec + nsec * 1e-9
+    return data, addr, None
 
 
 def free_udp_port() -> int:
@@ -70,6 +70,7 @@ class Relay:
         self.from_service: list[Passed] = []
         self._rx_outer, self._rx_svc = FrameCodec(1, 1), FrameCodec(1, 191)
         self.sitl_ms = 0
+        self.unstamped = 0      # datagrams the kernel gave no stamp for (read time used: tests assert 0)
         self._run = True
         self._thread = threading.Thread(target=self._pump, daemon=True, name="relay")
         self._thread.start()
@@ -78,18 +79,23 @@ class Relay:
         while self._run:
             ready, _, _ = select.select([self.outer, self.inner], [], [], 0.05)
             for s in ready:
-                data, addr, arrived = _recv(s)
+                data, addr, stamp = _recv(s)
+                if stamp is None:
+                    self.unstamped += 1
+                arrived = time.time() if stamp is None else stamp
+                # "forwarded" is stamped before the send: nothing the service sends after it has
+                # the frame can fall before the stamp, however long the send itself is held up
                 if s is self.outer:
                     if self.autopilot_addr is None:
                         self._peer = addr
-                    self.inner.sendto(data, ("127.0.0.1", self.service_port))
                     sent = time.time()
+                    self.inner.sendto(data, ("127.0.0.1", self.service_port))
                     for m in self._rx_outer.feed(data, datagram=True):
                         self.sitl_ms = max(self.sitl_ms, int(getattr(m, "time_boot_ms", 0) or 0))
                         self.from_outer.append(Passed(arrived, sent, self.sitl_ms, int(addr[1]), m))
                 elif self._peer is not None:
-                    self.outer.sendto(data, self._peer)
                     sent = time.time()
+                    self.outer.sendto(data, self._peer)
                     self.from_service += [Passed(arrived, sent, self.sitl_ms, int(addr[1]), m)
                                           for m in self._rx_svc.feed(data, datagram=True)]
 

@@ -74,8 +74,9 @@ class Gcs:
 # Measured misses on genuine ArduPilot, each in docs/ardupilot.md (tests/known_misses.py: they
 # run with ROVER_IBA_KNOWN_MISSES=1, as make ardupilot-e2e does).
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("ardupilot8", "h-shape"): "measured 68.5 m against 46.5 m offline (a fresh-clone CI run here, 2026-12-16)",
-    ("ardupilot8", "clutter"): "measured 74.5 m against 57.4 m offline (the same run)",
+    ("ardupilot8", "h-shape"): "measured 68.5 m against 46.5 m offline (a fresh-clone CI run here, 2026-12-16; "
+                               "docs/ardupilot.md)",
+    ("ardupilot8", "clutter"): "measured 74.5 m against 57.4 m offline (the same run; docs/ardupilot.md)",
     ("ardupilot8", "rooms"): "measured a false 'unreachable' after 410 m: the circuit proof that small "
                              "speed changes flip (docs/planners.md)",
 }
@@ -116,9 +117,10 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
     if truth == "reached" and run.stats and \
             abs(run.stats["path_length_m"] - offline.path_length_m) > 0.15 * offline.path_length_m:
         longer = f"path {run.stats['path_length_m']:.1f} m vs offline {offline.path_length_m:.1f} m"
-        if sensors == ARDUPILOT8:
+        if sensors == ARDUPILOT8 and run.stats["path_length_m"] <= 1.5 * offline.path_length_m:
             # outcome and safety held (asserted above); the 8 sectors' path on ArduPilot varies
-            # from run to run (paper: 62.4 m in one run, 74.3 m in the next; docs/ardupilot.md)
+            # from run to run (paper: 62.4 m in one run, 74.3 m in the next; docs/ardupilot.md).
+            # More than half as long again is a failure whatever the layout.
             pytest.xfail(f"{longer}: 8 sectors, path within 15 % not met on genuine ArduPilot")
         pytest.fail(f"{longer}\n{run.why()}")
 
@@ -152,6 +154,7 @@ def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Pa
     late = relay.service_sent_after(manual.forwarded_s, "SET_POSITION_TARGET_LOCAL_NED")
     modes = [p for p in relay.service_sent_after(manual.forwarded_s, "COMMAND_LONG")
              if p.msg.command == M.MAV_CMD_DO_SET_MODE]
+    assert relay.unstamped == 0, "the kernel gave no receive stamps"
     assert len(late) <= SETPOINTS_IN_FLIGHT, \
         f"{len(late)} setpoints after MANUAL reached the service, " \
         f"the last {late[-1].arrived_s - manual.forwarded_s:.2f} s after\n{svc.log()[-1500:]}"

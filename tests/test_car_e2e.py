@@ -19,7 +19,7 @@ import pytest
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
-from tests.ardupilot_process import drive, need_ardupilot
+from tests.ardupilot_process import GENUINE_COST_PER_X, drive, need_ardupilot
 from tests.conftest import LIDAR72, WORLDS
 from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
@@ -43,6 +43,10 @@ GENUINE_WORLDS = ("slalom", "u-trap",
                       " in 1 of 2 runs (measured; cause not found)"))))
 PATH_TOLERANCE = 0.20     # the issue's target: within 20 % of the offline car run
 NOMINAL_SPEEDUP = 4.0     # u-trap alone at 2x on a machine loaded 7.7: reached, 51.3 m (offline 51.2 m)
+# ArduPilot's car at x10 beside another e2e test touched u-trap's wall (26 samples, a fresh-clone CI
+# run here, 2026-12-16) through "stale pose, stopped": a stop that arrives 0.1-0.3 s of wall time
+# late is 0.4-1.3 m of simulated driving at x10. At x6 the same lateness is 0.3-0.8 m.
+GENUINE_CAR_SPEEDUP = 6.0
 
 
 def offline(world: str) -> tuple[str, float]:
@@ -86,7 +90,8 @@ def test_the_service_drives_ardupilots_own_car_to_the_goal(tmp_path: Path, world
     """ArduPilot's SITL with its default car model: reached, nothing touched, the path near offline."""
     expected, length = offline(world)
     assert expected == "reached", f"offline the car does not reach {world}: {expected}"
-    run = drive(tmp_path, world, LIDAR72, model="rover", vehicle=CAR_TOML)
+    run = drive(tmp_path, world, LIDAR72, model="rover", vehicle=CAR_TOML,
+                speedup=speedup_for(GENUINE_CAR_SPEEDUP, cost_per_x=GENUINE_COST_PER_X))
     assert not run.collided_rows and run.attach.get("collisions", 1) == 0, \
         f"{run.collided_rows} ground-truth samples in contact\n{run.why()}"
     assert run.code == 0, run.why()

@@ -1,8 +1,10 @@
-"""Layer 1 and 2: every planner on every public world, and properties on generated worlds."""
+"""Layer 1 and 2: IBA on every public world with both layouts, the other planners on every world
+(three of them per world: ROVER_IBA_FULL_SUITE=1 for all), and properties on generated worlds."""
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -57,9 +59,23 @@ def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> N
     _check_iba(world, ardupilot8_config)
 
 
+# The other planners' safety, one of each family on every world: bug1 or bug2, distbug or
+# tangentbug, iba-nomem or iba-paper, taking turns from world to world, so every world is driven
+# by three planners and every planner drives about half the suite. The whole matrix (every
+# planner on every world) was 42 % of the unit layer's time; it runs with ROVER_IBA_FULL_SUITE=1,
+# and make bench reports the collisions of all of it (docs/benchmarks.md).
+OTHERS = ("bug1", "distbug", "iba-nomem", "bug2", "tangentbug", "iba-paper")   # families alternate parity
+FULL_SUITE = os.environ.get("ROVER_IBA_FULL_SUITE") == "1"
+
+
+def _other_cases() -> list[object]:
+    assert set(OTHERS) == {p for p in PLANNER_NAMES if p not in ("iba", "distbug-paper")}
+    return [pytest.param(w, a, id=f"{w.name}-{a}") for j, w in enumerate(SUITE) for i, a in enumerate(OTHERS)
+            if FULL_SUITE or (i + j) % 2 == 0]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", [p for p in PLANNER_NAMES if p not in ("iba", "distbug-paper")])
-@pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
+@pytest.mark.parametrize(("world", "algorithm"), _other_cases())
 def test_suite_other_planners_never_touch(world: World, algorithm: str, lidar_config: RoverConfig) -> None:
     """Their outcomes are measured in docs/benchmarks.md; what is required is safety."""
     result = run_episode(world, algorithm, lidar_config, record=False)

@@ -28,6 +28,7 @@ from rover_iba.world import load_world
 from sitl.rigs.px4 import ENV, Px4Process, find_px4, start_px4
 from tests.ardupilot_process import collided_rows, ekf_goal
 from tests.conftest import LIDAR72, WORLDS
+from tests.known_misses import known_miss
 from tests.relay import SETPOINTS_IN_FLIGHT, Relay
 from tests.sitl_process import start_service
 from tests.timing import measured_once
@@ -59,12 +60,12 @@ def _start(tmp_path: Path, world: str) -> Px4Process:
                      trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="measured: 3 reached of 6 (x1.9-2.7, 177-254 s simulated, path 66-74 m, nothing touched); "
+@known_miss(
+    "measured: 3 reached of 6 (x1.9-2.7, 177-254 s simulated, path 66-74 m, nothing touched); "
     "3 times the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
     "cannot run (sent as a stop: 3462 of ~4300 ticks), held it there while the stopped rover crept "
-    "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md)")
+    "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md); "
+    "passed in 2 of 3 e2e runs here on 2026-12-16")
 def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path: Path) -> None:
     w = load_world(WORLDS / "paper.toml")
     wall0 = time.monotonic()
@@ -155,6 +156,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     # kernel's stamps: a load that delays the service delays its setpoints too, it cannot add any
     late = [t for t in setpoints if t > left]
     modes = [p_ for p_ in relay.service_sent_after(left, "COMMAND_LONG") if p_.msg.command == 176]
+    assert relay.unstamped == 0, "the kernel gave no receive stamps"
     assert len(late) <= SETPOINTS_IN_FLIGHT, \
         f"{len(late)} setpoints after PX4 left OFFBOARD, the last {late[-1] - left:.2f} s after"
     assert not modes, "the service asked for a mode after the pilot took the rover"

@@ -126,7 +126,8 @@ def start_ardupilot(build: ArduPilotBuild, world: World, *, model: str = "rover-
     with :meth:`ArduPilotProcess.stop`."""
     if model not in MODELS:
         raise ValueError(f"model {model!r}: expected one of {MODELS}")
-    work = workdir or Path(tempfile.mkdtemp(prefix="ardurover-"))
+    # ardurover runs in the work directory: every path handed to it must be absolute
+    work = (workdir or Path(tempfile.mkdtemp(prefix="ardurover-"))).resolve()
     work.mkdir(parents=True, exist_ok=True)
     every: dict[str, float] = {}
     if world_path is not None:

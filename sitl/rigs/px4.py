@@ -166,7 +166,7 @@ def start_px4(build: Px4Build, world: World, *, speedup: float = 1.0, params: Ma
     if abs(world.start.yaw_rad) > 1e-6:
         raise ValueError(f"world {world.name}: PX4's SIH starts the rover facing north; the world starts "
                          f"at {world.start.yaw_rad:.2f} rad")
-    work = workdir or Path(tempfile.mkdtemp(prefix="px4-"))
+    work = (workdir or Path(tempfile.mkdtemp(prefix="px4-"))).resolve()   # PX4 runs in it too
     work.mkdir(parents=True, exist_ok=True)
     lat, lon, alt, _ = sitl_home(world)
     every = {**ROVER_PARAMS, **(params or {})}

@@ -84,10 +84,12 @@ def default_files(binary: Path) -> list[Path]:
     Without rover-skid.parm ArduPilot's skid model runs on the car's servo functions and spins
     (measured: -4.0 rad/s under a 0.3 rad/s target), so the skid file is never left out.
     """
-    env = os.environ.get("ARDUPILOT_ROVER_DEFAULTS")
-    files = [Path(p) for p in env.split(",") if p] if env else [binary.parent / "rover.parm"]
-    skid = files[0].with_name("rover-skid.parm")
-    if not any(f.name == "rover-skid.parm" for f in files) and skid.is_file():
+    env = os.environ.get("ARDUPILOT_ROVER_DEFAULTS", "")
+    files = [Path(p) for p in env.split(",") if p] or [binary.parent / "rover.parm"]
+    if not any(f.name == "rover-skid.parm" for f in files):
+        skid = files[0].with_name("rover-skid.parm")
+        if not skid.is_file():
+            raise FileNotFoundError(f"rover-skid.parm not found beside {files[0]} (the skid model needs it)")
         files.append(skid)
     return files
 
