@@ -21,6 +21,7 @@ from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from tests.ardupilot_process import GENUINE_COST_PER_X, drive, need_ardupilot
 from tests.conftest import LIDAR72, WORLDS
+from tests.known_misses import known_miss
 from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
@@ -38,9 +39,9 @@ CAR_WORLDS = ("u-trap",)
 # the obstacle only at the contact; it then ended unreachable after 5 stalls at (25.7, -0.9).
 # The bundled car reaches it. Why the stops did not slow the car is not yet found.
 GENUINE_WORLDS = ("slalom", "u-trap",
-                  pytest.param("clutter", marks=pytest.mark.xfail(strict=False, reason=(
-                      "ArduPilot's car drove into clutter's first block through stale-data stops"
-                      " in 1 of 2 runs (measured; cause not found)"))))
+                  pytest.param("clutter", marks=known_miss(
+                      "ArduPilot's car drove into clutter's first block through stale-data stops in 1 of 2 runs "
+                      "(measured; cause not found; passed in 3 e2e runs on 2026-12-16; docs/ardupilot.md)")))
 PATH_TOLERANCE = 0.20     # the target: within 20 % of the offline car run
 NOMINAL_SPEEDUP = 4.0     # u-trap alone at 2x on a machine loaded 7.7: reached, 51.3 m (offline 51.2 m)
 # ArduPilot's car at x10 beside another e2e test touched u-trap's wall (26 samples, a fresh-clone CI

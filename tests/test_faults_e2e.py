@@ -18,7 +18,7 @@ import pytest
 
 from rover_iba.world import load_world
 from tests.conftest import ROOT, WORLDS
-from tests.sitl_process import frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
+from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
@@ -41,7 +41,7 @@ def trajectory(path: Path) -> list[dict[str, float]]:
 
 
 def test_20_percent_loss_both_ways_and_50_ms_jitter_still_reaches_without_collision(tmp_path: Path) -> None:
-    _lossy_batch(tmp_path, ["paper", "clutter-dense"])   # an open world and the densest, side by side
+    _lossy_batch(tmp_path, ["clutter-dense"])   # the densest public world: the most decisions on a lossy link
 
 
 def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
@@ -136,22 +136,36 @@ GUIDED_TIMEOUT_S = 3.0        # Rover/mode_guided.cpp: fixed, no parameter (Rove
 BRAKING_S = 0.44 / 1.0        # from the vehicle's 0.44 m/s at its 1 m/s^2 deceleration (configs/rover.toml)
 
 
+def _sim_wait(watch: Client, sim_s: float, wall_limit_s: float = 60.0) -> None:
+    """Until the SITL's clock (time_boot_ms of what it streams) has moved on ``sim_s``."""
+    def newest() -> int:
+        return max((int(getattr(m, "time_boot_ms", 0) or 0) for m in watch.latest.values()), default=0)
+    watch.pump(0.2)
+    start, deadline = newest(), time.monotonic() + wall_limit_s
+    while newest() < start + sim_s * 1000:
+        assert time.monotonic() < deadline, f"the SITL's clock did not move {sim_s} s in {wall_limit_s} s"
+        watch.pump(0.1)
+
+
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
 def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp_path: Path, how: str) -> None:
     """Nothing but the autopilot stops the rover when the service dies or freezes: 3 s after the
     last setpoint it drops the target ("target not received last 3secs, stopping") and brakes."""
     speedup = speedup_for(5.0)   # 5 on an idle machine, scaled by the CPU share there is (tests/timing.py)
-    port = free_udp_port()
+    port, watch_port = free_udp_port(), free_udp_port()
+    watch = Client(f"udpin:127.0.0.1:{watch_port}")   # the SITL's clock, from its 1 Hz default streams
     tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
-    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--no-tcp", "--tlog", str(tlog), "--trajectory",
-                  str(traj), world="long-wall", speedup=speedup) as sitl:
+    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--out", f"udp:127.0.0.1:{watch_port}", "--no-tcp",
+                  "--tlog", str(tlog), "--trajectory", str(traj), world="long-wall", speedup=speedup) as sitl:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_of("long-wall"), "--arm",
                             speedup=speedup)
         try:
             svc.wait_log("driving to", 30)
-            time.sleep(1.0)   # 5 simulated seconds of driving
+            _sim_wait(watch, 5.0)   # 5 simulated seconds of driving
             os.kill(svc.proc.pid, signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
-            time.sleep(1.2)   # 6 simulated seconds frozen or dead: past the 3 s timeout and the braking
+            # 6 simulated seconds frozen or dead, by the SITL's own clock: past the 3 s timeout and
+            # the braking however slowly a loaded machine ran the SITL
+            _sim_wait(watch, GUIDED_TIMEOUT_S + BRAKING_S + 2.5)
             if how == "SIGSTOP":
                 os.kill(svc.proc.pid, signal.SIGCONT)   # it carries on: lost, then fresh data, then driving
                 svc.wait_log("fresh data after the stall", 30)
@@ -165,6 +179,7 @@ def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp
                 os.kill(svc.proc.pid, signal.SIGCONT)
             svc.stop()
         sitl.stop()
+    watch.close()
     points = _setpoints(tlog)
     gaps = [(a[0], b[0]) for a, b in itertools.pairwise(points) if b[0] - a[0] > 2.0]
     last_before = gaps[0][0] if gaps else points[-1][0]

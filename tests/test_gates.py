@@ -116,6 +116,19 @@ def test_link_lost_stops_reports_once_and_ends_after_the_grace() -> None:
     assert isinstance(gate.check(tick(now=30.0, link_closed=True)), End)
 
 
+def test_a_stall_of_the_service_is_not_a_lost_link_but_a_dead_link_is_found_at_the_next_tick() -> None:
+    said = Said()
+    gate = LinkGate(timeout_s=1.0, exit_after_s=3.0, stale_s=0.5, say=said)
+    # the process was away 2 s: the socket's backlog is not read yet, the link looks 2.05 s old
+    assert gate.check(tick(now=12.0, late_s=2.0, link_age_s=2.05)) is PASS
+    assert not said.events
+    assert gate.check(tick(now=12.1, link_age_s=0.02)) is PASS          # the backlog was read: fine
+    # the same stall with a link that really died: lost at the next tick, on time
+    assert gate.check(tick(now=20.0, late_s=2.0, link_age_s=2.05)) is PASS
+    assert gate.check(tick(now=20.1, link_age_s=2.15)) == Stop("link lost")
+    assert [e for e, _ in said.events] == ["failsafe"]
+
+
 def test_a_pilot_who_took_the_rover_during_a_dropout_ends_the_goal_when_the_link_returns() -> None:
     said = Said()
     p = Pipeline([LinkGate(1.0, 3.0, 0.5, said), PilotGate(), StaleGate(0.5, said)])

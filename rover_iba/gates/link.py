@@ -1,4 +1,5 @@
-"""The link gate: nothing from the autopilot for ``link_timeout_s`` is a lost link: zero
+"""The link gate: nothing from the autopilot for ``link_timeout_s`` (not counting the time the
+service itself was stalled) is a lost link: zero
 velocity; still lost ``link_lost_exit_s`` later (or the transport closed), the goal ends (exit
 4). Heard again, the tick goes on to the pilot gate (a mode changed meanwhile ends the goal) and
 the stale gate, which holds the rover still until pose and ranges are fresh."""
@@ -29,7 +30,7 @@ class LinkGate(Observer):
         self.lost_since: float | None = None
 
     def check(self, tick: Tick) -> Verdict:
-        if tick.link_closed or tick.link_age_s > self.timeout_s:
+        if tick.link_closed or self._silent_s(tick) > self.timeout_s:
             self.lost_since = tick.now_s if self.lost_since is None else self.lost_since
             if not self.say.said(ONCE):
                 self.say.notify("failsafe", reason="link to the autopilot lost", goal_kept=True)
@@ -45,3 +46,15 @@ class LinkGate(Observer):
         if self.lost_since is None and self.say.said(ONCE):
             self.say.forget(ONCE)   # a new episode for the next loss, this goal's or a later one's
         return PASS
+
+    def _silent_s(self, tick: Tick) -> float:
+        """How long the autopilot has been silent, less the time this process was itself away.
+
+        After a stall (a tick more than ``stale_s`` late: SIGSTOP, a starved CPU) what arrived
+        meanwhile still waits in the socket, read one datagram per turn of the event loop, so the
+        link looks as old as the stall. The stall gate stops the rover for that tick; the link is
+        judged again at the next one, when the backlog has been read (measured: the lossy-link
+        test's service declared a false link loss after a stall on a loaded machine)."""
+        if tick.late_s > self.stale_s:
+            return tick.link_age_s - tick.late_s
+        return tick.link_age_s
