@@ -86,7 +86,7 @@ px4-e2e: venv
 # The measured misses make test skips for time (tests/known_misses.py), run as xfail: they pass
 # when the planner or the service has got better
 known-misses: venv
-	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q -rxXs $(shell grep -l known_miss tests/test_*.py)
+	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q -rxXs -m known_miss tests/
 
 test: venv
 	$(PY) -m pytest -q -n 2 --dist worksteal $(addprefix --ignore=,$(E2E_TESTS)) tests/

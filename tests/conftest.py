@@ -23,3 +23,11 @@ def lidar_config() -> RoverConfig:
 @pytest.fixture(scope="session")
 def ardupilot8_config() -> RoverConfig:
     return load_rover_config(ROVER_TOML, ARDUPILOT8)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tag the known misses (tests/known_misses.py) so that ``make known-misses`` can select them."""
+    from tests.known_misses import is_known_miss
+    for item in items:
+        if is_known_miss(list(item.iter_markers())):
+            item.add_marker(pytest.mark.known_miss)

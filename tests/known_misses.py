@@ -13,6 +13,7 @@ import os
 import pytest
 
 ENV = "ROVER_IBA_KNOWN_MISSES"
+PREFIX = "known miss: "   # every such mark's reason starts so; conftest tags the test ``known_miss``
 
 
 def running() -> bool:
@@ -21,5 +22,9 @@ def running() -> bool:
 
 def known_miss(reason: str) -> pytest.MarkDecorator:
     if running():
-        return pytest.mark.xfail(strict=False, reason=reason)
-    return pytest.mark.skip(reason=f"known miss: {reason}; {ENV}=1 runs it")
+        return pytest.mark.xfail(strict=False, reason=PREFIX + reason)
+    return pytest.mark.skip(reason=f"{PREFIX}{reason}; {ENV}=1 runs it")
+
+
+def is_known_miss(marks: list[pytest.Mark]) -> bool:
+    return any(m.name in ("skip", "xfail") and str(m.kwargs.get("reason", "")).startswith(PREFIX) for m in marks)

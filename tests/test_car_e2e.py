@@ -28,9 +28,9 @@ from tests.timing import speedup_for
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parent.parent
 CAR_TOML = ROOT / "configs" / "rover-car.toml"
-# The bundled car drives u-trap here (the turn round at the trap's end); slalom and clutter are
-# driven by ArduPilot's own car below. The bundled SITL is the tool, ArduPilot's car the target,
-# and make test has 15 minutes on 2 cores.
+# The bundled car drives u-trap here (the turn round at the trap's end); slalom and u-trap are
+# driven by ArduPilot's own car below (its clutter run is a known miss). The bundled SITL is the
+# tool, ArduPilot's car the target, and make test has 15 minutes on 2 cores.
 CAR_WORLDS = ("u-trap",)
 # clutter on ArduPilot's car failed in 1 of 2 runs (the other reached it, 56.6 m). The failure
 # (ArduPilot 4.7 SITL at 9.3x, load 6): from 40.8 s sim

@@ -136,15 +136,25 @@ GUIDED_TIMEOUT_S = 3.0        # Rover/mode_guided.cpp: fixed, no parameter (Rove
 BRAKING_S = 0.44 / 1.0        # from the vehicle's 0.44 m/s at its 1 m/s^2 deceleration (configs/rover.toml)
 
 
+def _sim_now(watch: Client, wall_limit_s: float = 10.0) -> int:
+    """The SITL's clock now: what waited in the socket is read and thrown away first (when the
+    buffer overflowed it kept the oldest datagrams), then the next stamped message counts."""
+    while watch.conn.recv_msg() is not None:
+        pass
+    for msg in watch._until(time.monotonic() + wall_limit_s):
+        stamp = int(getattr(msg, "time_boot_ms", 0) or 0)
+        if stamp:
+            return stamp
+    raise AssertionError(f"no stamped message from the SITL in {wall_limit_s} s")
+
+
 def _sim_wait(watch: Client, sim_s: float, wall_limit_s: float = 60.0) -> None:
     """Until the SITL's clock (time_boot_ms of what it streams) has moved on ``sim_s``."""
-    def newest() -> int:
-        return max((int(getattr(m, "time_boot_ms", 0) or 0) for m in watch.latest.values()), default=0)
-    watch.pump(0.2)
-    start, deadline = newest(), time.monotonic() + wall_limit_s
-    while newest() < start + sim_s * 1000:
-        assert time.monotonic() < deadline, f"the SITL's clock did not move {sim_s} s in {wall_limit_s} s"
-        watch.pump(0.1)
+    start, deadline = _sim_now(watch), time.monotonic() + wall_limit_s
+    for msg in watch._until(deadline):
+        if int(getattr(msg, "time_boot_ms", 0) or 0) >= start + sim_s * 1000:
+            return
+    raise AssertionError(f"the SITL's clock did not move {sim_s} s in {wall_limit_s} s")
 
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])

@@ -129,6 +129,13 @@ def test_a_stall_of_the_service_is_not_a_lost_link_but_a_dead_link_is_found_at_t
     assert [e for e, _ in said.events] == ["failsafe"]
 
 
+def test_a_tick_late_by_less_than_the_link_timeout_is_stopped_by_the_stale_gate() -> None:
+    said = Said()
+    p = Pipeline([LinkGate(1.0, 3.0, 0.5, said), PilotGate(), StallGate(1.0, 0.5, said), StaleGate(0.5, said)])
+    v = p.run(tick(now=12.0, late_s=0.8, link_age_s=1.3, pose_age_s=1.3))
+    assert isinstance(v, Stop) and "pose" in v.reason
+
+
 def test_a_pilot_who_took_the_rover_during_a_dropout_ends_the_goal_when_the_link_returns() -> None:
     said = Said()
     p = Pipeline([LinkGate(1.0, 3.0, 0.5, said), PilotGate(), StaleGate(0.5, said)])

@@ -1,5 +1,5 @@
-"""The link gate: nothing from the autopilot for ``link_timeout_s`` (not counting the time the
-service itself was stalled) is a lost link: zero
+"""The link gate: nothing from the autopilot for ``link_timeout_s`` (a late tick is judged by the
+link's age at the previous tick: the service's own stall is not the autopilot's silence) is a lost link: zero
 velocity; still lost ``link_lost_exit_s`` later (or the transport closed), the goal ends (exit
 4). Heard again, the tick goes on to the pilot gate (a mode changed meanwhile ends the goal) and
 the stale gate, which holds the rover still until pose and ranges are fresh."""
@@ -50,11 +50,14 @@ class LinkGate(Observer):
     def _silent_s(self, tick: Tick) -> float:
         """How long the autopilot has been silent, less the time this process was itself away.
 
-        After a stall (a tick more than ``stale_s`` late: SIGSTOP, a starved CPU) what arrived
-        meanwhile still waits in the socket, read one datagram per turn of the event loop, so the
-        link looks as old as the stall. The stall gate stops the rover for that tick; the link is
-        judged again at the next one, when the backlog has been read (measured: the lossy-link
-        test's service declared a false link loss after a stall on a loaded machine)."""
+        ``late_s`` is the time since the previous tick. After a stall (a tick more than
+        ``stale_s`` late: SIGSTOP, a starved CPU) what arrived meanwhile still waits in the socket,
+        read one datagram per turn of the event loop, so the link looks as old as the stall: such
+        a tick is judged by the link's age at the previous tick. The stall gate (over
+        ``link_timeout_s`` late) or the stale gate (pose older than ``stale_s``) stops the rover
+        for it; a dead link is found at the next tick, one tick later than it would have been
+        (measured: the lossy-link test's service declared a false link loss after a stall on a
+        loaded machine)."""
         if tick.late_s > self.stale_s:
             return tick.link_age_s - tick.late_s
         return tick.link_age_s
