@@ -1,6 +1,7 @@
 """Measured misses that cost make test minutes and can show nothing new until the code changes.
 
-``known_miss(reason)`` marks such a case: skipped in ``make test`` with the measured figure as
+``known_miss(reason)`` marks such a case (a ``known_miss`` mark that conftest applies): skipped in
+``make test`` with the measured figure as
 the reason (so it is in every run's summary), and run as xfail (strict=False) when
 ``ROVER_IBA_KNOWN_MISSES=1``, which ``make known-misses`` (all of them) and ``make ardupilot-e2e``
 set. Each one is written up in docs/ (the reason says where).
@@ -13,7 +14,6 @@ import os
 import pytest
 
 ENV = "ROVER_IBA_KNOWN_MISSES"
-PREFIX = "known miss: "   # every such mark's reason starts so; conftest tags the test ``known_miss``
 
 
 def running() -> bool:
@@ -21,10 +21,14 @@ def running() -> bool:
 
 
 def known_miss(reason: str) -> pytest.MarkDecorator:
-    if running():
-        return pytest.mark.xfail(strict=False, reason=PREFIX + reason)
-    return pytest.mark.skip(reason=f"{PREFIX}{reason}; {ENV}=1 runs it")
+    """The ``known_miss`` mark; conftest turns it into a skip or an xfail (:func:`apply`)."""
+    return pytest.mark.known_miss(reason=reason)
 
 
-def is_known_miss(marks: list[pytest.Mark]) -> bool:
-    return any(m.name in ("skip", "xfail") and str(m.kwargs.get("reason", "")).startswith(PREFIX) for m in marks)
+def apply(item: pytest.Item) -> None:
+    mark = item.get_closest_marker("known_miss")
+    if mark is None:
+        return
+    reason = f"known miss: {mark.kwargs['reason']}"
+    item.add_marker(pytest.mark.xfail(strict=False, reason=reason) if running() else
+                    pytest.mark.skip(reason=f"{reason}; {ENV}=1 runs it"))

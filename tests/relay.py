@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rover_iba.mavlink.framing import FrameCodec
+from sitl.links import free_udp_port
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux
 
@@ -47,12 +48,6 @@ def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float | None]:
             sec, nsec = struct.unpack("qq", raw[:16])
             return data, addr, sec + nsec * 1e-9
     return data, addr, None
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Relay:
