@@ -54,12 +54,14 @@ class GenuineRun:
     stats: dict[str, Any] = field(default_factory=dict)
     attach: dict[str, Any] = field(default_factory=dict)
     collided_rows: int = 0
+    contacts: str = ""
     wall_s: float = 0.0
     ardupilot_log: str = ""
     speedup: float = 0.0
 
     def why(self) -> str:
         return (f"{self.world}/{self.sensors}: exit {self.code}, speed-up x{self.speedup:g}, attach {self.attach}\n"
+                f"{self.contacts}\n"
                 f"service log (end):\n{self.service_log[-2500:]}\nardupilot (end):\n{self.ardupilot_log[-600:]}")
 
 
@@ -68,6 +70,22 @@ def collided_rows(trajectory: Path) -> int:
         return 0
     with trajectory.open() as f:
         return sum(1 for r in csv.DictReader(f) if r["collided"] != "0")
+
+
+def contact_summary(trajectory: Path) -> str:
+    """Where and when the ground truth was in contact (first and deepest sample), for a failure
+    message: simulated time, position, speed and clearance. Empty if it never was."""
+    if not trajectory.exists():
+        return ""
+    with trajectory.open() as f:
+        rows = [r for r in csv.DictReader(f) if r["collided"] != "0"]
+    if not rows:
+        return ""
+    def line(r: dict[str, str]) -> str:
+        return (f"t {float(r['t_s']):.1f} s at N{float(r['x_m']):.2f} E{float(r['y_m']):.2f}, "
+                f"{float(r['speed_mps']):.2f} m/s, clearance {float(r['clearance_m']):.3f} m")
+    deepest = min(rows, key=lambda r: float(r["clearance_m"]))
+    return f"contact: first {line(rows[0])}; deepest {line(deepest)}; last at t {float(rows[-1]['t_s']):.1f} s"
 
 
 @contextmanager
@@ -126,10 +144,11 @@ def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: floa
         ap.stop()
         run.attach = attach_stats(ap)
         run.collided_rows = collided_rows(ap.workdir / "truth.csv")
+        run.contacts = contact_summary(ap.workdir / "truth.csv")
         run.ardupilot_log = ap.log()
     run.wall_s = time.monotonic() - t0
     return run
 
 
 __all__ = ["BUILD", "GENUINE_COST_PER_X", "NOMINAL_SPEEDUP", "ROVER_PARAMS", "ArduPilotBuild", "GenuineRun",
-           "attach_stats", "drive", "ekf_goal", "genuine", "need_ardupilot"]
+           "attach_stats", "contact_summary", "drive", "ekf_goal", "genuine", "need_ardupilot"]

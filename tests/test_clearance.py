@@ -111,3 +111,24 @@ def test_the_runs_csv_has_the_clearance_columns(tmp_path: Path) -> None:
     assert [r["world"] for r in rows] == ["a", "b"]
     assert [float(r["clearance_p5_m"]) for r in rows] == [0.4, 0.2]
     assert rows[1]["min_clearance_m"] == "0.1" and rows[1]["clearance_median_m"] == "0.5"
+
+
+# A block across the line whose near face is offset (1 m of it on one side, 5 m on the other), so
+# the follower goes round a corner close by and along the long side of the block.
+BLOCK = World(name="block", start=Pose2D(0.0, 0.0, 0.0), goal=Point2D(24.0, 0.0),
+              boundary=((-5.0, -12.0), (30.0, -12.0), (30.0, 12.0), (-5.0, 12.0)),
+              obstacles=(PolygonObstacle(((10.0, -1.0), (16.0, -1.0), (16.0, 5.0), (10.0, 5.0))),))
+
+
+def test_following_a_wall_keeps_the_preferred_margin_not_the_minimum(lidar_config: RoverConfig) -> None:
+    """Closer to one wall than the preferred margin (after a corner or a re-meet) is not a doorway:
+    the follower turns away until it has the margin back, instead of squeezing along the whole
+    wall at the minimum (it kept a median 0.16 m where 0.45 m is asked before this was fixed)."""
+    result = run_episode(BLOCK, "iba", lidar_config)
+    assert result.outcome == "reached"
+    following = np.array([r.clearance_m for r in result.trajectory if r.mode.startswith("follow")
+                          and r.speed_mps > 0.1])
+    assert len(following) > 50
+    preferred = lidar_config.planner.follow_margin_m
+    assert float(np.median(following)) >= 0.75 * preferred, np.percentile(following, [5, 50, 95])
+    assert result.min_clearance_m >= lidar_config.planner.min_margin_m - 0.02

@@ -37,6 +37,7 @@ COARSE_SAMPLE_RAD = math.radians(6.0)
 FINE_SAMPLE_M = 0.1
 SQUEEZE_LEAD_RAD = math.radians(45.0)
 SQUEEZE_KEEP_RAD = math.radians(30.0)
+VEER_RAD = math.radians(15.0)          # closer to a lone wall than preferred: the turn away from it
 WIDE_SECTOR_RAD = math.radians(10.0)   # readings wider than this are carved
 CARVE_EDGE_RAD = math.radians(1.0)     # a free cone does not vouch for its own edges
 KNOWN_FROM_NEARBY_M = 0.5              # a remembered cone vouches for headings from this close
@@ -162,6 +163,7 @@ class RangeView:
         self.pbearing = np.arctan2(self.py, self.px)
         near = dist <= self.params.near_range_m
         self.nx, self.ny = self.px[near], self.py[near]
+        self.nwide = wide[near]
         self.ndist, self.nbearing = dist[near], self.pbearing[near]
         self._hit_idx = idx
 
@@ -325,9 +327,37 @@ class BoundaryFollower:
             self.squeezing = True
             return float(wrap_angle(float(headings[i_tight])))
         lead = (i_roomy - i_tight) * self.params.heading_step_rad
-        self.squeezing = self.allow_squeeze and lead > (
-            SQUEEZE_KEEP_RAD if self.squeezing else SQUEEZE_LEAD_RAD)
-        return float(wrap_angle(float(headings[i_tight if self.squeezing else i_roomy])))
+        squeeze = self.allow_squeeze and lead > (SQUEEZE_KEEP_RAD if self.squeezing else SQUEEZE_LEAD_RAD)
+        # (while squeezing, the jamb being passed still counts, so the hysteresis holds mid-door)
+        behind = self.w_follow if self.squeezing else 0.0
+        if squeeze and not np.any(view.nwide) and not self._gap_ahead(view, float(headings[i_tight]), look, behind):
+            # Not a gap: only the wall being followed is inside the preferred margin (the rover
+            # came closer to it, cutting a corner or leaving and meeting it again). Squeezing
+            # here would hold the body at the minimum margin all along the wall (a lidar's
+            # follower did: a median 0.16 m off the wall instead of 0.45); turn away from it
+            # instead, gently, so the margin comes back within a few metres. Not where wide
+            # sectors see the wall: their returns are spread over each sector's arc, so points
+            # inside the margin are the spread, not the wall, and that follower already keeps
+            # about 0.9 m (docs/planners.md).
+            self.squeezing = False
+            i_veer = i_tight + round(VEER_RAD / self.params.heading_step_rad)
+            return float(wrap_angle(float(headings[i_veer + int(np.argmax(tight[i_veer:i_roomy + 1]))])))
+        self.squeezing = squeeze
+        return float(wrap_angle(float(headings[i_tight if squeeze else i_roomy])))
+
+    def _gap_ahead(self, view: RangeView, heading_rad: float, look_m: float, behind_m: float = 0.0) -> bool:
+        """Something on the open side of this heading (away from the wall) inside the preferred
+        margin within the lookahead (and ``behind_m`` back: the jamb a squeeze is passing): a gap
+        narrower than the preferred corridor, i.e. a doorway or a passage between two obstacles,
+        as opposed to one wall the rover is close to."""
+        if not len(view.nx):
+            return False
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        along = view.nx * c + view.ny * s
+        # cross-track, positive away from the wall: the sweep turns from the wall by ``side``
+        away = (-view.nx * s + view.ny * c) * self.side
+        return bool(np.any((along > -behind_m) & (along < look_m + self.w_follow)
+                           & (away > 0.0) & (away < self.w_follow)))
 
 
 def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: float | None,
