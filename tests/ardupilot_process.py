@@ -68,8 +68,22 @@ class GenuineRun:
 def collided_rows(trajectory: Path) -> int:
     if not trajectory.exists():
         return 0
+    return len(_contact_rows(trajectory))
+
+
+def _contact_rows(trajectory: Path) -> list[dict[str, float]]:
+    """The ground truth's samples in contact, parsed; a row cut short (the attach process ended
+    mid-write) is not a sample and is left out."""
+    rows = []
     with trajectory.open() as f:
-        return sum(1 for r in csv.DictReader(f) if r["collided"] != "0")
+        for r in csv.DictReader(f):
+            try:
+                row = {k: float(r[k]) for k in ("t_s", "x_m", "y_m", "speed_mps", "collided", "clearance_m")}
+            except (TypeError, ValueError):
+                continue
+            if row["collided"] != 0.0:
+                rows.append(row)
+    return rows
 
 
 def contact_summary(trajectory: Path) -> str:
@@ -77,15 +91,15 @@ def contact_summary(trajectory: Path) -> str:
     message: simulated time, position, speed and clearance. Empty if it never was."""
     if not trajectory.exists():
         return ""
-    with trajectory.open() as f:
-        rows = [r for r in csv.DictReader(f) if r["collided"] != "0"]
+    rows = _contact_rows(trajectory)
     if not rows:
         return ""
-    def line(r: dict[str, str]) -> str:
-        return (f"t {float(r['t_s']):.1f} s at N{float(r['x_m']):.2f} E{float(r['y_m']):.2f}, "
-                f"{float(r['speed_mps']):.2f} m/s, clearance {float(r['clearance_m']):.3f} m")
-    deepest = min(rows, key=lambda r: float(r["clearance_m"]))
-    return f"contact: first {line(rows[0])}; deepest {line(deepest)}; last at t {float(rows[-1]['t_s']):.1f} s"
+
+    def line(r: dict[str, float]) -> str:
+        return (f"t {r['t_s']:.1f} s at N{r['x_m']:.2f} E{r['y_m']:.2f}, "
+                f"{r['speed_mps']:.2f} m/s, clearance {r['clearance_m']:.3f} m")
+    deepest = min(rows, key=lambda r: r["clearance_m"])
+    return f"contact: first {line(rows[0])}; deepest {line(deepest)}; last at t {rows[-1]['t_s']:.1f} s"
 
 
 @contextmanager

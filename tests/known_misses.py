@@ -29,6 +29,6 @@ def apply(item: pytest.Item) -> None:
     mark = item.get_closest_marker("known_miss")
     if mark is None:
         return
-    reason = f"known miss: {mark.kwargs['reason']}"
+    reason = f"known miss: {mark.kwargs.get('reason') or (mark.args[0] if mark.args else '')}"
     item.add_marker(pytest.mark.xfail(strict=False, reason=reason) if running() else
                     pytest.mark.skip(reason=f"{reason}; {ENV}=1 runs it"))

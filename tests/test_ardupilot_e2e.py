@@ -12,6 +12,7 @@ import asyncio
 import math
 import os
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -104,8 +105,9 @@ def _outcome_cases() -> list[object]:
 def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Path, sensors: Path,
                                                                     world: str) -> None:
     """Six public worlds, per layout: ArduPilot's outcome is the offline one and the world's
-    truth, nothing touched, the path within 15 % of offline (with the 8 sectors a longer path is
-    reported as xfail: not met yet, and not hidden)."""
+    truth, nothing touched, the path within 15 % of offline, or of an offline run from a start
+    nudged by centimetres (said in a warning; see _nearest_offline_path). With the 8 sectors a
+    longer path, up to 1.5x offline, is reported as xfail: not met yet, and not hidden."""
     run = drive(tmp_path, world, sensors)
     w = load_world(WORLDS / f"{world}.toml")
     offline = run_episode(w, "iba", load_rover_config(ROVER_TOML, sensors), record=False)
@@ -120,12 +122,15 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
         return
     genuine_m = run.stats["path_length_m"]
     nearest_m = _nearest_offline_path(w, load_rover_config(ROVER_TOML, sensors), offline.path_length_m, genuine_m)
+    if nearest_m != offline.path_length_m:
+        warnings.warn(f"{world}/{sensors.stem}: genuine path {genuine_m:.1f} m held to a nudged offline run "
+                      f"({nearest_m:.1f} m; from the world's start {offline.path_length_m:.1f} m)", stacklevel=1)
     if abs(genuine_m - nearest_m) > 0.15 * nearest_m:
         longer = (f"path {genuine_m:.1f} m vs offline {offline.path_length_m:.1f} m "
                   f"(nearest of the offline runs from nudged starts: {nearest_m:.1f} m)")
-        if sensors == ARDUPILOT8 and genuine_m <= 1.5 * nearest_m:
+        if sensors == ARDUPILOT8 and genuine_m <= 1.5 * offline.path_length_m:
             # outcome and safety held (asserted above); the 8 sectors' path on ArduPilot varies
-            # from run to run (paper: 62.4 m in one run, 74.3 m in the next; docs/ardupilot.md).
+            # from run to run (h-shape: 46.5 m offline, 68.5 m in one run; docs/ardupilot.md).
             # More than half as long again is a failure whatever the layout.
             pytest.xfail(f"{longer}: 8 sectors, path within 15 % not met on genuine ArduPilot")
         pytest.fail(f"{longer}\n{run.why()}")
@@ -133,6 +138,7 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
 
 # Start nudges for the offline yardstick (north m, east m, yaw deg): well inside what ArduPilot's
 # EKF origin, its first metre of driving and its turn-rate tracking differ from the model by.
+NUDGED_AT_MOST = 1.2
 NUDGES = ((0.0, 0.05, 0.0), (0.0, -0.05, 0.0), (0.0, 0.0, 2.0), (0.0, 0.0, -2.0), (0.0, 0.1, 1.0), (0.0, -0.1, -1.0))
 
 
@@ -141,7 +147,8 @@ def _nearest_offline_path(w: World, config: RoverConfig, offline_m: float, genui
     if that is more than 15 % off, from starts nudged by a few centimetres or degrees. A reactive
     planner's route round clutter can flip with such a nudge (clutter with a lidar: 56.7 m, or
     64.6 m from 0.1 m and 1 degree off; docs/ardupilot.md): the genuine run is held to a route
-    the planner takes, not to one sample of it. Only reached runs count."""
+    the planner takes, not to one sample of it. Only reached runs count, and only those within
+    NUDGED_AT_MOST of the world's own offline path: the band never grows past 1.2 x 1.15."""
     best = offline_m
     for dx, dy, dyaw in NUDGES:
         if abs(genuine_m - best) <= 0.15 * best:
@@ -149,7 +156,8 @@ def _nearest_offline_path(w: World, config: RoverConfig, offline_m: float, genui
         s = w.start
         nudged = replace(w, start=Pose2D(s.x_m + dx, s.y_m + dy, s.yaw_rad + math.radians(dyaw)))
         r = run_episode(nudged, "iba", config, record=False)
-        if r.outcome == "reached" and abs(r.path_length_m - genuine_m) < abs(best - genuine_m):
+        if r.outcome == "reached" and r.path_length_m <= NUDGED_AT_MOST * offline_m and \
+                abs(r.path_length_m - genuine_m) < abs(best - genuine_m):
             best = r.path_length_m
     return best
 

@@ -338,7 +338,7 @@ class BoundaryFollower:
             # instead, gently, so the margin comes back within a few metres. Not where wide
             # sectors see the wall: their returns are spread over each sector's arc, so points
             # inside the margin are the spread, not the wall, and that follower already keeps
-            # about 0.9 m (docs/planners.md).
+            # a median 0.5-0.9 m (docs/planners.md).
             self.squeezing = False
             i_veer = i_tight + round(VEER_RAD / self.params.heading_step_rad)
             return float(wrap_angle(float(headings[i_veer + int(np.argmax(tight[i_veer:i_roomy + 1]))])))
