@@ -5,11 +5,12 @@ data for a second (a blocked or failed part of the lidar, or no valid slot in th
 OBSTACLE_DISTANCE) goes out at ``max_distance``: exactly what "nothing within range" looks like
 (AP_Proximity_Boundary_3D.cpp; docs/reliability.md). A static obstacle cannot leave a sector
 without the rover moving: when a reading that was an obstacle becomes "nothing in range" while
-the obstacle's last known place (its whole arc, for a wide sector) still lies inside the beam's
+the obstacle's last known place (its arc, for a wide sector) still covers half of the beam's
 cone, :class:`VanishGuard` keeps reporting it there, at its distance from where the rover is
-now. Once the rover's own motion has taken more than half of the remembered arc out of the cone
-(it turned away, drove past: the obstacle may have left with that half), or the beam reads an
-obstacle again, the memory goes. Gradual change (an
+now. Once the rover's own motion has left the remembered arc covering less than half of the
+cone (it turned away, drove past: the obstacle may have left with that half; driving at it
+only widens the arc, which still covers the cone), or the beam reads an obstacle again, the
+memory goes. Gradual change (an
 obstacle seen receding) is never held: only a jump to "nothing". Only wide beams (a sector of
 more than WIDE_RAD) are held: a narrow beam that sweeps past an obstacle's edge jumps to "nothing"
 all the time (a lidar slot passing a door jamb), and a lidar says "no data" in its own message
@@ -24,8 +25,10 @@ import numpy as np
 
 from rover_iba.types import FloatArray, Pose2D, RangeScan
 
-ARC_POINTS = 7          # points across a beam's field of view to remember an obstacle by
-HOLD_FRACTION = 0.5     # held while at least this much of the remembered arc is still in the cone
+ARC_POINTS = 7          # at least this many points across a beam's field of view to remember an obstacle by
+ARC_SPACING_M = 0.1     # and no farther apart than this along the arc (a far return's arc is long)
+ARC_POINTS_MAX = 129
+HOLD_FRACTION = 0.5     # held while the remembered arc still covers at least this much of the cone
 WIDE_RAD = math.radians(10.0)
 
 
@@ -79,18 +82,31 @@ class VanishGuard:
                 if before is None or not math.isfinite(before[0]) or fov[i] <= WIDE_RAD:
                     continue
                 seen_r, seen_from = before        # placed from where it was seen, not from here
-                a = seen_from.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, ARC_POINTS)
+                n = min(ARC_POINTS_MAX, max(ARC_POINTS, math.ceil(seen_r * fov[i] / ARC_SPACING_M) + 1))
+                a = seen_from.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, n)
                 self._held[key] = np.column_stack((seen_from.x_m + seen_r * np.cos(a),
                                                    seen_from.y_m + seen_r * np.sin(a)))
             pts = self._held[key]
             dx, dy = pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m
             dist = np.hypot(dx, dy)
-            rel = np.abs(np.remainder(np.arctan2(dy, dx) - pose.yaw_rad - bearing[i] + math.pi, math.tau) - math.pi)
-            inside = (rel <= fov[i] / 2 + 1e-9) & (dist <= max_range[i])
-            if inside.mean() < HOLD_FRACTION:
+            rel = np.remainder(np.arctan2(dy, dx) - pose.yaw_rad - bearing[i] + math.pi, math.tau) - math.pi
+            half = fov[i] / 2
+            # How much of the cone the remembered arc still covers. Turning away or driving past
+            # moves the arc out sideways; driving at it only widens it beyond the cone (counting
+            # arc points instead dropped a block the rover was driving straight at, 40 % of the
+            # way there: a genuine-SITL test touched it).
+            # The points are in arc order: unwrapped, their angles are one interval even where the
+            # arc passes behind the rover (it stopped inside the arc's chord and turned round).
+            u = np.unwrap(rel)
+            lo, hi = float(u.min()), float(u.max())
+            covered = min(float(fov[i]), sum(max(0.0, min(hi, half + k) - max(lo, -half + k))
+                                             for k in (-math.tau, 0.0, math.tau)))
+            near = dist <= max_range[i]
+            if covered < HOLD_FRACTION * fov[i] or not np.any(near):
                 del self._held[key]       # the rover's motion explains the change: believe it
                 continue
-            r[i] = float(dist[inside].min())
+            inside = near & (np.abs(rel) <= half + 1e-9)
+            r[i] = float(dist[inside].min() if np.any(inside) else dist[near].min())
             held += 1
         self.held_readings += held
         if not held:

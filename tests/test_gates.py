@@ -373,3 +373,33 @@ def test_an_obstacle_seen_receding_is_not_held_and_a_new_reading_replaces_the_me
     g.clear()
     s, held = g.filter(Pose2D(0, 0, 0), ring([math.inf] * 8, fov_deg=45.0))
     assert held == 0
+
+
+def _front_sector(front_m: float) -> RangeScan:
+    return ring([front_m] + [math.inf] * 7, 45.0)
+
+
+def test_a_held_sector_stays_held_while_the_rover_drives_at_it_and_goes_when_it_turns_away() -> None:
+    """Driving straight at a block whose sector went blank must keep the block (the arc widens
+    beyond the cone as the rover nears it; counting arc points dropped it 40 % of the way there,
+    and a genuine-SITL run drove into the block). Turning away lets it go once the arc covers
+    less than half the sector, also when the rover turns right round inside the arc's chord."""
+    guard = VanishGuard()
+    guard.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
+    for x in np.arange(0.0, 3.7, 0.3):
+        scan, held = guard.filter(Pose2D(float(x), 0.0, 0.0), _front_sector(math.inf))
+        assert held == 1 and scan.range_m[0] == pytest.approx(4.5 - x, abs=0.01), x
+    # 0.9 m from the remembered arc, it spans about 144 degrees: turned 60 degrees the sector still
+    # looks at it; turned 100 degrees it covers less than half the sector
+    _, held = guard.filter(Pose2D(3.6, 0.0, math.radians(60.0)), _front_sector(math.inf))
+    assert held == 1
+    scan, held = guard.filter(Pose2D(3.6, 0.0, math.radians(100.0)), _front_sector(math.inf))
+    assert held == 0 and scan.range_m[0] == math.inf
+    spun = VanishGuard()                           # stopped 0.3 m short, inside the arc's chord, turned round
+    spun.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
+    assert spun.filter(Pose2D(4.2, 0.0, 0.0), _front_sector(math.inf))[1] == 1
+    assert spun.filter(Pose2D(4.2, 0.0, math.pi), _front_sector(math.inf))[1] == 0
+    far = VanishGuard()                            # from where it was seen, half the sector's width
+    far.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
+    assert far.filter(Pose2D(0.0, 0.0, math.radians(20.0)), _front_sector(math.inf))[1] == 1
+    assert far.filter(Pose2D(0.0, 0.0, math.radians(25.0)), _front_sector(math.inf))[1] == 0
