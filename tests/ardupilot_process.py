@@ -89,9 +89,10 @@ def _contact_rows(trajectory: Path) -> list[dict[str, float]]:
 def contact_summary(trajectory: Path) -> str:
     """Where and when the ground truth was in contact (first and deepest sample), for a failure
     message: simulated time, position, speed and clearance. Empty if it never was."""
-    if not trajectory.exists():
-        return ""
-    rows = _contact_rows(trajectory)
+    return _summarise_contacts(_contact_rows(trajectory)) if trajectory.exists() else ""
+
+
+def _summarise_contacts(rows: list[dict[str, float]]) -> str:
     if not rows:
         return ""
 
@@ -157,8 +158,8 @@ def drive(tmp_path: Path, world: str, sensors: Path, *args: str, timeout_s: floa
         run.stats = json.loads(stats.read_text()) if stats.exists() else {}
         ap.stop()
         run.attach = attach_stats(ap)
-        run.collided_rows = collided_rows(ap.workdir / "truth.csv")
-        run.contacts = contact_summary(ap.workdir / "truth.csv")
+        contacts = _contact_rows(ap.workdir / "truth.csv") if (ap.workdir / "truth.csv").exists() else []
+        run.collided_rows, run.contacts = len(contacts), _summarise_contacts(contacts)
         run.ardupilot_log = ap.log()
     run.wall_s = time.monotonic() - t0
     return run

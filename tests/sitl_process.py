@@ -106,7 +106,7 @@ class Client:
         self.texts: list[str] = []
         self.seen: list[Any] = []
 
-    def _until(self, deadline: float) -> Iterator[Any]:
+    def until(self, deadline: float) -> Iterator[Any]:
         """Every message received before the deadline (kept in ``latest`` as it passes)."""
         while time.monotonic() < deadline:
             msg = self.conn.recv_msg()
@@ -117,7 +117,7 @@ class Client:
             yield msg
 
     def pump(self, duration_s: float) -> None:
-        for _ in self._until(time.monotonic() + duration_s):
+        for _ in self.until(time.monotonic() + duration_s):
             pass
 
     def _keep(self, msg: Any) -> None:
@@ -130,7 +130,7 @@ class Client:
             self.texts.append(msg.text)
 
     def wait_for(self, kind: str, timeout_s: float = 10.0, cond: Any = None) -> Any:
-        for msg in self._until(time.monotonic() + timeout_s):
+        for msg in self.until(time.monotonic() + timeout_s):
             if msg.get_type() == kind and (cond is None or cond(msg)):
                 return msg
         raise TimeoutError(f"no {kind} within {timeout_s} s")

@@ -10,7 +10,7 @@ import json
 import os
 import signal
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, closing
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +141,7 @@ def _sim_now(watch: Client, wall_limit_s: float = 10.0) -> int:
     buffer overflowed it kept the oldest datagrams), then the next stamped message counts."""
     while watch.conn.recv_msg() is not None:
         pass
-    for msg in watch._until(time.monotonic() + wall_limit_s):
+    for msg in watch.until(time.monotonic() + wall_limit_s):
         stamp = int(getattr(msg, "time_boot_ms", 0) or 0)
         if stamp:
             return stamp
@@ -151,7 +151,7 @@ def _sim_now(watch: Client, wall_limit_s: float = 10.0) -> int:
 def _sim_wait(watch: Client, sim_s: float, wall_limit_s: float = 60.0) -> None:
     """Until the SITL's clock (time_boot_ms of what it streams) has moved on ``sim_s``."""
     start, deadline = _sim_now(watch), time.monotonic() + wall_limit_s
-    for msg in watch._until(deadline):
+    for msg in watch.until(deadline):
         if int(getattr(msg, "time_boot_ms", 0) or 0) >= start + sim_s * 1000:
             return
     raise AssertionError(f"the SITL's clock did not move {sim_s} s in {wall_limit_s} s")
@@ -165,8 +165,9 @@ def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp
     port, watch_port = free_udp_port(), free_udp_port()
     watch = Client(f"udpin:127.0.0.1:{watch_port}")   # the SITL's clock, from its 1 Hz default streams
     tlog, traj = tmp_path / "run.tlog", tmp_path / "traj.csv"
-    with run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--out", f"udp:127.0.0.1:{watch_port}", "--no-tcp",
-                  "--tlog", str(tlog), "--trajectory", str(traj), world="long-wall", speedup=speedup) as sitl:
+    with closing(watch), \
+            run_sitl(tmp_path, "--out", f"udp:127.0.0.1:{port}", "--out", f"udp:127.0.0.1:{watch_port}", "--no-tcp",
+                     "--tlog", str(tlog), "--trajectory", str(traj), world="long-wall", speedup=speedup) as sitl:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{port}", "--goal", goal_of("long-wall"), "--arm",
                             speedup=speedup)
         try:
@@ -189,7 +190,6 @@ def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp
                 os.kill(svc.proc.pid, signal.SIGCONT)
             svc.stop()
         sitl.stop()
-    watch.close()
     points = _setpoints(tlog)
     gaps = [(a[0], b[0]) for a, b in itertools.pairwise(points) if b[0] - a[0] > 2.0]
     last_before = gaps[0][0] if gaps else points[-1][0]

@@ -273,3 +273,25 @@ def test_proximity_sectors_are_wanted_only_without_a_lidar_or_beside_a_rangefind
     with_sonar.add_distance_sensor(wire(distance_sensor_message(0, 2, 4, 1.0, 0.2, 6.0, 0.3)), 0.0)
     with_sonar.seal(0.1)
     assert with_sonar.needs_distance_sensor()          # a rangefinder (id 2) comes the same way
+
+
+def test_the_pose_a_reading_was_taken_at_is_remembered() -> None:
+    """The scan topic places a reading with the pose heard when it arrived, not the latest: a
+    rover turning at 1 rad/s would otherwise smear a 10 m return by a metre per 0.1 s."""
+    a, _ = MemoryTransport.pair()
+    v = Vehicle(a, Clock())
+    assert v.pose_near(0.0) is None
+    for i in range(300):   # 30 s of a rover turning at 1 rad/s, position and attitude at 10 Hz
+        t = 0.1 * i
+        v._on_local(M.MAVLink_local_position_ned_message(int(t * 1000), t, 0.0, 0, 0, 0, 0), t)
+        v._on_attitude(M.MAVLink_attitude_message(int(t * 1000), 0, 0, math.remainder(t, math.tau), 0, 0, 0), t)
+    for t in (27.0, 29.94, 25.33):
+        pose = v.pose_near(t)
+        assert pose is not None and abs(pose.x_m - round(t, 1)) < 1e-9
+        assert abs(math.remainder(pose.yaw_rad - round(t, 1), math.tau)) < 1e-9
+    assert v.pose_near(0.5) is None and v.pose_near(31.0) is None   # forgotten, and not yet heard
+    # a clock that steps back forgets what it cannot place
+    v._on_local(M.MAVLink_local_position_ned_message(0, 99.0, 0.0, 0, 0, 0, 0), 5.0)
+    assert v.pose_near(29.9) is None
+    near = v.pose_near(5.0)
+    assert near is not None and near.x_m == 99.0

@@ -236,7 +236,8 @@ def _check_scans(op: Operator, scans: list[Any]) -> None:
     points = [p for h in scans for p in h.doc["points"]]
     assert len(points) > 100
     # on the surface but for the 5-degree beam width and the rover turning between a reading and
-    # its pose (the lidar reads at 10 Hz): most within 0.3 m, all within 1.5 m; a frame mistake
+    # the pose nearest it (the lidar reads at 10 Hz): most within 0.3 m, all within 1.5 m (0.39-
+    # 0.61 m measured under load; placed with the newest pose instead, 1.25 m); a frame mistake
     # would put nearly all of them metres away
     d = sorted(world.solids.surface_distance(n, e) for n, e in points)
     assert d[int(0.9 * len(d))] < 0.3 and d[-1] < 1.5, d[-20:]

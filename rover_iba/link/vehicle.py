@@ -16,11 +16,12 @@ autopilot wants them. The vehicle itself only keeps what the autopilot reports.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -37,6 +38,8 @@ from rover_iba.types import Pose2D, VelocityCommand
 
 log = logging.getLogger("rover_iba.vehicle")
 M = mavlink
+POSE_HISTORY = 128   # poses remembered for pose_near (position and attitude updates)
+POSE_NEAR_S = 0.25   # how far from a remembered pose pose_near still answers
 NOT_AUTOPILOTS = {M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_CAMERA,
                   M.MAV_TYPE_ADSB, M.MAV_TYPE_ANTENNA_TRACKER}
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
@@ -83,6 +86,7 @@ class Vehicle:
         self.yaw_t_s = -math.inf
         self._local: MAVMessage | None = None
         self._local_t_s = -math.inf
+        self._poses: deque[tuple[float, Pose2D]] = deque(maxlen=POSE_HISTORY)   # (arrival, pose)
         self.pose_boot_ms: int | None = None   # the autopilot's time_boot_ms of the latest pose
         self.poses_heard = 0
         self.latest_boot_ms = 0                # the newest autopilot time seen in pose or attitude
@@ -216,6 +220,7 @@ class Vehicle:
             self.dropped["local_position_ned: non-finite"] += 1
             return
         self._local, self._local_t_s = msg, now
+        self._remember_pose(now)
         self.poses_heard += 1
         self.pose_boot_ms = int(msg.time_boot_ms)
         self._note_boot_ms(self.pose_boot_ms)
@@ -225,7 +230,17 @@ class Vehicle:
             self.dropped["attitude: non-finite"] += 1
             return
         self.yaw_rad, self.yaw_t_s = float(msg.yaw), now
+        self._remember_pose(now)
         self._note_boot_ms(int(msg.time_boot_ms))
+
+    def _remember_pose(self, now: float) -> None:
+        pose, _ = self.pose(now)
+        if pose is not None:
+            if self._poses and self._poses[-1][0] > now:
+                self._poses.clear()     # a clock that stepped back: what came before cannot be placed
+            elif self._poses and self._poses[-1][0] == now:
+                self._poses.pop()       # the same instant (position and attitude together): the newer
+            self._poses.append((now, pose))
 
     def _note_boot_ms(self, t_ms: int) -> None:
         # an autopilot reboot starts its clock again: follow it down, not only up
@@ -295,6 +310,17 @@ class Vehicle:
             return None, math.inf
         pose = pose_from_local_position_ned(self._local, self.yaw_rad)
         return pose, now - min(self._local_t_s, self.yaw_t_s)
+
+    def pose_near(self, t_s: float) -> Pose2D | None:
+        """The remembered pose whose arrival is nearest ``t_s`` (the last POSE_HISTORY updates,
+        a few seconds at the usual stream rates); None before the first or when ``t_s`` lies
+        more than POSE_NEAR_S outside what is remembered."""
+        if not self._poses:
+            return None
+        times = [t for t, _ in self._poses]
+        i = bisect.bisect_left(times, t_s)
+        best = min((j for j in (i - 1, i) if 0 <= j < len(times)), key=lambda j: abs(times[j] - t_s))
+        return self._poses[best][1] if abs(times[best] - t_s) <= POSE_NEAR_S else None
 
     @property
     def pose_t_s(self) -> float:

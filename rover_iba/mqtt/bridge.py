@@ -191,13 +191,18 @@ class Bridge:
         return state_payload(self.serving.snapshot())
 
     def scan(self) -> bytes:
-        """The obstacle points the rover senses now (empty without a fresh picture and pose)."""
+        """The obstacle points the rover senses now (empty without a fresh picture and pose),
+        placed with the pose heard when the newest reading arrived: a rover turning at 1 rad/s
+        moves a 10 m return 1 m in a tenth of a second, so the latest pose would smear them."""
         svc = self.serving.svc
         now = svc.clock.now()
         pose, age_s = svc.vehicle.pose(now)
         snapshot = svc.vehicle.range_snapshot(now)
-        fresh_pose = pose if age_s <= svc.config.service.stale_s else None
-        return scan_payload(now, fresh_pose, None if snapshot is None else snapshot.scan)
+        if age_s > svc.config.service.stale_s:
+            pose = None
+        elif snapshot is not None:
+            pose = svc.vehicle.pose_near(snapshot.newest_t_s) or pose
+        return scan_payload(now, pose, None if snapshot is None else snapshot.scan)
 
     # --- the asyncio shell ----------------------------------------------------------------------
 
