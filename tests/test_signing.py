@@ -72,8 +72,16 @@ def test_a_forged_frame_with_a_huge_timestamp_does_not_block_genuine_ones() -> N
     forged = bytes(forged)
 
     rx = receiver()
-    assert rx.feed(forged) == [] and rx.counters.bad_signatures == 1
+    assert rx.feed(forged, datagram=True) == [] and rx.counters.bad_signatures == 1
     assert len(rx.feed(b"".join(genuine))) == 3, "genuine frames after a forged one were refused"
+    # on a byte stream the forged frame's random tail may hold a byte that looks like a header
+    # (0xFD or 0xFE, about 1 run in 70): the frames after it wait until that phantom's length has
+    # arrived and it fails, then every one comes through, late but never lost
+    rx = receiver()
+    assert rx.feed(forged) == [] and rx.counters.bad_signatures == 1
+    later = [tx.encode(heartbeat()) for _ in range(10)]
+    got = rx.feed(b"".join(genuine)) + rx.feed(b"".join(later))
+    assert len(got) == 13, "genuine frames after a forged one were refused or lost"
 
     # the same sequence through pymavlink's own check, for the record: it locks the stream out
     theirs = mavlink_module.MAVLink(None)
