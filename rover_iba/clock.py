@@ -23,6 +23,10 @@ class Clock:
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.scale
 
+    def at(self, monotonic_s: float) -> float:
+        """This clock's reading at an instant of time.monotonic() (a datagram's arrival)."""
+        return (monotonic_s - self._t0) * self.scale
+
     async def sleep(self, seconds: float) -> None:
         await asyncio.sleep(max(0.0, seconds) / self.scale)
 

@@ -409,8 +409,9 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
                 codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
             for msg in att.requests():
                 send(msg)
-            for msg in att.due():
-                out.send(codec.encode(msg))
+            if not transport.pending():   # a backlog is read to its newest pose before a scan is cast from it
+                for msg in att.due():
+                    out.send(codec.encode(msg))
             for text in att.drain_events():
                 log.warning("attach: %s", text)
             rows = att.drain_rows()

@@ -31,8 +31,9 @@ WORLDS = ROOT / "configs" / "worlds"
 BUILD, WHY_NOT = find_ardupilot()
 need_ardupilot = pytest.mark.skipif(BUILD is None, reason=f"genuine ArduPilot SITL: {WHY_NOT}")
 NOMINAL_SPEEDUP = 10.0   # on an idle machine; tests.timing scales it by the CPU share available
-GENUINE_COST_PER_X = 0.07   # cores per x1 for ardurover + attached sensors + service (an estimate: the
-                            # bundled pair's measured 0.06, tests/timing.py, plus ardurover's own)
+GENUINE_COST_PER_X = 0.095  # cores per x1 for ardurover + attached sensors + service, measured here
+                            # (ps, 2026-12-16, goal-enclosed and clutter with lidar72 at x9.7-x10): the
+                            # service 7-8, the attachment 5-6, ardurover 3 CPU-s in 16-18 s wall
 # What the service's rover needs of ArduPilot beyond the defaults (docs/ardupilot.md): GUIDED
 # speed capped at the vehicle's (WP_SPEED; CRUISE_* left as calibrated), and ArduPilot's own
 # simple avoidance off: on by default as soon as a proximity sensor exists (AVOID_ENABLE 3, a 2 m

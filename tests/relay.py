@@ -11,17 +11,15 @@ from __future__ import annotations
 
 import select
 import socket
-import struct
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from rover_iba.link.stamps import SO_TIMESTAMPNS, kernel_stamp
 from rover_iba.mavlink.framing import FrameCodec
 from sitl.links import free_udp_port
-
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux
 
 
 @dataclass(frozen=True)
@@ -35,7 +33,7 @@ class Passed:
 
 def _stamped_socket(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     s.bind(("127.0.0.1", port))
     return s
 
@@ -43,11 +41,7 @@ def _stamped_socket(port: int) -> socket.socket:
 def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float | None]:
     """A datagram, its sender and the kernel's receive stamp (None if the kernel gave none)."""
     data, anc, _flags, addr = s.recvmsg(65536, socket.CMSG_SPACE(16))
-    for level, kind, raw in anc:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
-            sec, nsec = struct.unpack("qq", raw[:16])
-            return data, addr, sec + nsec * 1e-9
-    return data, addr, None
+    return data, addr, kernel_stamp(anc)
 
 
 class Relay:

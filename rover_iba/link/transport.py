@@ -4,31 +4,45 @@ Every transport has the same small surface: ``await open()``, ``send(bytes)`` (n
 if the OS buffer is full the frame is dropped and counted), ``await recv()`` (raises
 :class:`LinkError` once the link is closed) and ``close()``. :class:`MemoryTransport` is the
 in-memory twin used by tests.
+
+After each ``recv()``, ``arrival_s`` says when that chunk reached this machine (time.monotonic
+seconds): for UDP the kernel's receive stamp, so a service that fell behind (a starved CPU, a
+pause) sees how old its data really is instead of taking a queued datagram for news; None
+where only the read time is known. A readable UDP socket is read until it is empty (up to
+``UDP_BATCH`` datagrams), so a backlog is taken in at once, not one datagram per loop turn
+between control ticks.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 from collections import deque
 from typing import Any, Protocol
 
 from rover_iba.errors import LinkError
 from rover_iba.link.endpoint import Endpoint, LinkKind
+from rover_iba.link.stamps import stamped_recv, stamped_socket
 
 _CLOSED = b""
+UDP_BATCH = 256   # datagrams read per readable event at most (the loop's other work runs between)
 
 
 class Transport(Protocol):
     name: str
     dropped_sends: int
     datagram: bool   # recv() returns whole UDP datagrams (frames never span two)
+    arrival_s: float | None   # when the chunk last returned by recv() arrived (time.monotonic)
 
     async def open(self) -> None: ...
 
     def send(self, data: bytes) -> None: ...
 
     async def recv(self) -> bytes: ...
+
+    def pending(self) -> int:
+        """Chunks already received and not yet returned by recv()."""
 
     def confirm_source(self) -> None:
         """The last chunk received held a genuine frame from the autopilot: a listening UDP
@@ -48,45 +62,38 @@ class _Queued:
     def __init__(self, name: str) -> None:
         self.name = name
         self.dropped_sends = 0
-        self._rx: asyncio.Queue[bytes] = asyncio.Queue()
+        self.arrival_s: float | None = None
+        self._rx: asyncio.Queue[tuple[bytes, float | None]] = asyncio.Queue()
         self._closed = False
 
-    def _deliver(self, data: bytes) -> None:
+    def _deliver(self, data: bytes, arrival_s: float | None = None) -> None:
         if data and not self._closed:
-            self._rx.put_nowait(data)
+            self._rx.put_nowait((data, arrival_s))
 
     def _end(self) -> None:
         if not self._closed:
             self._closed = True
-            self._rx.put_nowait(_CLOSED)
+            self._rx.put_nowait((_CLOSED, None))
+
+    def pending(self) -> int:
+        """Chunks received and not yet returned by recv()."""
+        return self._rx.qsize()
 
     async def recv(self) -> bytes:
         if self._closed and self._rx.empty():
             raise LinkError(f"{self.name}: closed")
-        data = await self._rx.get()
+        data, self.arrival_s = await self._rx.get()
         if data == _CLOSED:
-            self._rx.put_nowait(_CLOSED)
+            self._rx.put_nowait((_CLOSED, None))
             raise LinkError(f"{self.name}: closed")
         return data
-
-
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        if data and not self.owner._closed:
-            self.owner._sources.append((str(addr[0]), int(addr[1])))
-        self.owner._deliver(data)
-
-    def error_received(self, exc: Exception) -> None:
-        self.owner.dropped_sends += 1  # ICMP unreachable: the autopilot is not there (yet)
 
 
 class UdpTransport(_Queued):
     """``udpin``: listen, and reply to the sender of the last datagram that held a genuine
     autopilot frame (a stray datagram from elsewhere cannot redirect the setpoints);
-    ``udpout``: send to a fixed address."""
+    ``udpout``: send to a fixed address. A non-blocking socket read by the loop's reader
+    callback, every datagram with the kernel's receive stamp."""
 
     datagram = True
 
@@ -97,7 +104,8 @@ class UdpTransport(_Queued):
             (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None)
         self.last_source: tuple[str, int] | None = None
         self._sources: deque[tuple[str, int]] = deque()
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     async def recv(self) -> bytes:
         data = await super().recv()
@@ -109,24 +117,47 @@ class UdpTransport(_Queued):
             self.peer = self.last_source
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
         local = ((self.endpoint.host, self.endpoint.port) if self.endpoint.kind is LinkKind.UDP_LISTEN
                  else ("0.0.0.0" if self.endpoint.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
         try:
-            transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=local)
+            self._sock = stamped_socket(local)
         except OSError as exc:
             raise LinkError(f"{self.name}: cannot bind {local[0]}:{local[1]}: {exc.strerror or exc}") from exc
-        self._transport = transport
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(self._sock.fileno(), self._readable)
+
+    def _readable(self) -> None:
+        sock = self._sock
+        for _ in range(UDP_BATCH):
+            if sock is None or self._closed:
+                return
+            try:
+                data, addr, arrival = stamped_recv(sock)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.dropped_sends += 1   # ICMP unreachable reported on a read: the peer is not there (yet)
+                continue
+            if data:
+                self._sources.append((str(addr[0]), int(addr[1])))
+                self._deliver(data, arrival)
 
     def send(self, data: bytes) -> None:
-        if self._transport is None or self.peer is None or self._transport.is_closing():
+        if self._sock is None or self.peer is None or self._closed:
             self.dropped_sends += 1
             return
-        self._transport.sendto(data, self.peer)
+        try:
+            self._sock.sendto(data, self.peer)
+        except OSError:   # a full buffer (non-blocking), or an unreachable peer
+            self.dropped_sends += 1
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
+        if self._sock is not None:
+            if self._loop is not None:
+                with contextlib.suppress(Exception):
+                    self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
         self._end()
 
 

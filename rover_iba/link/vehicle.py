@@ -126,6 +126,9 @@ class Vehicle:
             while True:
                 data = await self.transport.recv()
                 now = self.clock.now()
+                arrival = self.transport.arrival_s
+                if arrival is not None:
+                    now = min(now, self.clock.at(arrival))   # its age counts from the kernel's stamp
                 from_autopilot = False
                 for msg in self.codec.feed(data, datagram=self.transport.datagram):
                     from_autopilot |= self._dispatch(msg, now)

@@ -1,0 +1,101 @@
+"""The UDP transport's kernel receive stamps and batched reads (rover_iba.link.stamps): a
+datagram that waited in the socket while the service was not scheduled is known to be as old
+as it is, and a backlog is taken in at one readable event."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+
+from rover_iba.clock import Clock
+from rover_iba.link.endpoint import parse_endpoint
+from rover_iba.link.stamps import kernel_stamp, stamped_recv, stamped_socket
+from rover_iba.link.transport import UdpTransport
+from rover_iba.link.vehicle import Vehicle
+from rover_iba.mavlink.dialect import mavlink as M
+from rover_iba.mavlink.framing import FrameCodec
+from sitl.links import free_udp_port
+
+BLOCKED_S = 0.3
+
+
+def _sender() -> socket.socket:
+    return socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+
+def test_a_datagram_is_stamped_when_it_arrived_not_when_it_was_read() -> None:
+    rx = stamped_socket(("127.0.0.1", 0), blocking=True)
+    tx = _sender()
+    try:
+        tx.sendto(b"x", rx.getsockname())
+        sent = time.monotonic()
+        time.sleep(BLOCKED_S)             # the reader is busy elsewhere
+        data, _addr, arrival = stamped_recv(rx)
+        read = time.monotonic()
+        assert data == b"x"
+        # however loaded the machine, the read came at least BLOCKED_S after the send, and the
+        # stamp is the arrival: not after the read, not (beyond clock granularity) before the send
+        assert read - arrival >= BLOCKED_S - 0.01, (read, arrival)
+        assert arrival <= read and arrival >= sent - 0.05
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_no_stamp_in_the_ancillary_data_is_none() -> None:
+    assert kernel_stamp([]) is None
+    assert kernel_stamp([(socket.SOL_SOCKET, 1, b"\0" * 16)]) is None
+
+
+def test_the_transport_reads_a_backlog_at_once_with_each_datagrams_arrival() -> None:
+    async def go() -> None:
+        port = free_udp_port()
+        t = UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect"))
+        await t.open()
+        tx = _sender()
+        try:
+            for i in range(40):
+                tx.sendto(bytes([i]), ("127.0.0.1", port))
+            time.sleep(BLOCKED_S)          # the loop is blocked: nothing is read meanwhile
+            first = await asyncio.wait_for(t.recv(), 5.0)
+            assert first == bytes([0]) and t.arrival_s is not None
+            assert time.monotonic() - t.arrival_s >= BLOCKED_S - 0.01
+            assert t.pending() == 39       # the rest came in with the same readable event
+            got = [await t.recv() for _ in range(39)]
+            assert got == [bytes([i]) for i in range(1, 40)]
+            assert t.last_source is not None and t.last_source[0] == "127.0.0.1"
+        finally:
+            tx.close()
+            t.close()
+    asyncio.run(go())
+
+
+def test_a_pose_that_waited_in_the_socket_is_as_old_as_it_waited() -> None:
+    """The service's staleness gate and the setpoint lifetime rule read these ages: a starved
+    service must not take a queued pose for news."""
+    async def go() -> None:
+        port = free_udp_port()
+        v = Vehicle(UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect")), Clock(10.0))
+        await v.start()
+        tx = _sender()
+        codec = FrameCodec(1, 1)
+        try:
+            for msg in (M.MAVLink_heartbeat_message(10, 3, 1 | 128, 15, 4, 3),
+                        M.MAVLink_local_position_ned_message(0, 1.0, 2.0, 0, 0, 0, 0),
+                        M.MAVLink_attitude_message(0, 0, 0, 0.5, 0, 0, 0)):
+                tx.sendto(codec.encode(msg), ("127.0.0.1", port))
+            time.sleep(BLOCKED_S)          # the service is not scheduled
+            assert await v.wait_autopilot(5.0) == (1, 1)
+            for _ in range(100):
+                if v.pose(v.clock.now())[0] is not None:
+                    break
+                await asyncio.sleep(0.01)
+            pose, age = v.pose(v.clock.now())
+            assert pose is not None and (pose.x_m, pose.y_m) == (1.0, 2.0)
+            assert math.isfinite(age) and age >= 10.0 * (BLOCKED_S - 0.01)   # clock seconds at x10
+        finally:
+            tx.close()
+            await v.close()
+    asyncio.run(go())
