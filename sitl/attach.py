@@ -397,21 +397,32 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
             except LinkError as exc:
                 log.warning("attach: link closed: %s", exc)
                 break
+            closed = False
+            while True:   # the whole backlog, to its newest pose, before a scan is cast from it
+                from_autopilot = False
+                for msg in codec.feed(data, datagram=transport.datagram):
+                    att.handle(msg)
+                    from_autopilot |= (msg.get_srcSystem(), msg.get_srcComponent()) == (
+                        att.system_id, att.autopilot_component)
+                if from_autopilot:
+                    transport.confirm_source()   # a listening UDP link replies to the SITL from now on
+                if att.system_id is not None:
+                    codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
+                if not transport.pending():
+                    break
+                try:
+                    data = await transport.recv()   # already queued: returns at once
+                except LinkError as exc:
+                    log.warning("attach: link closed: %s", exc)
+                    closed = True
+                    break
+            if closed:
+                break
             reader = asyncio.ensure_future(transport.recv())
-            from_autopilot = False
-            for msg in codec.feed(data, datagram=transport.datagram):
-                att.handle(msg)
-                from_autopilot |= (msg.get_srcSystem(), msg.get_srcComponent()) == (
-                    att.system_id, att.autopilot_component)
-            if from_autopilot:
-                transport.confirm_source()   # a listening UDP link replies to the SITL from now on
-            if att.system_id is not None:
-                codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
             for msg in att.requests():
                 send(msg)
-            if not transport.pending():   # a backlog is read to its newest pose before a scan is cast from it
-                for msg in att.due():
-                    out.send(codec.encode(msg))
+            for msg in att.due():
+                out.send(codec.encode(msg))
             for text in att.drain_events():
                 log.warning("attach: %s", text)
             rows = att.drain_rows()

@@ -7,11 +7,15 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import struct
 import time
 
+import pytest
+
 from rover_iba.clock import Clock
+from rover_iba.link import transport
 from rover_iba.link.endpoint import parse_endpoint
-from rover_iba.link.stamps import kernel_stamp, stamped_recv, stamped_socket
+from rover_iba.link.stamps import SO_TIMESTAMPNS, kernel_stamp, stamped_recv, stamped_socket
 from rover_iba.link.transport import UdpTransport
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import mavlink as M
@@ -47,6 +51,55 @@ def test_a_datagram_is_stamped_when_it_arrived_not_when_it_was_read() -> None:
 def test_no_stamp_in_the_ancillary_data_is_none() -> None:
     assert kernel_stamp([]) is None
     assert kernel_stamp([(socket.SOL_SOCKET, 1, b"\0" * 16)]) is None
+    assert kernel_stamp([(socket.SOL_SOCKET, SO_TIMESTAMPNS, b"\0" * 4)]) is None
+
+
+def test_both_timespec_widths_are_read() -> None:
+    """64-bit userlands send two 64-bit fields, 32-bit ones (Raspberry Pi OS armhf) two 32-bit."""
+    assert kernel_stamp([(socket.SOL_SOCKET, SO_TIMESTAMPNS, struct.pack("qq", 1_700_000_000, 250_000_000))]) \
+        == 1_700_000_000.25
+    assert kernel_stamp([(socket.SOL_SOCKET, SO_TIMESTAMPNS, struct.pack("ii", 1_700_000_000, 500_000_000))]) \
+        == 1_700_000_000.5
+
+
+def test_a_stepped_realtime_clock_dates_a_datagram_by_its_read(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An NTP step between the stamp and the read is not a wait: the read time stands in."""
+    rx = stamped_socket(("127.0.0.1", 0), blocking=True)
+    tx = _sender()
+    try:
+        real = time.time
+        monkeypatch.setattr(time, "time", lambda: real() + 3600.0)
+        tx.sendto(b"x", rx.getsockname())
+        _data, _addr, arrival = stamped_recv(rx)
+        assert 0.0 <= time.monotonic() - arrival < 1.0
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_arrivals_never_go_backwards(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two clocks read a moment apart can put a later datagram's arrival before an earlier one's;
+    a socket is first in, first out, so the transport keeps them in order."""
+    async def go() -> None:
+        port = free_udp_port()
+        t = UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect"))
+        fake = iter([100.0, 99.9, 100.2, 100.1])
+        monkeypatch.setattr(transport, "stamped_recv",
+                            lambda sock: (*stamped_recv(sock)[:2], next(fake)))
+        await t.open()
+        tx = _sender()
+        try:
+            for i in range(4):
+                tx.sendto(bytes([i]), ("127.0.0.1", port))
+            arrivals = []
+            for _ in range(4):
+                await asyncio.wait_for(t.recv(), 5.0)
+                arrivals.append(t.arrival_s)
+            assert arrivals == [100.0, 100.0, 100.2, 100.2]
+        finally:
+            tx.close()
+            t.close()
+    asyncio.run(go())
 
 
 def test_the_transport_reads_a_backlog_at_once_with_each_datagrams_arrival() -> None:

@@ -51,9 +51,11 @@ class LinkGate(Observer):
         """How long the autopilot has been silent, less the time this process was itself away.
 
         ``late_s`` is the time since the previous tick. After a stall (a tick more than
-        ``stale_s`` late: SIGSTOP, a starved CPU) what arrived meanwhile still waits in the socket,
-        read one datagram per turn of the event loop, so the link looks as old as the stall: such
-        a tick is judged by the link's age at the previous tick. The stall gate (over
+        ``stale_s`` late: SIGSTOP, a starved CPU) what arrived meanwhile may still wait in the
+        socket (UDP datagrams keep their kernel arrival stamps; a serial or TCP stream is dated
+        when it is read, and beyond a read batch the rest waits for the next turn of the loop),
+        so the link can look as old as the stall: such a tick is judged by the link's age at the
+        previous tick. The stall gate (over
         ``link_timeout_s`` late) or the stale gate (pose older than ``stale_s``) stops the rover
         for it; a dead link is found at the next tick, one tick later than it would have been
         (measured: the lossy-link test's service declared a false link loss after a stall on a

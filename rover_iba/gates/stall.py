@@ -1,6 +1,7 @@
 """The stall gate: a tick that comes more than ``link_timeout_s`` late means this process was
-stopped or starved (SIGSTOP, a starved Pi, a long GC pause). Whatever waits in the socket is old
-but would look fresh by its arrival time, so the rover stays stopped until a pose the autopilot
+stopped or starved (SIGSTOP, a starved Pi, a long GC pause). Whatever waits in the socket is old;
+a UDP datagram keeps its kernel arrival stamp, but a serial or TCP stream is dated when it is
+read and would look fresh, so the rover stays stopped until a pose the autopilot
 stamped after the stall began has arrived, and every range source after that pose."""
 
 from __future__ import annotations

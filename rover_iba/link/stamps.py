@@ -3,8 +3,10 @@
 Linux stamps each datagram as it arrives (SO_TIMESTAMPNS, CLOCK_REALTIME); the stamp survives
 however long the datagram then waits in the socket's buffer for a process that is not being
 scheduled. :func:`stamped_recv` turns it into time.monotonic() seconds, so it compares with
-everything else the service times. Where the kernel gives no stamp (another OS, the option
-refused) the read time stands in: no worse than before.
+everything else the service times. Where the kernel gives no stamp (the option refused) or the
+stamp cannot be trusted (the realtime clock stepped between the stamp and the read: an NTP
+sync on a Pi without a real-time clock), the read time stands in: no worse than before. The
+service runs on Linux (recvmsg and its ancillary data are POSIX).
 """
 
 from __future__ import annotations
@@ -14,14 +16,16 @@ import socket
 import struct
 import time
 
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # 35 on Linux
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # 35 on Linux (SO_TIMESTAMPNS_OLD)
 _STAMP_SPACE = socket.CMSG_SPACE(16)
-MAX_WAIT_S = 60.0   # a realtime clock stepped between the stamp and now cannot age a datagram more
+MAX_WAIT_S = 10.0   # a datagram "older" than this is a clock step, not a wait: dated by its read
 
 
 def stamped_socket(local: tuple[str, int], blocking: bool = False) -> socket.socket:
-    """A UDP socket bound to ``local`` that asks the kernel for receive stamps (if it can)."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    """A UDP socket bound to ``local`` (IPv4, or IPv6 for an address with a colon) that asks
+    the kernel for receive stamps (if it can)."""
+    family = socket.AF_INET6 if ":" in local[0] else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
     try:
         with contextlib.suppress(OSError):   # no stamps: stamped_recv falls back to the read time
             sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
@@ -34,22 +38,32 @@ def stamped_socket(local: tuple[str, int], blocking: bool = False) -> socket.soc
 
 
 def kernel_stamp(ancillary: list[tuple[int, int, bytes]]) -> float | None:
-    """The receive stamp (CLOCK_REALTIME seconds) in a recvmsg's ancillary data, or None."""
+    """The receive stamp (CLOCK_REALTIME seconds) in a recvmsg's ancillary data, or None. The
+    timespec is two 64-bit fields on a 64-bit userland and two 32-bit ones on a 32-bit one
+    (Raspberry Pi OS armhf)."""
     for level, kind, raw in ancillary:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+        if level != socket.SOL_SOCKET or kind != SO_TIMESTAMPNS:
+            continue
+        if len(raw) >= 16:
             sec, nsec = struct.unpack("qq", raw[:16])
-            return float(sec) + float(nsec) * 1e-9
+        elif len(raw) >= 8:
+            sec, nsec = struct.unpack("ii", raw[:8])
+        else:
+            continue
+        return float(sec) + float(nsec) * 1e-9
     return None
 
 
 def stamped_recv(sock: socket.socket) -> tuple[bytes, tuple[str, int], float]:
     """One datagram, its sender, and when it arrived (time.monotonic seconds; never later than
-    now). Raises what ``recvmsg`` raises (BlockingIOError when a non-blocking socket is empty)."""
+    the read). Raises what ``recvmsg`` raises (BlockingIOError when a non-blocking socket is
+    empty)."""
     data, ancillary, _flags, addr = sock.recvmsg(65536, _STAMP_SPACE)
-    now_mono = time.monotonic()
+    now_mono, now_real = time.monotonic(), time.time()
     stamp = kernel_stamp(ancillary)
     if stamp is None:
         return data, addr, now_mono
-    waited = time.time() - stamp
-    return data, addr, now_mono - min(max(waited, 0.0), MAX_WAIT_S)
-
+    waited = now_real - stamp
+    if not 0.0 <= waited <= MAX_WAIT_S:
+        return data, addr, now_mono
+    return data, addr, now_mono - waited

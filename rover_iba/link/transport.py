@@ -6,17 +6,18 @@ if the OS buffer is full the frame is dropped and counted), ``await recv()`` (ra
 in-memory twin used by tests.
 
 After each ``recv()``, ``arrival_s`` says when that chunk reached this machine (time.monotonic
-seconds): for UDP the kernel's receive stamp, so a service that fell behind (a starved CPU, a
-pause) sees how old its data really is instead of taking a queued datagram for news; None
-where only the read time is known. A readable UDP socket is read until it is empty (up to
-``UDP_BATCH`` datagrams), so a backlog is taken in at once, not one datagram per loop turn
-between control ticks.
+seconds): for UDP the kernel's receive stamp (the read time where the kernel gives none), so a
+service that fell behind (a starved CPU, a pause) sees how old its data really is instead of
+taking a queued datagram for news; None for streams (TCP, serial), dated when they are read.
+A readable UDP socket is read until it is empty (up to ``UDP_BATCH`` datagrams), so a backlog
+is taken in at once, not one datagram per loop turn between control ticks.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import socket
 from collections import deque
 from typing import Any, Protocol
@@ -106,6 +107,7 @@ class UdpTransport(_Queued):
         self._sources: deque[tuple[str, int]] = deque()
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._last_arrival_s = -math.inf
 
     async def recv(self) -> bytes:
         data = await super().recv()
@@ -138,6 +140,8 @@ class UdpTransport(_Queued):
             except OSError:
                 self.dropped_sends += 1   # ICMP unreachable reported on a read: the peer is not there (yet)
                 continue
+            # a socket is first in, first out: two reads of two clocks must not reorder them
+            arrival = self._last_arrival_s = max(arrival, self._last_arrival_s)
             if data:
                 self._sources.append((str(addr[0]), int(addr[1])))
                 self._deliver(data, arrival)
