@@ -77,6 +77,50 @@ def test_a_closed_ring_round_the_goal_leaves_no_known_way_but_a_gap_does() -> No
     assert ring(gap=True).plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45) is not None
 
 
+def test_walled_off_needs_returns_seen_twice_with_no_cell_open_through_them() -> None:
+    goal = Point2D(20, 0)
+
+    def ring(times: int, gap_m: float = 0.0, direct: bool = True) -> ObstacleMemory:
+        m = ObstacleMemory(Point2D(0, 0), goal)
+        a = np.linspace(0, 2 * math.pi, 400, endpoint=False)
+        a = a[np.abs(np.remainder(a + math.pi, 2 * math.pi) - math.pi) >= gap_m / 2.0 / 2.0]   # radius 2 m
+        for k in range(times):
+            m.sense(float(k), 20.0 + 2.0 * np.cos(a + math.pi), 2.0 * np.sin(a + math.pi), np.zeros(0), np.zeros(0),
+                    direct=len(a) if direct else 0)
+        return m
+    assert not ring(2, direct=False).walled_off(2.0, goal, Point2D(0, 0))   # points filled in: no proof
+    assert ring(2).walled_off(2.0, goal, Point2D(0, 0))
+    assert not ring(1).walled_off(2.0, goal, Point2D(0, 0))            # seen once: not confirmed
+    assert ring(2, gap_m=0.3).walled_off(2.0, goal, Point2D(0, 0))      # no whole cell free in it
+    assert not ring(2, gap_m=0.4).walled_off(2.0, goal, Point2D(0, 0))  # a cell open through it
+    # too narrow for the body with its margin in the planner's eyes, still no proof
+    assert ring(2, gap_m=0.6).plan(2.0, goal, Point2D(0, 0), 0.3, 0.08, 0.45) is None
+    # where the rover could not pass (block) is not a wall seen: blocking the gap never closes it
+    m = ring(2, gap_m=0.6)
+    assert not m.walled_off(2.0, goal, Point2D(0, 0))
+    m.block([Point2D(18.0, y) for y in np.linspace(-0.4, 0.4, 9)], 2.0, spread=1)
+    assert m.plan(2.0, goal, Point2D(0, 0), 0.3, 0.08, 0.45) is None and not m.walled_off(2.0, goal, Point2D(0, 0))
+
+
+def test_the_edge_of_the_memory_is_open_space_not_a_wall() -> None:
+    """A long mission: the memory's square (200 m at most) ends 2.5 m past the goal, and the
+    goal sits in a U of walls open toward that edge. Beyond the edge nothing is known, so the
+    way round the arms' ends is open (found by review: the edge closed the U)."""
+    m = ObstacleMemory(Point2D(0, 0), Point2D(195, 0))
+    edge = m.x0 + m.n * m.cell_m
+    assert edge < 200.0
+    back = np.linspace(-3.0, 3.0, 61)
+    arm = np.arange(192.0, edge + 1.0, 0.05)
+    x = np.concatenate((np.full_like(back, 192.0), arm, arm))
+    y = np.concatenate((back, np.full_like(arm, 3.0), np.full_like(arm, -3.0)))
+    for k in range(3):
+        m.sense(float(k), x, y, np.zeros(0), np.zeros(0), direct=len(x))
+    assert not m.walled_off(3.0, Point2D(195, 0), Point2D(0, 0))
+    m.sense(3.0, np.full(61, edge - 0.3), back, np.zeros(0), np.zeros(0), direct=61)   # the U closed
+    m.sense(4.0, np.full(61, edge - 0.3), back, np.zeros(0), np.zeros(0), direct=61)
+    assert m.walled_off(5.0, Point2D(195, 0), Point2D(0, 0))
+
+
 def test_a_line_toward_a_remembered_wall_is_not_clear_but_moving_away_from_one_is() -> None:
     m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
     wall(m, 0.0, -3.0, 3.0, 5.0)
@@ -115,4 +159,39 @@ def test_only_an_enclosure_proves_unreachable(lidar_config: RoverConfig) -> None
     for w, says in ((boxed_goal, "encloses the goal"), (boxed_rover, "encloses the rover")):
         for name in ("iba", "iba-nomem"):
             r = run_episode(w, name, lidar_config, record=False)
-            assert r.outcome == "unreachable" and says in r.note, (name, r.note)
+            # iba's memory may prove it first, from the walls it has seen (the next test)
+            assert r.outcome == "unreachable" and (says in r.note or
+                                                   (name == "iba" and WALLS_CLOSE in r.note)), (name, r.note)
+
+
+WALLS_CLOSE = "close every way to the goal"
+
+
+def test_walls_seen_end_to_end_prove_a_cut_off_goal_and_a_door_one_body_wide_does_not(
+        lidar_config: RoverConfig, ardupilot8_config: RoverConfig) -> None:
+    """A wall across the whole field, posts in front of it: no circuit of one boundary closes
+    (the follower hops between posts and wall), but the memory has seen the wall end to end."""
+    posts = [_box(9.0, 9.6, y, y + 0.6) for y in (-9.0, -3.0, 3.0, 9.0)]
+    cut = _world([_box(13.0, 13.4, -15.0, 15.0), *posts], goal=(20.0, 0.0), reachable=False)
+    r = run_episode(cut, "iba", lidar_config, record=False)
+    assert r.outcome == "unreachable" and WALLS_CLOSE in r.note, r.note
+    # a door of 1.0 m (the body is 0.6 m wide) is a way, however narrow it looked from afar
+    # (0.8 m is reported unreachable by the circuit rule, before and after this proof: 216 m)
+    door = _world([_box(13.0, 13.4, -15.0, 5.0), _box(13.0, 13.4, 6.0, 15.0), *posts], goal=(20.0, 0.0))
+    r = run_episode(door, "iba", lidar_config, record=False)
+    assert r.outcome == "reached", r.note
+    # wide sectors spread a return over 45 degrees of arc: never a proof from their memory
+    r = run_episode(cut, "iba", ardupilot8_config, record=False)
+    assert WALLS_CLOSE not in r.note, r.note
+
+
+def test_a_known_way_round_a_corner_is_driven_even_where_its_shortcut_is_too_tight(
+        lidar_config: RoverConfig) -> None:
+    """Found by the property test: the way runs round a small block's corner at the minimum
+    margin, the straight line to its far point grazes the corner, drive() (which keeps more)
+    stopped there, and every stall led back round the block: a timeout at 523 s."""
+    w = _world([_box(9.71, 13.51, -4.0, 4.0), _box(3.26, 5.74, -0.74, 0.74), _box(6.75, 10.35, -3.37, -0.47),
+                _box(7.40, 11.40, -5.19, 1.56)], goal=(17.73, 0.0))
+    r = run_episode(w, "iba", lidar_config, record=False)
+    assert r.outcome == "reached" and r.path_length_m < 45.0, (r.outcome, r.path_length_m, r.note)
+

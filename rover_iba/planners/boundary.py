@@ -168,6 +168,11 @@ class RangeView:
         self._hit_idx = idx
 
     # ------------------------------------------------------------------ queries
+    @property
+    def any_wide(self) -> bool:
+        """Some beam is a wide sector (its return lies somewhere on an arc)."""
+        return bool(np.any(self._wide))
+
     def beams(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Per beam: current (or held) range, world heading of its centre and its field of view."""
         return self._range, self._angle, self._fov

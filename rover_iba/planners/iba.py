@@ -21,7 +21,8 @@ point), and there is no termination rule beyond them.
 * adjacent obstacles: the follower steers by every point it sees, so a neighbour is skirted too;
 * U-, H-shaped and spiral obstacles: a leave must promise progress (DistBug's d - F <= d_min -
   Step test, which restores the Bug family's convergence proof), and a full circuit of the
-  obstacle reports the goal unreachable, so every run ends.
+  obstacle, or walls seen that leave no way to the goal (:meth:`IntelligentBug.memory_proof`),
+  reports the goal unreachable.
 
 Bidirectional mechanism, as implemented here: at the meet point the robot looks both ways along
 the obstacle from the goal direction, finds the first free heading on each side and the obstacle
@@ -34,6 +35,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from rover_iba.geometry import point_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
@@ -51,6 +53,12 @@ ROUTE_PROGRESS_M = 0.3   # down the known way: less than this in ROUTE_STALL_S i
 ROUTE_STALL_S = 12.0
 ROUTE_BLOCK_M = 1.5      # a stall marks this much of the way ahead as impassable
 ROUTE_STALLS_IN_PLACE = 3   # then the boundary in front is followed instead
+ROUTE_BLOCKED_MPS = 0.05    # slower than this and not turning toward the way's far point...
+ROUTE_BLOCKED_RADPS = 0.1
+ROUTE_NEAR_M = 0.6          # ...it steers at the way's point this far on instead
+PROOF_BESIDE_M = 0.11       # returns whose beam is at most twice this wide there (a 5-degree
+                            # beam within 2.5 m) alone build the walls of a proof
+PROOF_EVERY_M = 5.0         # while following, the memory is asked for a proof this often
 FREE_SHARE = 0.7         # a reading vouches for free space over this share of its range...
 FREE_TOLERANCE_M = 0.15  # ...less this (a wide sector: its whole cone, less this or 6 %)
 FREE_SPREAD_RAD = math.radians(4.0)
@@ -112,6 +120,8 @@ class IntelligentBug(BugCore):
         self._route_best = (math.inf, 0.0)
         self._route_stall_at: tuple[Point2D, int] | None = None
         self.circuits = 0
+        self._proof: str | None = None
+        self._proof_checked_m = 0.0
         self._t = 0.0
         # back where it has been, heading the same way, whatever the mode: the Bug rules are
         # cycling (leaving and meeting the same walls of a room): the memory decides instead
@@ -123,8 +133,8 @@ class IntelligentBug(BugCore):
     def on_sensed(self, obs: Observation) -> None:
         self._t = obs.t_s
         if self.memory is not None:
-            hx, hy, wx, wy, fx, fy = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
-            self.memory.sense(obs.t_s, hx, hy, fx, fy)
+            hx, hy, wx, wy, fx, fy, direct = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
+            self.memory.sense(obs.t_s, hx, hy, fx, fy, direct=direct)
             if len(wx):
                 self.memory.sense(obs.t_s, wx, wy, wx[:0], wy[:0], gain=HIT_WIDE)
             here = obs.pose.point
@@ -245,9 +255,10 @@ class IntelligentBug(BugCore):
         return super().on_stuck(obs)
 
     def take_route(self, obs: Observation, why: str) -> bool:
-        """Follow the shortest known way from now on; False (and nothing changes) if the memory
-        knows of none. Never a proof: the memory's detail (a door narrowed by the beam width of
-        its edges' returns) is not the world's, only a circuit's geometry is (circuit_proof).
+        """Follow the shortest known way from now on; False if the memory knows of none. No way
+        for the body is no proof (the memory's detail, a door narrowed by the beam width of its
+        edges' returns, is not the world's); then memory_proof is asked, whose verdict ends the
+        run at the end of this step.
 
         Two tries: with the body's minimum margin, then with the body alone (a narrow door is
         worth a look from close by, where the scan is sharper; the follower decides there)."""
@@ -255,12 +266,42 @@ class IntelligentBug(BugCore):
         if route is None:
             route = self.plan(obs, relaxed=True)
         if route is None:
+            self._proof = self._proof or self.memory_proof(obs)
             return False
+        if self.mode is Mode.ROUTE:
+            # a new plan on the way is no progress on it: the stall clock runs on (a rover parked
+            # where every scan closes and reopens the way used to re-plan forever)
+            self._route_best = (self._route_cost(route, obs.pose.point), self._route_best[1])
+        else:
+            self._route_best = (UNREACHED, obs.t_s)
         self.route = route
         self.mode = Mode.ROUTE
-        self._route_best = (UNREACHED, obs.t_s)
         self.revisits.start(obs.pose.point)
         return True
+
+    def memory_proof(self, obs: Observation) -> str | None:
+        """The unreachable verdict the memory alone gives, if any: with narrow beams only (a wide
+        sector's return is somewhere on its arc, and its arcs close doors that are open), the
+        walls seen more than once leave not even a point a way to the goal
+        (:meth:`ObstacleMemory.walled_off`). Conservative by design: a door narrower than the body
+        is no proof (the run ends by the circuit or stall rules, or times out), but a door the
+        memory has narrowed to a cell never becomes one."""
+        if self.memory is None or self.view.any_wide or \
+                not self.memory.walled_off(obs.t_s, self.goal, obs.pose.point):
+            return None
+        here = obs.pose.point
+        return f"the walls seen from ({here.x_m:.1f}, {here.y_m:.1f}) close every way to the goal"
+
+    def _step(self, obs: Observation) -> VelocityCommand:
+        cmd = super()._step(obs)
+        if self.mode in (Mode.FOLLOW_LEFT, Mode.FOLLOW_RIGHT) and \
+                self.travel_m - self._proof_checked_m >= PROOF_EVERY_M:
+            # a wall seen end to end while following it: no event asks the memory, so ask it
+            self._proof_checked_m = self.travel_m
+            self._proof = self._proof or self.memory_proof(obs)
+        if self._proof is not None and self.mode is not Mode.DONE:
+            return self.finish(PlanStatus.UNREACHABLE, self._proof)
+        return cmd
 
     def leave_route(self, obs: Observation) -> VelocityCommand:
         """The known way is gone: follow the boundary in front from here (IBA's rules again)."""
@@ -297,6 +338,15 @@ class IntelligentBug(BugCore):
             return None
         heading = here.bearing_to(target)
         speed, rate = drive(self.view, p, obs.pose.yaw_rad, heading, d_goal, turn_sign=self._turn_sign)
+        if self.view.car is None and speed < ROUTE_BLOCKED_MPS and abs(rate) < ROUTE_BLOCKED_RADPS:
+            # the shortcut to the way's far point runs inside the margin drive() keeps (the way
+            # is planned at the minimum, round a corner): steer by the way's next stretch instead,
+            # which first takes the rover back out to where the way runs. Not for a car: its
+            # driver keeps state from call to call (a three-point turn), so it is asked once
+            near = self.route.waypoint(here, ROUTE_NEAR_M)
+            if near is not None and near.distance_to(target) > CELL_M:
+                speed, rate = drive(self.view, p, obs.pose.yaw_rad, here.bearing_to(near), d_goal,
+                                    turn_sign=self._turn_sign)
         self._turn_sign = math.copysign(1.0, rate) if speed < 0.02 and rate != 0.0 else 0.0
         return VelocityCommand(speed, rate, mode=Mode.ROUTE.value)
 
@@ -307,8 +357,7 @@ class IntelligentBug(BugCore):
         for good, and the next way is planned; when none is left, the goal is unreachable."""
         assert self.route is not None and self.memory is not None
         here = obs.pose.point
-        start = self.route.path(here, max_cells=0)   # the rover's cell, or the nearest open one
-        cost = self.route.cost_at(start[0]) if start else math.inf
+        cost = self._route_cost(self.route, here)
         best, since = self._route_best
         if cost < best - ROUTE_PROGRESS_M:
             self._route_best = (cost, obs.t_s)
@@ -321,9 +370,17 @@ class IntelligentBug(BugCore):
         stuck_here = self._route_stall_at is not None and here.distance_to(self._route_stall_at[0]) < 1.0
         self._route_stall_at = (here, self._route_stall_at[1] + 1 if stuck_here and self._route_stall_at else 1)
         if self._route_stall_at[1] < ROUTE_STALLS_IN_PLACE and self.take_route(obs, "the known way was not passable"):
+            self._route_best = (UNREACHED, obs.t_s)   # a fresh try on the next way
             return None
         self._route_stall_at = None
         return self.leave_route(obs)
+
+    @staticmethod
+    def _route_cost(route: Route, here: Point2D) -> float:
+        """The way's cost to the goal from the rover's cell (or the nearest open one)."""
+        start = route.path(here, max_cells=0)
+        return route.cost_at(start[0]) if start else math.inf
+
 
 def side_of_route(route: Route, here: Point2D, goal: Point2D) -> int | None:
     """Which way round the known way goes: RIGHT_TURN when it turns clockwise off the goal line."""
@@ -360,11 +417,12 @@ def bridged_hits(obs: Observation, max_gap_m: float) -> tuple[FloatArray, FloatA
     return sx, sy
 
 
-def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray]:
+def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """This scan's narrow-beam returns, but for a beam on the near side of a depth edge: a beam
     that straddles an obstacle's edge reports the edge's range at its centre line, half a beam
     width beside the edge, so edge beams would narrow every door the rover looks through (the
-    beam's free neighbours and the edge's own surface beams show it anyway)."""
+    beam's free neighbours and the edge's own surface beams show it anyway). The mask says which
+    returns are close enough that half the beam's width there is at most PROOF_BESIDE_M."""
     scan, pose = obs.scan, obs.pose
     r = np.asarray(scan.range_m, dtype=np.float64)
     narrow = np.asarray(scan.fov_rad) <= math.radians(10.0)
@@ -376,19 +434,25 @@ def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray]:
     edge[order] = edge_o
     keep = narrow & np.isfinite(r) & ~edge
     b = np.asarray(scan.bearing_rad)[keep] + pose.yaw_rad
-    return pose.x_m + r[keep] * np.cos(b), pose.y_m + r[keep] * np.sin(b)
+    close = r[keep] * np.tan(0.5 * np.asarray(scan.fov_rad)[keep]) <= PROOF_BESIDE_M
+    return pose.x_m + r[keep] * np.cos(b), pose.y_m + r[keep] * np.sin(b), close
 
 
 def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
-        FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, int]:
     """What this step adds to the memory (world frame): the obstacle points of narrow beams off
     depth edges with the gaps narrower than the body between neighbouring returns bridged; those
     of wide sectors as the view has them (spread over the arc, carved by recent free cones); and
     points inside this scan's free cones. A narrow beam vouches for FREE_SHARE of its range (a ray
     meeting a wall at a shallow angle runs within a cell of it for its last stretch); a wide
-    sector for its whole cone short of its return, which is what its reading means."""
+    sector for its whole cone short of its return, which is what its reading means. The last
+    value is how many of the obstacle points lead as direct returns (the bridges follow)."""
     bx, by = bridged_hits(obs, max_gap_m)
-    nx, ny = narrow_hits(obs)
+    nx, ny, close = narrow_hits(obs)
+    # the returns close enough that a beam's width puts them at most PROOF_BESIDE_M beside the
+    # surface it hit lead, so that they alone can count as walls for a proof (walled_off)
+    nx, ny = np.concatenate((nx[close], nx[~close])), np.concatenate((ny[close], ny[~close]))
+    direct = int(np.count_nonzero(close))
     wide = view.pwide
     scan, pose = obs.scan, obs.pose
     r = np.asarray(scan.range_m, dtype=np.float64)
@@ -397,7 +461,7 @@ def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
     hits = (np.concatenate((nx, bx)), np.concatenate((ny, by)))
     wide_hits = (view.px[wide] + view.x, view.py[wide] + view.y)
     if not ok.any():
-        return *hits, *wide_hits, empty, empty
+        return *hits, *wide_hits, empty, empty, direct
     reach = np.where(np.isfinite(r), r, np.asarray(scan.max_range_m))[ok]
     fov = np.asarray(scan.fov_rad)[ok]
     is_wide = fov > math.radians(10.0)
@@ -409,8 +473,8 @@ def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
     ang = bearing[:, None] + np.where(k[:, None] > 1, frac[None, :], 0.0) * fov[:, None]       # beams x k
     radial = np.arange(FREE_FROM_M, float(reach.max(initial=0.0)), CELL_M)                      # samples
     if not len(radial):
-        return *hits, *wide_hits, empty, empty
+        return *hits, *wide_hits, empty, empty, direct
     keep = np.broadcast_to(radial[None, None, :] < reach[:, None, None], (len(reach), kmax, len(radial)))
     rr = np.broadcast_to(radial[None, None, :], keep.shape)[keep]
     aa = np.broadcast_to(ang[:, :, None], keep.shape)[keep]
-    return *hits, *wide_hits, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa)
+    return *hits, *wide_hits, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa), direct

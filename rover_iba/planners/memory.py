@@ -20,8 +20,10 @@ grid, scipy.sparse.csgraph), with cells nearer an obstacle than the body's radiu
 margin blocked and cells nearer than the preferred margin made dearer, so a route keeps the
 follow margin round corners where the gap allows and squeezes only where it must. Its answer is
 a :class:`Route` (the cost-to-goal field, from which the way on is read anywhere) or None when the
-known obstacles separate the rover from the goal: a proof that holds for the world as far as it
-has been sensed, which is what ``unreachable`` may rest on.
+known obstacles separate the rover from the goal for the body. That is no proof: beam widths and
+the points filled in between returns narrow doors. :meth:`ObstacleMemory.walled_off` is what an
+``unreachable`` may rest on: a second score, ``walls``, counts only direct returns from close by,
+and the question is whether they leave even a point a way through.
 """
 
 from __future__ import annotations
@@ -165,6 +167,7 @@ class ObstacleMemory:
         cx, cy = (start.x_m + goal.x_m) / 2, (start.y_m + goal.y_m) / 2
         self.x0, self.y0 = cx - self.n * cell_m / 2, cy - self.n * cell_m / 2
         self.score = np.zeros((self.n, self.n), dtype=np.int8)
+        self.walls = np.zeros((self.n, self.n), dtype=np.int8)   # the same, from direct returns only
         self.seen_t = np.full((self.n, self.n), -np.inf, dtype=np.float32)
         self.max_age_s = max_age_s
         self.version = 0          # counts cells that became obstacles
@@ -220,8 +223,10 @@ class ObstacleMemory:
     # --- sensing --------------------------------------------------------------------------------
 
     def sense(self, t_s: float, hits_x: FloatArray, hits_y: FloatArray, free_x: FloatArray,
-              free_y: FloatArray, gain: int = HIT) -> None:
+              free_y: FloatArray, gain: int = HIT, direct: int = 0) -> None:
         """Obstacle points seen now, and points a reading vouches are free now (world frame).
+        The first ``direct`` hits are returns themselves (not points filled in between them):
+        they alone also score ``walls``, what :meth:`walled_off` rests on.
 
         A free point next to a cell hit in this same scan does not clear anything: a ray that
         grazes a wall on its way to a farther part of it passes within a cell of the wall's
@@ -238,6 +243,13 @@ class ObstacleMemory:
         if len(free_cells):
             fi, fj = free_cells // self.n, free_cells % self.n
             self.score[fi, fj] = np.maximum(0, self.score[fi, fj] - MISS).astype(np.int8)
+            self.walls[fi, fj] = np.maximum(0, self.walls[fi, fj] - MISS).astype(np.int8)
+        if direct:
+            di, dj = self.cells(hits_x[:direct], hits_y[:direct])
+            ok = (di >= 0) & (di < self.n) & (dj >= 0) & (dj < self.n)
+            cells = np.unique(di[ok] * self.n + dj[ok])
+            di, dj = cells // self.n, cells % self.n
+            self.walls[di, dj] = np.minimum(CAP, self.walls[di, dj] + gain).astype(np.int8)
         if not len(hit_cells):
             return
         hi, hj = hit_cells // self.n, hit_cells % self.n
@@ -315,7 +327,7 @@ class ObstacleMemory:
              follow_margin_m: float, at_least: int = OCCUPIED) -> Route | None:
         """The cost-to-goal field through what is known; None when the known obstacles part the
         rover from the goal (or either lies outside the memory's square). ``at_least``: the score
-        a cell needs to count (CONFIRMED: only what was seen more than once, for a proof)."""
+        a cell needs to count."""
         self._fresh = []
         w = self._window(t_s, [goal, here])
         if w is None:
@@ -353,6 +365,30 @@ class ObstacleMemory:
         field = np.where(np.isfinite(cost), cost, UNREACHED).reshape(w.shape)
         route = Route(self, w, field, blocked, self.version)
         return None if route.cost_at(here) == math.inf else route
+
+    def walled_off(self, t_s: float, goal: Point2D, here: Point2D) -> bool:
+        """The returns seen more than once (``walls`` ≥ CONFIRMED: direct returns only, not the
+        points filled in between neighbouring ones nor what :meth:`block` marked) leave no chain
+        of side-by-side free cells from the rover to the goal: not even a point could pass.
+        What an unreachable proof may rest on: a door seen from afar, its jambs' cells reaching
+        half a metre into it, stays open while one free cell crosses it, and a wall with a hole
+        a cell wide is no proof. False when either point lies outside the square."""
+        w = self._window(t_s, [goal, here])
+        if w is None:
+            return False
+        sl = (slice(w.i0, w.i1), slice(w.j0, w.j1))
+        seen = self.seen_t[sl]
+        # block() stamps its cells 1e9 s ahead; float32 may round a fresh stamp a little past t_s
+        occ = (self.walls[sl] >= CONFIRMED) & (t_s - seen <= self.max_age_s) & (seen < t_s + 1e8)
+        # one free cell all round: beyond the window (or the grid's edge) nothing is known, so
+        # everything out there is one open space, never a wall
+        occ = np.pad(occ, 1, constant_values=False)
+        gc, hc = self.cell(goal), self.cell(here)
+        assert gc is not None and hc is not None
+        gi, gj, hi, hj = gc[0] - w.i0 + 1, gc[1] - w.j0 + 1, hc[0] - w.i0 + 1, hc[1] - w.j0 + 1
+        occ[gi, gj] = occ[hi, hj] = False
+        labels, _ = label(~occ)   # 4-connected: a staircase of wall cells is watertight
+        return bool(labels[gi, gj] != labels[hi, hj])
 
     def _start_pocket(self, occ: npt.NDArray[np.bool_], blocked: npt.NDArray[np.bool_],
                       here: tuple[int, int]) -> npt.NDArray[np.bool_]:
