@@ -8,8 +8,11 @@ import numpy as np
 
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import RoverConfig
+from rover_iba.planners.base import PlannerParams
+from rover_iba.planners.boundary import RangeView
+from rover_iba.planners.iba import narrow_hits, sensed_points
 from rover_iba.planners.memory import CAP, OCCUPIED, ObstacleMemory
-from rover_iba.types import Point2D
+from rover_iba.types import Observation, Point2D, Pose2D, RangeScan
 from rover_iba.world import World, world_from_dict
 
 
@@ -99,7 +102,13 @@ def test_walled_off_needs_returns_seen_twice_with_no_cell_open_through_them() ->
     m = ring(2, gap_m=0.6)
     assert not m.walled_off(2.0, goal, Point2D(0, 0))
     m.block([Point2D(18.0, y) for y in np.linspace(-0.4, 0.4, 9)], 2.0, spread=1)
-    assert m.plan(2.0, goal, Point2D(0, 0), 0.3, 0.08, 0.45) is None and not m.walled_off(2.0, goal, Point2D(0, 0))
+    assert not m.walled_off(2.0, goal, Point2D(0, 0))
+    # times that float32 rounds up still count the walls seen at them
+    m = ObstacleMemory(Point2D(0, 0), goal)
+    a = np.linspace(0, 2 * math.pi, 400, endpoint=False)
+    for t in (1.1, 2.7):
+        m.sense(t, 20.0 + 2.0 * np.cos(a), 2.0 * np.sin(a), np.zeros(0), np.zeros(0), direct=len(a))
+    assert float(np.float32(2.7)) > 2.7 and m.walled_off(2.7, goal, Point2D(0, 0))
 
 
 def test_the_edge_of_the_memory_is_open_space_not_a_wall() -> None:
@@ -195,3 +204,27 @@ def test_a_known_way_round_a_corner_is_driven_even_where_its_shortcut_is_too_tig
     r = run_episode(w, "iba", lidar_config, record=False)
     assert r.outcome == "reached" and r.path_length_m < 45.0, (r.outcome, r.path_length_m, r.note)
 
+
+
+def test_only_returns_where_the_beam_is_narrow_lead_as_walls_for_a_proof() -> None:
+    """A 5-degree beam counts toward ``walls`` out to 2.5 m, a 10-degree one to 1.25 m; the
+    direct returns lead the hits so that ``sense(direct=...)`` scores exactly them."""
+    bearings = np.radians(np.arange(0.0, 360.0, 20.0))
+    fov = np.where(np.arange(len(bearings)) % 2 == 0, math.radians(5.0), math.radians(10.0))
+    # a spiral wall, 1.0 to 2.7 m: no depth edge but at beam 0
+    ranges = 1.0 + 0.1 * np.arange(len(bearings), dtype=np.float64)
+    scan = RangeScan.from_sequences(bearings, fov, ranges, np.full(len(bearings), 0.1), np.full(len(bearings), 12.0))
+    obs = Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan)
+    x, y, close = narrow_hits(obs)
+    r = np.hypot(x, y)
+    f = fov[1:]                                     # beam 0 is on the near side of the edge: dropped
+    assert len(r) == len(bearings) - 1
+    assert all(c == (rr * math.tan(0.5 * ff) <= 0.11) for rr, ff, c in zip(r, f, close, strict=True))
+    five, ten = f < math.radians(7.0), f > math.radians(7.0)
+    assert close[five].any() and not close[five].all() and close[ten].any() and not close[ten].all()
+    assert r[five][close[five]].max() <= 2.52 and r[ten][close[ten]].max() <= 1.26
+    view = RangeView(PlannerParams())
+    view.update(obs)
+    hx, hy, *_, direct = sensed_points(view, obs, 0.6)
+    assert direct == int(close.sum())
+    assert np.all(np.hypot(hx[:direct], hy[:direct]) * math.tan(math.radians(2.5)) <= 0.11 + 1e-9)

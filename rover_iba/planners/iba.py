@@ -286,7 +286,7 @@ class IntelligentBug(BugCore):
         (:meth:`ObstacleMemory.walled_off`). Conservative by design: a door narrower than the body
         is no proof (the run ends by the circuit or stall rules, or times out), but a door the
         memory has narrowed to a cell never becomes one."""
-        if self.memory is None or self.view.any_wide or \
+        if self.memory is None or not self.params.memory_loop or self.view.any_wide or \
                 not self.memory.walled_off(obs.t_s, self.goal, obs.pose.point):
             return None
         here = obs.pose.point
