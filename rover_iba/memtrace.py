@@ -1,8 +1,12 @@
 """Where the service's memory goes over a long run: ``ROVER_IBA_TRACEMALLOC=FILE``.
 
 With the variable set, the service starts :mod:`tracemalloc` and, every ``INTERVAL_S`` of wall
-time, writes to FILE the allocation sites that grew most since the first snapshot (taken one
-interval in, after start-up), with the traced total. The soak (``sitl/rigs/soak.py``) sets it
+time, writes to FILE the traced total beside the process's resident set for every interval so
+far (Python's heap against what the OS sees: a resident set that grows while the traced total
+does not is the allocator's, not a Python object's), then the allocation sites that grew most
+since the first snapshot (taken one interval in, after start-up). ``ROVER_IBA_TRACEMALLOC_FRAMES``
+(default 8) is how deep each allocation's traceback goes: every frame costs time on every
+allocation, and at 8 a soak's service can no longer keep up at x5. The soak (``sitl/rigs/soak.py``) sets it
 and keeps the file with its report. Off by default: tracing costs CPU and memory itself.
 """
 
@@ -15,6 +19,7 @@ import tracemalloc
 from pathlib import Path
 
 ENV = "ROVER_IBA_TRACEMALLOC"
+FRAMES_ENV = "ROVER_IBA_TRACEMALLOC_FRAMES"
 INTERVAL_S = 120.0
 TOP = 25
 
@@ -24,7 +29,11 @@ def start() -> asyncio.Task[None] | None:
     target = os.environ.get(ENV, "")
     if not target:
         return None
-    tracemalloc.start(8)
+    try:
+        frames = max(1, min(int(os.environ.get(FRAMES_ENV, "8")), 64))
+    except ValueError:
+        frames = 8
+    tracemalloc.start(frames)
     return asyncio.create_task(_report(Path(target)), name="tracemalloc")
 
 
@@ -44,7 +53,22 @@ async def _report(path: Path) -> None:
     await asyncio.sleep(INTERVAL_S)
     filters = [tracemalloc.Filter(False, tracemalloc.__file__)]
     base = tracemalloc.take_snapshot().filter_traces(filters)
+    history: list[str] = []
     while True:
         await asyncio.sleep(INTERVAL_S)
         now = tracemalloc.take_snapshot().filter_traces(filters)
-        path.write_text(growth_report(base, now, time.monotonic() - t0), encoding="utf-8")
+        elapsed = time.monotonic() - t0
+        history.append(f"after {elapsed:6.0f} s: traced {tracemalloc.get_traced_memory()[0] / 1e6:7.1f} MB, "
+                       f"resident {resident_mb():7.1f} MB")
+        path.write_text("\n".join(history) + "\n\n" + growth_report(base, now, elapsed), encoding="utf-8")
+
+
+def resident_mb() -> float:
+    """This process's resident set (VmRSS, /proc/self/status) in MB; NaN where there is none."""
+    try:
+        for line in Path("/proc/self/status").read_text(encoding="utf-8").splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1e3
+    except (OSError, ValueError, IndexError):
+        pass
+    return float("nan")

@@ -23,6 +23,8 @@ from rover_iba.mavlink.framing import FrameCodec
 from sitl.links import free_udp_port
 
 BLOCKED_S = 0.3
+SETTLE_S = 0.3   # Linux switches receive stamping on lazily (a deferred static key) once the first
+                 # socket on the machine asks; a datagram before that is stamped when it is read
 
 
 def _sender() -> socket.socket:
@@ -33,6 +35,7 @@ def test_a_datagram_is_stamped_when_it_arrived_not_when_it_was_read() -> None:
     rx = stamped_socket(("127.0.0.1", 0), blocking=True)
     tx = _sender()
     try:
+        time.sleep(SETTLE_S)
         tx.sendto(b"x", rx.getsockname())
         sent = time.monotonic()
         time.sleep(BLOCKED_S)             # the reader is busy elsewhere
@@ -109,6 +112,7 @@ def test_the_transport_reads_a_backlog_at_once_with_each_datagrams_arrival() -> 
         await t.open()
         tx = _sender()
         try:
+            time.sleep(SETTLE_S)
             for i in range(40):
                 tx.sendto(bytes([i]), ("127.0.0.1", port))
             time.sleep(BLOCKED_S)          # the loop is blocked: nothing is read meanwhile
@@ -135,6 +139,7 @@ def test_a_pose_that_waited_in_the_socket_is_as_old_as_it_waited() -> None:
         tx = _sender()
         codec = FrameCodec(1, 1)
         try:
+            time.sleep(SETTLE_S)
             for msg in (M.MAVLink_heartbeat_message(10, 3, 1 | 128, 15, 4, 3),
                         M.MAVLink_local_position_ned_message(0, 1.0, 2.0, 0, 0, 0, 0),
                         M.MAVLink_attitude_message(0, 0, 0, 0.5, 0, 0, 0)):

@@ -3,7 +3,9 @@
 Linux stamps each datagram as it arrives (SO_TIMESTAMPNS, CLOCK_REALTIME); the stamp survives
 however long the datagram then waits in the socket's buffer for a process that is not being
 scheduled. :func:`stamped_recv` turns it into time.monotonic() seconds, so it compares with
-everything else the service times. Where the kernel gives no stamp (the option refused) or the
+everything else the service times. Linux switches stamping on lazily once the first socket on
+the machine asks for it, so datagrams in the first moments after a link opens may be stamped
+when they are read. Where the kernel gives no stamp (the option refused) or the
 stamp cannot be trusted (the realtime clock stepped between the stamp and the read: an NTP
 sync on a Pi without a real-time clock), the read time stands in: no worse than before. The
 service runs on Linux (recvmsg and its ancillary data are POSIX).

@@ -1,0 +1,42 @@
+"""The soak's memory tracer (rover_iba/memtrace.py): off unless asked, and its report names
+the growth and sets it beside the resident set."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import pytest
+
+from rover_iba import memtrace
+
+
+def test_resident_set_is_read_from_proc() -> None:
+    before = memtrace.resident_mb()
+    assert math.isfinite(before) and before > 1.0
+    block = bytearray(64 * 1024 * 1024)
+    for i in range(0, len(block), 4096):   # touch every page: resident, not only reserved
+        block[i] = 1
+    assert memtrace.resident_mb() >= before + 50.0
+    del block
+
+
+def test_tracing_is_off_without_the_variable(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(memtrace.ENV, raising=False)
+    assert memtrace.start() is None
+    assert not tracemalloc.is_tracing()
+
+
+def test_the_growth_report_names_the_site_that_grew() -> None:
+    tracemalloc.start(2)
+    try:
+        base = tracemalloc.take_snapshot()
+        kept = [bytes(1000) + bytes([i % 256]) for i in range(2000)]
+        now = tracemalloc.take_snapshot()
+        report = memtrace.growth_report(base, now, 60.0)
+    finally:
+        tracemalloc.stop()
+    assert report.startswith("after 60 s: traced")
+    first_site = report.splitlines()[1]
+    assert "test_memtrace.py" in first_site and float(first_site.split()[0]) >= 2000.0   # kB
+    assert len(kept) == 2000
