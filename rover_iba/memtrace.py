@@ -5,19 +5,23 @@ time, writes to FILE the traced total beside the process's resident set for ever
 far (Python's heap against what the OS sees: a resident set that grows while the traced total
 does not is the allocator's, not a Python object's), then the allocation sites that grew most
 since the first snapshot (taken one interval in, after start-up). ``ROVER_IBA_TRACEMALLOC_FRAMES``
-(default 8) is how deep each allocation's traceback goes: every frame costs time on every
-allocation, and at 8 a soak's service can no longer keep up at x5. The soak (``sitl/rigs/soak.py``) sets it
+(default 8; the soak sets 1) is how deep each allocation's traceback goes: every frame costs time
+on every allocation. The snapshots themselves are not traced but are resident, and a report
+blocks the loop while it compares them (its history line says how long): with tracing on, the
+resident figures are not the service's own. The soak (``sitl/rigs/soak.py``) sets it
 and keeps the file with its report. Off by default: tracing costs CPU and memory itself.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import time
 import tracemalloc
 from pathlib import Path
 
+log = logging.getLogger("rover_iba.memtrace")
 ENV = "ROVER_IBA_TRACEMALLOC"
 FRAMES_ENV = "ROVER_IBA_TRACEMALLOC_FRAMES"
 INTERVAL_S = 120.0
@@ -56,11 +60,21 @@ async def _report(path: Path) -> None:
     history: list[str] = []
     while True:
         await asyncio.sleep(INTERVAL_S)
+        t_report = time.monotonic()
         now = tracemalloc.take_snapshot().filter_traces(filters)
-        elapsed = time.monotonic() - t0
-        history.append(f"after {elapsed:6.0f} s: traced {tracemalloc.get_traced_memory()[0] / 1e6:7.1f} MB, "
-                       f"resident {resident_mb():7.1f} MB")
-        path.write_text("\n".join(history) + "\n\n" + growth_report(base, now, elapsed), encoding="utf-8")
+        report = growth_report(base, now, t_report - t0)
+        took_s = time.monotonic() - t_report   # the loop was blocked this long (a service stall)
+        traced_mb, own_mb = tracemalloc.get_traced_memory()[0] / 1e6, tracemalloc.get_tracemalloc_memory() / 1e6
+        history.append(f"after {t_report - t0:6.0f} s: traced {traced_mb:7.1f} MB in {len(now.traces)} blocks, "
+                       f"tracemalloc's own {own_mb:6.1f} MB, resident {resident_mb():7.1f} MB; "
+                       f"this report blocked the loop {took_s:.2f} s")
+        del now
+        try:
+            path.write_text("\n".join(history) + "\n\n" + report, encoding="utf-8")
+        except OSError as exc:
+            tracemalloc.stop()
+            log.warning("memory trace stopped: cannot write %s: %s", path, exc)
+            return
 
 
 def resident_mb() -> float:

@@ -398,7 +398,7 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
                 log.warning("attach: link closed: %s", exc)
                 break
             closed = False
-            while True:   # the whole backlog, to its newest pose, before a scan is cast from it
+            while True:   # all that is queued (the socket's last read), to its newest pose, before a scan
                 from_autopilot = False
                 for msg in codec.feed(data, datagram=transport.datagram):
                     att.handle(msg)
@@ -416,21 +416,20 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
                     log.warning("attach: link closed: %s", exc)
                     closed = True
                     break
-            if closed:
-                break
-            reader = asyncio.ensure_future(transport.recv())
-            for msg in att.requests():
-                send(msg)
-            for msg in att.due():
-                out.send(codec.encode(msg))
-            for text in att.drain_events():
+            if not closed:
+                reader = asyncio.ensure_future(transport.recv())
+                for msg in att.requests():
+                    send(msg)
+                for msg in att.due():
+                    out.send(codec.encode(msg))
+            for text in att.drain_events():   # what the last batch saw is written, closed or not
                 log.warning("attach: %s", text)
             rows = att.drain_rows()
             if writer is not None:
                 for r in rows:
                     writer.writerow([f"{r[0]:.3f}", f"{r[1]:.4f}", f"{r[2]:.4f}", f"{r[3]:.5f}", f"{r[4]:.4f}",
                                      r[5], f"{r[6]:.4f}"])
-            if duration_s is not None and att.sim_s() >= duration_s:
+            if closed or (duration_s is not None and att.sim_s() >= duration_s):
                 break
     finally:
         for task in (beater, reader, stopper):

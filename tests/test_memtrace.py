@@ -3,8 +3,10 @@ the growth and sets it beside the resident set."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 import tracemalloc
+from pathlib import Path
 
 import pytest
 
@@ -40,3 +42,28 @@ def test_the_growth_report_names_the_site_that_grew() -> None:
     first_site = report.splitlines()[1]
     assert "test_memtrace.py" in first_site and float(first_site.split()[0]) >= 2000.0   # kB
     assert len(kept) == 2000
+
+
+def test_the_report_file_keeps_a_history_beside_the_resident_set(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "memory.txt"
+    monkeypatch.setattr(memtrace, "INTERVAL_S", 0.05)
+    monkeypatch.setenv(memtrace.ENV, str(out))
+    monkeypatch.setenv(memtrace.FRAMES_ENV, "not a number")   # falls back, never fails the service
+
+    async def go() -> None:
+        task = memtrace.start()
+        assert task is not None and tracemalloc.is_tracing()
+        for _ in range(200):
+            await asyncio.sleep(0.02)
+            if out.exists() and out.read_text().count("resident") >= 2:
+                break
+        task.cancel()
+    try:
+        asyncio.run(go())
+    finally:
+        tracemalloc.stop()
+    history = [line for line in out.read_text().splitlines() if "resident" in line]
+    assert len(history) >= 2
+    assert all("traced" in line and "blocked the loop" in line for line in history)
+    assert "growth since the first snapshot" in out.read_text()

@@ -134,7 +134,10 @@ def main(argv: list[str] | None = None) -> int:
                               "faults_scheduled": counts}
     # tracemalloc slows Python down and its own tables are not in what it traces: on only when asked,
     # and then the RSS figures are not the service's
-    trace = {"ROVER_IBA_TRACEMALLOC": str((args.out / "memory.txt").resolve())} if args.trace_memory else {}
+    # (one frame a traceback: at 8 the service fell behind at x5, docs/reliability.md)
+    trace = ({"ROVER_IBA_TRACEMALLOC": str((args.out / "memory.txt").resolve()),
+              "ROVER_IBA_TRACEMALLOC_FRAMES": os.environ.get("ROVER_IBA_TRACEMALLOC_FRAMES", "1")}
+             if args.trace_memory else {})
     with run_broker(args.out.resolve(), ("operator", "rover1")) as broker:
         try:
             service_port = free_udp_port()
