@@ -384,6 +384,17 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
                                              M.MAV_STATE_ACTIVE, 3))
             await asyncio.sleep(0.2 if att.system_id is None else 1.0)
 
+    def take(data: bytes) -> None:
+        from_autopilot = False
+        for msg in codec.feed(data, datagram=transport.datagram):
+            att.handle(msg)
+            from_autopilot |= (msg.get_srcSystem(), msg.get_srcComponent()) == (
+                att.system_id, att.autopilot_component)
+        if from_autopilot:
+            transport.confirm_source()   # a listening UDP link replies to the SITL from now on
+        if att.system_id is not None:
+            codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
+
     beater = asyncio.create_task(beat(), name="attach-heartbeat")
     reader = asyncio.ensure_future(transport.recv())
     stopper = asyncio.ensure_future(stop.wait())
@@ -397,25 +408,14 @@ async def run_attached(att: Attachment, connect: str, trajectory: Path | None, s
             except LinkError as exc:
                 log.warning("attach: link closed: %s", exc)
                 break
+            take(data)
             closed = False
-            while True:   # all that is queued (the socket's last read), to its newest pose, before a scan
-                from_autopilot = False
-                for msg in codec.feed(data, datagram=transport.datagram):
-                    att.handle(msg)
-                    from_autopilot |= (msg.get_srcSystem(), msg.get_srcComponent()) == (
-                        att.system_id, att.autopilot_component)
-                if from_autopilot:
-                    transport.confirm_source()   # a listening UDP link replies to the SITL from now on
-                if att.system_id is not None:
-                    codec.system_id = att.system_id   # a sensor of the vehicle shares its system id
-                if not transport.pending():
-                    break
+            while transport.pending() and not closed:   # all that is queued, to its newest pose, before a scan
                 try:
-                    data = await transport.recv()   # already queued: returns at once
+                    take(await transport.recv())   # already queued: returns at once
                 except LinkError as exc:
                     log.warning("attach: link closed: %s", exc)
                     closed = True
-                    break
             if not closed:
                 reader = asyncio.ensure_future(transport.recv())
                 for msg in att.requests():

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from rover_iba.link.stamps import SO_TIMESTAMPNS, kernel_stamp
+from rover_iba.link.stamps import kernel_stamp, stamped_socket
 from rover_iba.mavlink.framing import FrameCodec
 from sitl.links import free_udp_port
 
@@ -29,13 +29,6 @@ class Passed:
     sitl_ms: int         # newest time_boot_ms seen from the autopilot by then
     source_port: int
     msg: Any
-
-
-def _stamped_socket(port: int) -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    s.bind(("127.0.0.1", port))
-    return s
 
 
 def _recv(s: socket.socket) -> tuple[bytes, tuple[str, int], float | None]:
@@ -50,8 +43,8 @@ class Relay:
     last sent on the outer side when that is None."""
 
     def __init__(self, outer_port: int, autopilot_addr: tuple[str, int] | None = None) -> None:
-        self.outer = _stamped_socket(outer_port)
-        self.inner = _stamped_socket(0)
+        self.outer = stamped_socket(("127.0.0.1", outer_port), blocking=True)
+        self.inner = stamped_socket(("127.0.0.1", 0), blocking=True)
         self.service_port = free_udp_port()
         self.autopilot_addr = autopilot_addr
         self._peer = autopilot_addr

@@ -125,10 +125,8 @@ class Vehicle:
         try:
             while True:
                 data = await self.transport.recv()
-                now = self.clock.now()
-                arrival = self.transport.arrival_s
-                if arrival is not None:
-                    now = min(now, self.clock.at(arrival))   # its age counts from the kernel's stamp
+                arrival = self.transport.arrival_s   # UDP: the kernel's stamp, never after the read
+                now = self.clock.now() if arrival is None else self.clock.at(arrival)
                 from_autopilot = False
                 for msg in self.codec.feed(data, datagram=self.transport.datagram):
                     from_autopilot |= self._dispatch(msg, now)
