@@ -81,9 +81,6 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
     ("ardupilot8", "h-shape"): "measured 68.5 m against 46.5 m offline (a fresh-clone CI run here, 2026-12-16; "
                                "docs/ardupilot.md)",
     ("ardupilot8", "clutter"): "measured 74.5 m against 57.4 m offline (the same run; docs/ardupilot.md)",
-    ("ardupilot8", "paper"): "measured 74.3 to 94.9 m in six runs against 62.4 m offline, the last (94.9 m, "
-                             "over 1.5x) in a fresh-clone CI run here, 2026-12-16: meet/leave chatter at the "
-                             "blocks' edges that 45-degree sectors blur (docs/ardupilot.md)",
     ("ardupilot8", "rooms"): "measured a false 'unreachable' after 410 m: the circuit proof that small "
                              "speed changes flip (docs/planners.md)",
 }

@@ -28,9 +28,6 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
                              "(rover_iba/vanish.py): 66 held steps at the door to the goal's room, and the rover "
                              "follows the room's walls instead of leaving through it: timeout at 214 m (reached "
                              "in 100.7 m before; docs/planners.md)",
-    ("spiral", "ardupilot8"): "the memory's optimistic route picks the long way in and, re-hitting an inner "
-                              "wall with no plan, the default side leads outward: 139 m, timeout at 575 s "
-                              "(iba-nomem reaches, 106 m; docs/planners.md)",
 }
 
 

@@ -41,6 +41,7 @@ VEER_RAD = math.radians(15.0)          # closer to a lone wall than preferred: t
 WIDE_SECTOR_RAD = math.radians(10.0)   # readings wider than this are carved
 CARVE_EDGE_RAD = math.radians(1.0)     # a free cone does not vouch for its own edges
 KNOWN_FROM_NEARBY_M = 0.5              # a remembered cone vouches for headings from this close
+WALL_POINT_MIN_M = 0.05                # the wall's last place gives no bearing from closer than this
 
 
 class RangeView:
@@ -293,12 +294,14 @@ class BoundaryFollower:
         self._k: FloatArray = np.arange(n + 1, dtype=np.float64) * (math.tau / n)
         self.side = 1
         self.wall_bearing = 0.0
+        self.wall_point: tuple[float, float] | None = None   # world frame: where the wall was last seen
         self.squeezing = False
         self.allow_squeeze = True  # the planner turns this off for a while after a stall
 
     def start(self, side: int, wall_bearing_rad: float) -> None:
         self.side = 1 if side >= 0 else -1
         self.wall_bearing = wall_bearing_rad
+        self.wall_point = None
         self.squeezing = False
 
     def heading(self, view: RangeView, track_wall: bool = True) -> float | None:
@@ -308,12 +311,23 @@ class BoundaryFollower:
         beams sweep across the obstacle and the nearest sampled point hops, which must not move
         the reference the sweep starts from.
         """
-        if track_wall and len(view.nbearing):
-            rel = np.abs(_wrap_array(view.nbearing - self.wall_bearing))
-            cand = rel <= math.radians(100.0)
-            if np.any(cand):
-                j = int(np.argmin(np.where(cand, view.ndist, math.inf)))
-                self.wall_bearing = float(view.nbearing[j])
+        if track_wall:
+            if self.wall_point is not None:
+                # The reference is a place, not a direction: the bearing from here to where the
+                # wall was last seen. A wall that drops out of view (left behind a corner, or a
+                # held reading that was never there) is then circled, as round a corner, instead
+                # of the rover driving on along a bearing that has lost its wall (8 sectors on
+                # paper, 1.5 degrees off at the start: 25 m away from the block, 187.6 m in all).
+                dx, dy = self.wall_point[0] - view.x, self.wall_point[1] - view.y
+                if math.hypot(dx, dy) > WALL_POINT_MIN_M:
+                    self.wall_bearing = math.atan2(dy, dx)
+            if len(view.nbearing):
+                rel = np.abs(_wrap_array(view.nbearing - self.wall_bearing))
+                cand = rel <= math.radians(100.0)
+                if np.any(cand):
+                    j = int(np.argmin(np.where(cand, view.ndist, math.inf)))
+                    self.wall_bearing = float(view.nbearing[j])
+                    self.wall_point = (view.x + float(view.nx[j]), view.y + float(view.ny[j]))
         headings: FloatArray = self.wall_bearing + self.side * self._k
         look = self.params.follow_lookahead_m
         roomy_m, tight_m = view.free_distance(headings, self.w_follow, self.w_min)

@@ -66,6 +66,7 @@ FREE_FROM_M = 0.1
 EDGE_JUMP_M = 0.5        # a neighbour this much farther makes a beam an edge beam
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
+REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before
 
 
 def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:
@@ -128,6 +129,7 @@ class IntelligentBug(BugCore):
         self.revisits = LoopWatch(self.params)
         self.revisits.start(start.point)
         self._at = start.point
+        self._left: tuple[int, float] | None = None   # the side followed and the travel at the last leave
 
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
@@ -165,6 +167,12 @@ class IntelligentBug(BugCore):
 
     # ------------------------------------------------------------------ decisions
     def choose_side(self, obs: Observation, d_goal: float) -> int:
+        if not self.paper_rules and self._left is not None and self.travel_m - self._left[1] <= REMEET_M:
+            # Met again right after leaving (the corner the leave aimed past, a wall seen late):
+            # the same obstacle, the same way round. Choosing afresh there flipped the side on
+            # ArduPilot's SITL (paper, 8 sectors: round block A's north corner, then back round
+            # its far side: 74-95 m against 62 m offline), the leave and the meet chattering.
+            return self._left[0]
         if self.memory is not None and self.params.memory_side_choice:
             route = self.plan(obs)
             if route is not None:
@@ -175,6 +183,9 @@ class IntelligentBug(BugCore):
 
     def confirm_steps(self) -> int:
         return 1 if self.paper_rules else self.params.leave_confirm_steps
+
+    def on_leave(self, here: Point2D, reason: str) -> None:
+        self._left = (self.follower.side, self.travel_m) if self.route is None else None
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self.goal_visible(d_goal):
@@ -317,8 +328,8 @@ class IntelligentBug(BugCore):
         p = self.params
         if self.goal_visible(d_goal) and self.memory_line_clear(here, self.goal, d_goal):
             self.mode = Mode.MOTION_TO_GOAL
+            self.on_leave(here, "goal visible")   # off a known way: no side to keep
             self.route = None
-            self.on_leave(here, "goal visible")
             return None
         ahead = self.route.path(here, max_cells=int(ROUTE_CHECK_M / CELL_M))
         if self.memory.version != self.route.version and \
