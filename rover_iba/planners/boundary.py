@@ -185,18 +185,7 @@ class RangeView:
     def free_distance(self, headings: FloatArray, *half_widths_m: float) -> list[FloatArray]:
         """Travel along each heading before a body corridor of each half-width meets a near
         point (one array per width; the geometry is shared, so ask for several at once)."""
-        if not len(self.nx):
-            return [np.full(headings.shape, math.inf) for _ in half_widths_m]
-        c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
-        along = self.nx[None, :] * c + self.ny[None, :] * s
-        cross2 = (-self.nx[None, :] * s + self.ny[None, :] * c) ** 2
-        ahead = along > 0.0
-        out = []
-        for w in half_widths_m:
-            inside = ahead & (cross2 < w * w)
-            travel = along - np.sqrt(np.maximum(w * w - cross2, 0.0))
-            out.append(np.where(inside, np.maximum(travel, 0.0), math.inf).min(axis=1))
-        return out
+        return corridor_free(self.nx, self.ny, headings, *half_widths_m)
 
     def heading_known(self, heading: float) -> bool:
         """Some beam covers this heading and every beam that does has a valid reading."""
@@ -277,6 +266,23 @@ class RangeView:
 CARVE_CHUNK = 262_144     # point-cone pairs per pass of the carving (a few MB of temporaries)
 
 
+def corridor_free(px: FloatArray, py: FloatArray, headings: FloatArray, *half_widths_m: float) -> list[FloatArray]:
+    """Travel along each heading before a corridor of each half-width meets one of the points
+    (relative to the rover; one array per width)."""
+    if not len(px):
+        return [np.full(headings.shape, math.inf) for _ in half_widths_m]
+    c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    along = px[None, :] * c + py[None, :] * s
+    cross2 = (-px[None, :] * s + py[None, :] * c) ** 2
+    ahead = along > 0.0
+    out = []
+    for w in half_widths_m:
+        inside = ahead & (cross2 < w * w)
+        travel = along - np.sqrt(np.maximum(w * w - cross2, 0.0))
+        out.append(np.where(inside, np.maximum(travel, 0.0), math.inf).min(axis=1))
+    return out
+
+
 def _wrap_array(a: FloatArray) -> FloatArray:
     result: FloatArray = np.remainder(a + math.pi, math.tau) - math.pi
     return result
@@ -311,16 +317,17 @@ class BoundaryFollower:
         beams sweep across the obstacle and the nearest sampled point hops, which must not move
         the reference the sweep starts from.
         """
+        lost: tuple[float, float] | None = None   # the wall's last place, nothing in view standing for it
         if track_wall:
             if self.wall_point is not None:
                 # The reference is a place, not a direction: the bearing from here to where the
-                # wall was last seen. A wall that drops out of view (left behind a corner, or a
-                # held reading that was never there) is then circled, as round a corner, instead
-                # of the rover driving on along a bearing that has lost its wall (8 sectors on
-                # paper, 1.5 degrees off at the start: 25 m away from the block, 187.6 m in all).
+                # wall was last seen (8 sectors on paper, 1.5 degrees off at the start: with the
+                # bearing kept as a direction the rover drove on along it, 25 m away from the
+                # block, 187.6 m in all).
                 dx, dy = self.wall_point[0] - view.x, self.wall_point[1] - view.y
                 if math.hypot(dx, dy) > WALL_POINT_MIN_M:
                     self.wall_bearing = math.atan2(dy, dx)
+                lost = (dx, dy) if not len(view.nbearing) else None
             if len(view.nbearing):
                 rel = np.abs(_wrap_array(view.nbearing - self.wall_bearing))
                 cand = rel <= math.radians(100.0)
@@ -331,6 +338,16 @@ class BoundaryFollower:
         headings: FloatArray = self.wall_bearing + self.side * self._k
         look = self.params.follow_lookahead_m
         roomy_m, tight_m = view.free_distance(headings, self.w_follow, self.w_min)
+        if lost is not None:
+            # Nothing near in view at all (the wall left behind a corner, or a held reading that
+            # was never there): the sweep keeps its margins from the wall's last place too, so the
+            # rover goes round it as round a post until something comes into view, instead of
+            # driving onto it. (Only then: with other points near, keeping the margin from a
+            # place they do not show sent the 8-sector rover in `spiral` the wrong way, a
+            # timeout at 140 m where it reaches in 115 m.)
+            far_roomy, far_tight = corridor_free(np.array([lost[0]]), np.array([lost[1]]), headings,
+                                                 self.w_follow, self.w_min)
+            roomy_m, tight_m = np.minimum(roomy_m, far_roomy), np.minimum(tight_m, far_tight)
         roomy, tight = roomy_m >= look, tight_m >= look
         i_roomy = int(np.argmax(roomy)) if np.any(roomy) else None
         i_tight = int(np.argmax(tight)) if np.any(tight) else None

@@ -287,6 +287,7 @@ class IntelligentBug(BugCore):
             self._route_best = (UNREACHED, obs.t_s)
         self.route = route
         self.mode = Mode.ROUTE
+        self._left = None   # the memory decides from here: a meet after this way is no re-meet
         self.revisits.start(obs.pose.point)
         return True
 
