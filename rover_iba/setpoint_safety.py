@@ -89,9 +89,10 @@ def free_length_m(points: FloatArray, curvature_per_m: float, direction: float, 
     if not len(points):
         return length_m
     x, y = arc_samples(curvature_per_m, direction, length_m)
+    # the samples stop after one turn of a tight circle: what they span, not what was asked
+    sampled_m = length_m if abs(curvature_per_m) < 1e-9 else min(length_m, math.tau / abs(curvature_per_m))
     if body is not None:
-        s = np.linspace(0.0, length_m if abs(curvature_per_m) < 1e-9 else
-                        min(length_m, math.tau / abs(curvature_per_m)), len(x))
+        s = np.linspace(0.0, sampled_m, len(x))
         reach = math.hypot(max(body[0], body[1]), body[2]) + clearance_m + float(s[-1])
         near = points[np.hypot(points[:, 0], points[:, 1]) <= reach]
         if not len(near):
@@ -104,7 +105,7 @@ def free_length_m(points: FloatArray, curvature_per_m: float, direction: float, 
     if not len(bad):
         return length_m
     i = int(bad[0])
-    return float(length_m * max(0, i - 1) / (len(d) - 1))
+    return float(sampled_m * max(0, i - 1) / (len(d) - 1))
 
 
 def safe_speed_mps(free_m: float, horizon_s: float, decel_mps2: float) -> float:

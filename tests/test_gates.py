@@ -33,7 +33,7 @@ from rover_iba.mavlink.dialect import RoverMode
 from rover_iba.orders import Goal, Orders
 from rover_iba.range_picture import RangeSnapshot
 from rover_iba.sanity import PoseCheck
-from rover_iba.setpoint_safety import arc_samples, bounded_speed, obstacle_points, safe_speed_mps
+from rover_iba.setpoint_safety import arc_samples, bounded_speed, free_length_m, obstacle_points, safe_speed_mps
 from rover_iba.types import PlanStatus, Point2D, Pose2D, RangeScan, VelocityCommand
 from rover_iba.vanish import VanishGuard
 
@@ -319,6 +319,15 @@ def test_reversing_looks_behind() -> None:
     assert limited and -0.3 < v < 0.0
     v, _, limited = bounded_speed(0.3, 0.0, obstacle_points(behind), 3.0, 0.38, 1.0)
     assert not limited
+
+
+def test_on_a_circle_tighter_than_the_need_the_free_length_is_measured_along_the_circle() -> None:
+    # k = 10/m: one turn is 0.63 m; asked for 2 m, with a point on the circle three quarters round
+    k = 10.0
+    a = 1.5 * math.pi
+    pts = np.array([[math.sin(a) / k, (1.0 - math.cos(a)) / k]])
+    free = free_length_m(pts, k, 1.0, 2.0, 0.05)
+    assert 0.3 < free < 0.75 * math.tau / k      # short of the point, not 2 m x the same fraction
 
 
 def test_a_wide_sector_counts_as_an_obstacle_anywhere_in_its_arc() -> None:
