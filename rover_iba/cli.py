@@ -25,7 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rover_iba import allocator, memtrace
+from rover_iba import memtrace
 from rover_iba.autopilot import AUTOPILOT_NAMES
 from rover_iba.cli_args import accept_negative_pairs, pair
 from rover_iba.clock import Clock
@@ -119,7 +119,6 @@ def main(argv: list[str] | None = None) -> int:
     handler.setFormatter(JsonFormatter() if args.json_logs else
                          logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
     logging.basicConfig(level=args.log_level.upper(), handlers=[handler], force=True)
-    allocator.pin_mmap_threshold()   # the planner's big temporaries back to mmap (rover_iba/allocator.py)
     try:
         config = load_config(args)
         endpoint = parse_endpoint(config.service.connect)
