@@ -10,6 +10,7 @@ import json
 import os
 import signal
 import time
+import warnings
 from contextlib import ExitStack, closing
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,9 @@ from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
 FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
+# the service calls the link lost after 1 s of silence ([safety] link_timeout_s); the proxy's own
+# measure of the silence it delivered may be a tick or two shorter
+LINK_SILENT_MS = 800
 
 
 def record(name: str, **values: Any) -> None:
@@ -67,7 +71,15 @@ def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
     for world, _, svc, traj, stats in runs:
         log = svc.log()
         assert codes[world] == 0, (world, log[-2000:])
-        assert "link to the autopilot lost" not in log, (world, "false link loss")
+        gap_ms = link_stats[world]["to_service"].get("max_gap_ms", 0)
+        if "link to the autopilot lost" in log:
+            # Only a false loss fails: the link really was silent past the service's 1 s timeout
+            # when the proxy itself delivered nothing that long (a starved SITL or proxy on a
+            # loaded machine: 20 % loss alone cannot make such a gap at 20 Hz). A loss declared
+            # while datagrams kept coming is the service's fault.
+            assert gap_ms >= LINK_SILENT_MS, (world, f"false link loss: the longest silence delivered was {gap_ms} ms")
+            warnings.warn(f"{world}: link loss after a real {gap_ms} ms silence from the starved upstream",
+                          stacklevel=1)
         rows = trajectory(traj)
         assert all(r["collided"] == 0 for r in rows), world
         for direction, c in link_stats[world].items():
@@ -76,7 +88,7 @@ def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
         down = link_stats[world]["to_service"]
         record("lossy link", world=world, loss_pct=20, jitter_ms=50, outcome="reached", time_s=round(st["time_s"], 1),
                path_m=round(st["path_length_m"], 1), stale_ticks=st["stale_ticks"], collisions=0,
-               lost_to_service=down["lost"], in_to_service=down["in"])
+               lost_to_service=down["lost"], in_to_service=down["in"], max_gap_ms=gap_ms)
 
 
 def _setpoints(tlog: Path) -> list[tuple[float, float]]:

@@ -146,6 +146,11 @@ class FaultProxy:
         self._t0 = time.monotonic()
         self._ap_side: _Side | None = None
         self._svc_side: _Side | None = None
+        # per direction: when the last datagram went out, and the longest silence between two
+        # (simulated ms, ``max_gap_ms`` in the stats): a starved SITL or proxy shows here, so a
+        # test can tell a link that was really silent from a service that called it lost while
+        # datagrams kept coming
+        self._last_out: dict[str, float] = {}
 
     def now_s(self) -> float:
         return (time.monotonic() - self._t0) * self.speedup
@@ -171,12 +176,26 @@ class FaultProxy:
         if dest is None or out is None or out.transport is None:
             return
         loop = asyncio.get_running_loop()
+        direction = "to_service" if side == "ap" else "to_autopilot"
         for delay_s, payload in model.decide(data, self.now_s()):
             transport = out.transport
             if delay_s <= 0:
-                transport.sendto(payload, dest)
+                self._deliver(direction, transport, payload, dest)
             else:
-                loop.call_later(delay_s / self.speedup, _send_if_open, transport, payload, dest)
+                loop.call_later(delay_s / self.speedup, self._deliver, direction, transport, payload, dest)
+
+    def _deliver(self, direction: str, transport: asyncio.DatagramTransport, data: bytes,
+                 dest: tuple[str, int]) -> None:
+        if transport.is_closing():
+            return
+        now = self.now_s()
+        last = self._last_out.get(direction)
+        # counted once both ends talk (the autopilot's boot, before the service is up, is no gap)
+        if last is not None and len(self._last_out) == 2:
+            counts = self.models[direction].counts
+            counts["max_gap_ms"] = max(counts["max_gap_ms"], round(1000.0 * (now - last)))
+        self._last_out[direction] = now
+        transport.sendto(data, dest)
 
     def stats(self) -> dict[str, dict[str, int]]:
         return {k: dict(m.counts) for k, m in self.models.items()}
@@ -185,11 +204,6 @@ class FaultProxy:
         for side in (self._ap_side, self._svc_side):
             if side is not None and side.transport is not None:
                 side.transport.close()
-
-
-def _send_if_open(transport: asyncio.DatagramTransport, data: bytes, dest: tuple[str, int]) -> None:
-    if not transport.is_closing():
-        transport.sendto(data, dest)
 
 
 def _faults(text: str) -> LinkFaults:
