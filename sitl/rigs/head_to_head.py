@@ -186,13 +186,15 @@ def run_one(build: ArduPilotBuild, world_path: Path, sensors: Path, controller: 
     work = out / "runs" / f"{world.name}__{sensors.stem}__{model}__{controller}"
     subprocess.run(["rm", "-rf", str(work)], check=False)
     work.mkdir(parents=True)
-    config = load_rover_config(ROOT / "configs" / "rover.toml", sensors)
+    # ArduPilot's default model is a car: the service (and the attached sensors' body) use the car config
+    vehicle = ROOT / "configs" / ("rover-car.toml" if model == "rover" else "rover.toml")
+    config = load_rover_config(vehicle, sensors)
     straight_s = world.straight_line_m / config.vehicle.max_speed_mps
     limit_s = time_limit_s if time_limit_s is not None else 4.0 * straight_s + 120.0
     t0 = time.monotonic()
     ap = start_ardupilot(build, world, model=model, speedup=speedup, params={**COMMON, **PARAMS[controller]},
                          workdir=work, sensors=sensors, world_path=world_path, trajectory=work / "truth.csv",
-                         attach_stats=work / "attach.json")
+                         attach_stats=work / "attach.json", vehicle=vehicle if model == "rover" else None)
     goal = (world.goal.x_m - world.start.x_m, world.goal.y_m - world.start.y_m)
     note = ""
     try:
@@ -201,7 +203,8 @@ def run_one(build: ArduPilotBuild, world_path: Path, sensors: Path, controller: 
             with open(log, "w") as f:
                 svc = subprocess.Popen([sys.executable, "-m", "rover_iba.cli", "--connect",
                                         f"udp:127.0.0.1:{ap.service_port}", "--goal", f"{goal[0]},{goal[1]}",
-                                        "--arm", "--speedup", f"{speedup:g}", "--stats", str(work / "service.json")],
+                                        "--arm", "--speedup", f"{speedup:g}", "--stats", str(work / "service.json"),
+                                        "--config", str(vehicle)],
                                        cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
             try:
                 code = svc.wait(limit_s / speedup + 120)
