@@ -77,12 +77,18 @@ async def _report(path: Path) -> None:
             return
 
 
-def resident_mb() -> float:
-    """This process's resident set (VmRSS, /proc/self/status) in MB; NaN where there is none."""
+def resident_kb(pid: int | str = "self") -> int | None:
+    """A process's resident set (VmRSS, /proc/PID/status) in kB; None where there is none."""
     try:
-        for line in Path("/proc/self/status").read_text(encoding="utf-8").splitlines():
+        for line in Path(f"/proc/{pid}/status").read_text(encoding="utf-8").splitlines():
             if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1e3
+                return int(line.split()[1])
     except (OSError, ValueError, IndexError):
         pass
-    return float("nan")
+    return None
+
+
+def resident_mb() -> float:
+    """This process's resident set in MB; NaN where there is none."""
+    kb = resident_kb()
+    return float("nan") if kb is None else kb / 1e3

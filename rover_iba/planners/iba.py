@@ -185,7 +185,7 @@ class IntelligentBug(BugCore):
         return 1 if self.paper_rules else self.params.leave_confirm_steps
 
     def on_leave(self, here: Point2D, reason: str) -> None:
-        self._left = (self.follower.side, self.travel_m) if self.route is None else None
+        self._left = (self.follower.side, self.travel_m)
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self.goal_visible(d_goal):
@@ -329,8 +329,9 @@ class IntelligentBug(BugCore):
         p = self.params
         if self.goal_visible(d_goal) and self.memory_line_clear(here, self.goal, d_goal):
             self.mode = Mode.MOTION_TO_GOAL
-            self.on_leave(here, "goal visible")   # off a known way: no side to keep
             self.route = None
+            self.on_leave(here, "goal visible")
+            self._left = None   # off a known way: no side to keep
             return None
         ahead = self.route.path(here, max_cells=int(ROUTE_CHECK_M / CELL_M))
         if self.memory.version != self.route.version and \

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rover_iba.memtrace import resident_kb
 from rover_iba.mqtt.connection import make_client
 from rover_iba.mqtt.protocol import ends_goal
 from sitl.links import free_udp_port
@@ -62,16 +63,6 @@ def fault_schedule(sim_s: float, rng: random.Random) -> tuple[list[str], list[st
     return sensor, blackouts, counts
 
 
-def rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
 async def _drive(broker: Broker, minutes: float, rng: random.Random, svc: subprocess.Popen[bytes],
                  samples: list[tuple[float, int]]) -> dict[str, int]:
     goals = {"sent": 0, "reached": 0, "ended otherwise": 0, "refused": 0}
@@ -84,7 +75,7 @@ async def _drive(broker: Broker, minutes: float, rng: random.Random, svc: subpro
         ready = False
         while time.monotonic() < end and svc.poll() is None:
             if time.monotonic() >= next_sample:
-                kb = rss_kb(svc.pid)
+                kb = resident_kb(svc.pid)
                 if kb is not None:
                     samples.append((time.monotonic(), kb))
                 next_sample += 10.0
