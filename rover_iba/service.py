@@ -28,7 +28,6 @@ import json
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +61,7 @@ from rover_iba.mavlink.dialect import mavlink
 from rover_iba.mavlink.geodesy import ned_from_latlon
 from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
+from rover_iba.samples import SampleRing
 from rover_iba.sanity import PoseCheck, RangeGuard
 from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
 from rover_iba.vanish import VanishGuard
@@ -119,7 +119,7 @@ class RunStats:
     lifetime_pivoted: int = 0  # of those, turned into a turn on the spot
     unrunnable: int = 0        # commands the autopilot cannot run (PX4 rover: reverse, on the spot), sent as stops
     stops: dict[str, int] = field(default_factory=dict)   # ticks the gates stopped the rover, by reason
-    latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
+    latency_ms: SampleRing = field(default_factory=lambda: SampleRing(LATENCY_SAMPLES))
     range_drops: dict[str, int] = field(default_factory=dict)
     link_drops: dict[str, int] = field(default_factory=dict)
     frames: dict[str, int] = field(default_factory=dict)   # the codec's counters (received, bad, unsigned, ...)
@@ -150,7 +150,7 @@ class RunStats:
 
     def to_json(self) -> str:
         doc: dict[str, object] = {k: v for k, v in self.__dict__.items() if k != "latency_ms"}
-        lat = np.array(self.latency_ms)
+        lat = self.latency_ms.values()
         doc["latency_ms_p50"] = float(np.percentile(lat, 50)) if len(lat) else None
         doc["latency_ms_p99"] = float(np.percentile(lat, 99)) if len(lat) else None
         doc["latency_samples"] = len(lat)

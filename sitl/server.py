@@ -60,6 +60,9 @@ class RunStats:
     forwarded: int = 0
 
 
+TRAJ_FLUSH_S = 1.0   # simulated seconds between flushes of the trajectory file
+
+
 class Server:
     def __init__(self, ap: Autopilot, speedup: float = 1.0, physics_hz: float = 50.0,
                  trajectory: Path | None = None, tlog: Path | None = None,
@@ -74,6 +77,7 @@ class Server:
         self.stats = RunStats(speedup_asked=speedup)
         self._traj_file: TextIO | None = None
         self._traj: csv.writer | None = None  # type: ignore[valid-type]
+        self._traj_flushed_s = 0.0
         if trajectory is not None:
             self._traj_file = open(trajectory, "w", newline="", encoding="utf-8")  # noqa: SIM115
             self._traj = csv.writer(self._traj_file)
@@ -238,6 +242,9 @@ class Server:
             s = self.ap.state
             self._traj.writerow([f"{self.ap.t_s:.3f}", f"{s.pose.x_m:.4f}", f"{s.pose.y_m:.4f}",
                                  f"{s.pose.yaw_rad:.5f}", f"{s.speed_mps:.4f}", int(collided)])
+            if self._traj_file is not None and not 0.0 <= self.ap.t_s - self._traj_flushed_s < TRAJ_FLUSH_S:
+                self._traj_file.flush()   # a reader of the file while it runs is at most this far behind
+                self._traj_flushed_s = self.ap.t_s
 
     def sim_step(self) -> None:
         ap = self.ap

@@ -55,6 +55,12 @@ READ_DRAWN = """() => {
   }
   return out;
 }"""
+CANVAS_STATE = """() => {
+  const c = document.getElementById('map'), ctx = c.getContext('2d');
+  return {width: c.width, height: c.height, css: [c.clientWidth, c.clientHeight], dpr: window.devicePixelRatio,
+          lost: ctx.isContextLost ? ctx.isContextLost() : null, frames: window.fleetMap.frames,
+          camera: window.fleetMap.camera()};
+}"""
 READ_SCAN = """(id) => {
   const c = document.getElementById('map'), ctx = c.getContext('2d'), k = c.width / c.clientWidth;
   const r = window.fleetMap.rovers().find((r) => r.id === id);
@@ -354,8 +360,15 @@ async def _attack(broker: Broker, url: str) -> None:
             # still live: a good state after the attack is drawn where it says
             await mallory.send(t.format("rover3", "state"), good)
             await _wait("rover3 drawn", lambda: page.evaluate("'rover3' in window.fleetMap.drawn"), 15.0)
-            d3 = (await page.evaluate(READ_DRAWN))["rover3"]
-            assert (d3["x_m"], d3["y_m"]) == (3.0, 4.0) and tuple(d3["pixel"]) == _hex(d3["colour"])
+            async def rover3_on_canvas() -> dict[str, Any] | None:
+                d = (await page.evaluate(READ_DRAWN)).get("rover3")
+                return d if d is not None and tuple(d["pixel"]) == _hex(d["colour"]) else None
+            try:   # read after a frame of the page's own: a canvas the browser cleared must be drawn again
+                d3 = await _wait("rover3's glyph on the canvas", rover3_on_canvas, 5.0)
+            except AssertionError as exc:
+                raise AssertionError(f"{exc}: {await page.evaluate(READ_DRAWN)}, canvas "
+                                     f"{await page.evaluate(CANVAS_STATE)}") from None
+            assert (d3["x_m"], d3["y_m"]) == (3.0, 4.0)
             assert await page.evaluate("window.fleetMap.frames") > frames
             assert await page.evaluate(f"typeof {PWNED}") == "undefined" and dialogs == []
             injected = await page.evaluate("document.querySelectorAll('#panel img, #panel script, #panel b, "

@@ -29,6 +29,8 @@ from tests.conftest import ROVER_TOML
     ("udpin:0.0.0.0:14550", LinkKind.UDP_LISTEN, "0.0.0.0", 14550, "", 0),
     ("udp:127.0.0.1:14551", LinkKind.UDP_LISTEN, "127.0.0.1", 14551, "", 0),
     ("udpout:10.0.0.2:14550", LinkKind.UDP_OUT, "10.0.0.2", 14550, "", 0),
+    ("udpout:[fd00::2]:14550", LinkKind.UDP_OUT, "fd00::2", 14550, "", 0),
+    ("udpout:::1:14550", LinkKind.UDP_OUT, "::1", 14550, "", 0),
     ("tcp:127.0.0.1:5760", LinkKind.TCP, "127.0.0.1", 5760, "", 0),
     ("/dev/serial0:921600", LinkKind.SERIAL, "", 0, "/dev/serial0", 921600),
     ("/dev/ttyACM0,115200", LinkKind.SERIAL, "", 0, "/dev/ttyACM0", 115200),
@@ -37,6 +39,13 @@ from tests.conftest import ROVER_TOML
 def test_connection_strings(text: str, kind: LinkKind, host: str, port: int, device: str, baud: int) -> None:
     e = parse_endpoint(text)
     assert (e.kind, e.host, e.port, e.device, e.baud) == (kind, host, port, device, baud)
+    assert parse_endpoint(str(e)) == e   # what the logs call it reads back as the same link
+
+
+def test_an_ipv6_host_without_its_port_is_refused_not_misread() -> None:
+    with pytest.raises(ConfigError, match="brackets"):
+        parse_endpoint("udpout:fd00::2")
+    assert str(parse_endpoint("udpout:[fe80::2%eth1]:14550")) == "udpout:[fe80::2%eth1]:14550"
 
 
 @pytest.mark.parametrize("text", ["", "udp:", "udp:99999", "tcp:5760", "udpout:14550", "serial0", "http://x",

@@ -67,3 +67,15 @@ def test_the_report_file_keeps_a_history_beside_the_resident_set(tmp_path: Path,
     assert len(history) >= 2
     assert all("traced" in line and "blocked the loop" in line for line in history)
     assert "growth since the first snapshot" in out.read_text()
+
+
+def test_the_soak_trend_reads_a_steady_rise_and_ignores_one_swing() -> None:
+    from sitl.rigs.soak import rss_trend
+    flat = [(10.0 * i, 80_000 + (9_000 if i % 7 == 0 else 0)) for i in range(120)]   # swings, no rise
+    t = rss_trend(flat)
+    assert t["median_growth_pct"] == 0.0 and abs(t["slope_mb_per_min"]) < 0.2
+    rising = [(10.0 * i, 80_000 + 100 * i) for i in range(120)]   # 100 kB per 10 s: 0.586 MB a minute
+    r = rss_trend(rising)
+    assert r["slope_mb_per_min"] == pytest.approx(0.586, abs=0.001)
+    assert r["median_growth_pct"] == pytest.approx(100.0 * (80_000 + 100 * 114 - 80_000 - 100 * 18) / 81_800, abs=0.1)
+    assert rss_trend(rising[:10]) == {}

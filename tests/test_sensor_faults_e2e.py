@@ -15,11 +15,13 @@ import pytest
 from rover_iba.world import load_world
 from tests.conftest import ROOT, WORLDS
 from tests.known_misses import known_miss
-from tests.sitl_process import free_udp_port, run_sitl, start_service
+from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # on an idle machine; scaled when the batch starts (tests/timing.py)
+STILL_S = 12.0   # simulated seconds the rover is watched after "stale ranges, stopped"
+BRAKE_S = 2.0    # of which the first may still be braking
 FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
@@ -43,10 +45,12 @@ CASES: list[tuple[str, str, list[str], str | None, set[int] | None]] = [
 
 def _run_batch(tmp_path: Path,
                cases: list[tuple[str, str, list[str], str | None, set[int] | None]]) -> list[dict[str, object]]:
-    out = []
+    out: list[dict[str, object]] = []
+    results: list[dict[str, object]] = []
+    windows: dict[str, tuple[float, float]] = {}
     speedup = speedup_for(NOMINAL, runs=len(cases))
     with ExitStack() as stack:
-        runs = []
+        runs: list[tuple[str, ServiceProcess, Path, Path, set[int] | None]] = []
         for name, world, faults, _, reach in cases:
             port = free_udp_port()
             traj = tmp_path / f"{len(runs)}.csv"
@@ -63,17 +67,46 @@ def _run_batch(tmp_path: Path,
         for name, svc, traj, stats, reach in runs:
             if reach is not None:
                 code = svc.wait(150)
-            else:   # it should stop and stay stopped: give it 20 simulated seconds, then end it
+            else:   # it should stop and stay stopped: give it STILL_S simulated seconds, then end it
                 deadline = time.monotonic() + 40
                 while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:
                     time.sleep(0.1)
-                time.sleep(max(2.0, 12.0 / speedup))   # >10 simulated s of standing still to look at
+                # the SITL's clock, not the wall's (it may run slower than asked): the next flush
+                # after the message, so no later than the moment the service said it
+                flushed_s = _sim_time(traj)
+                deadline = time.monotonic() + 20
+                while _sim_time(traj) <= flushed_s and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                said_s = _sim_time(traj)
+                deadline = time.monotonic() + 60
+                while _sim_time(traj) < said_s + STILL_S and time.monotonic() < deadline:
+                    time.sleep(0.1)
                 svc.proc.send_signal(signal.SIGTERM)
+                ended_s = _sim_time(traj)
                 code = svc.wait(10)
-            rows = list(csv.DictReader(traj.open()))
+                windows[name] = (said_s, ended_s)
             st = json.loads(stats.read_text()) if stats.exists() else {}
-            out.append({"case": name, "code": code, "log": svc.log(), "rows": rows, "stats": st})
+            results.append({"case": name, "code": code, "log": svc.log(), "stats": st})
+    # the trajectories are read once the SITLs have ended and written them out in full
+    for r, (_name, _svc, traj, _stats, _reach) in zip(results, runs, strict=True):
+        # a row cut short (a SITL that had to be killed) is not a reading
+        rows = [row for row in csv.DictReader(traj.open()) if None not in row.values()]
+        out.append({**r, "rows": rows, "window": windows.get(str(r["case"]))})
     return out
+
+
+def _sim_time(traj: Path) -> float:
+    """The SITL's simulated time in its last complete trajectory row (it flushes the file every
+    simulated second, sitl/server.py), or -1 before there is one."""
+    try:
+        text = traj.read_text()
+    except OSError:
+        return -1.0
+    lines = text[:text.rfind("\n")].splitlines()
+    try:
+        return float(lines[-1].split(",")[0]) if len(lines) > 1 else -1.0
+    except (ValueError, IndexError):
+        return -1.0
 
 
 # "front stuck" (long-wall) and "3 % spurious" (clutter) touched walls in two runs here on a
@@ -106,8 +139,13 @@ def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, case: i
             assert r["code"] in reach, (name, r["code"], log[-1500:])
         else:
             assert r["code"] == 130
-            t_stop = float(rows[-1]["t_s"]) - 10.0
-            assert all(abs(float(row["speed_mps"])) < 0.01 for row in rows if float(row["t_s"]) > t_stop), name
+            window: tuple[float, float] = r["window"]  # type: ignore[assignment]
+            said_s, ended_s = window
+            assert ended_s >= said_s + STILL_S, (name, "the SITL's clock did not get far enough", said_s, ended_s)
+            watched = [row for row in rows if said_s + BRAKE_S < float(row["t_s"]) <= ended_s]
+            assert len(watched) > 0.9 * (ended_s - said_s - BRAKE_S) * 50, (name, len(watched))   # 50 Hz physics
+            moving = [row["t_s"] for row in watched if abs(float(row["speed_mps"])) >= 0.01]
+            assert not moving, (name, said_s, moving[:5])
         st: dict[str, object] = r["stats"]  # type: ignore[assignment]
         FIGURES.parent.mkdir(parents=True, exist_ok=True)
         with FIGURES.open("a") as f:

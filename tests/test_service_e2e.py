@@ -16,6 +16,7 @@ from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
+from tests.figures import record_figure
 from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
@@ -68,9 +69,13 @@ def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) 
     for world, sensors, svc, traj, stats, code in runs:
         offline = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(ROVER_TOML, sensors),
                               record=False)
+        st = json.loads(stats.read_text()) if stats.exists() else {}
+        record_figure("service", figure="bundled outcome", world=world, sensors=sensors.stem, exit=code,
+                      contact=collided(traj), offline_outcome=offline.outcome,
+                      offline_path_m=round(offline.path_length_m, 2), path_m=st.get("path_length_m"),
+                      time_s=st.get("time_s"), offline_time_s=round(offline.time_s, 1))
         assert code == EXIT[offline.outcome], (world, sensors.stem, svc.log()[-2000:])
         assert not collided(traj), (world, sensors.stem)
-        st = json.loads(stats.read_text())
         assert st["outcome"] == offline.outcome
         if offline.outcome == "reached":
             assert st["path_length_m"] == pytest.approx(offline.path_length_m, rel=0.15)

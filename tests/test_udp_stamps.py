@@ -9,10 +9,12 @@ import math
 import socket
 import struct
 import time
+from typing import Any
 
 import pytest
 
 from rover_iba.clock import Clock
+from rover_iba.errors import LinkError
 from rover_iba.link import transport
 from rover_iba.link.endpoint import parse_endpoint
 from rover_iba.link.stamps import SO_TIMESTAMPNS, kernel_stamp, stamped_recv, stamped_socket
@@ -63,6 +65,25 @@ def test_both_timespec_widths_are_read() -> None:
         == 1_700_000_000.25
     assert kernel_stamp([(socket.SOL_SOCKET, SO_TIMESTAMPNS, struct.pack("ii", 1_700_000_000, 500_000_000))]) \
         == 1_700_000_000.5
+
+
+def test_each_datagram_comes_back_whole_and_alone_from_the_reused_buffer() -> None:
+    """One buffer serves every read: a short datagram after a long one is only itself, the
+    largest IPv4 UDP payload fits, and what a read returned does not change with later reads."""
+    rx = stamped_socket(("127.0.0.1", 0), blocking=True)
+    tx = _sender()
+    try:
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        sizes = [65507, 3, 280, 0, 17]
+        sent = [bytes((i * 7 + n) % 256 for i in range(n)) for n in sizes]
+        for d in sent:
+            tx.sendto(d, rx.getsockname())
+        got = [stamped_recv(rx)[0] for _ in sent]
+        assert got == sent
+        assert all(type(g) is bytes for g in got)
+    finally:
+        rx.close()
+        tx.close()
 
 
 def test_a_stepped_realtime_clock_dates_a_datagram_by_its_read(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -157,3 +178,73 @@ def test_a_pose_that_waited_in_the_socket_is_as_old_as_it_waited() -> None:
             tx.close()
             await v.close()
     asyncio.run(go())
+
+
+def _has_ipv6_loopback() -> bool:
+    try:
+        with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+            s.bind(("::1", 0))
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "localhost",
+                                  pytest.param("::1", marks=pytest.mark.skipif(
+                                      not _has_ipv6_loopback(), reason="no IPv6 loopback here"))])
+def test_udpout_reaches_its_peer_and_looks_it_up_once(host: str) -> None:
+    """``udpout`` to an IPv4 or IPv6 peer or a name: the socket's family follows the peer, and
+    the name is resolved when the link opens, never per send (a lookup can block the loop)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as peer:
+        peer.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0))
+        peer.settimeout(5.0)
+
+        async def go() -> None:
+            t = UdpTransport(parse_endpoint(f"udpout:{host}:{peer.getsockname()[1]}", "--connect"))
+            await t.open()
+            try:
+                assert t.peer is not None and t.peer[0] in ("127.0.0.1", "::1")   # numeric: no lookup per send
+                assert len(t.peer) == (4 if family == socket.AF_INET6 else 2)   # IPv6 keeps flow info and scope
+                for i in range(3):
+                    t.send(bytes([i]))
+                assert t.dropped_sends == 0
+            finally:
+                t.close()
+        asyncio.run(go())
+        assert [peer.recv(16) for _ in range(3)] == [b"\x00", b"\x01", b"\x02"]
+
+
+def test_a_name_not_resolving_yet_is_asked_again_then_gives_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """At boot a resolver may not answer yet: the lookup is tried again (bounded), and a name
+    that never resolves ends in a LinkError naming it, not a hang."""
+    async def go() -> None:
+        loop = asyncio.get_running_loop()
+        real = loop.getaddrinfo
+        tries: list[str] = []
+
+        async def flaky(host: str, port: int, **kw: Any) -> Any:
+            tries.append(host)
+            if host == "rover.local" and len(tries) == 1:
+                raise socket.gaierror(socket.EAI_AGAIN, "Temporary failure in name resolution")
+            if host == "never.local":
+                raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+            return await real("127.0.0.1", port, **kw)
+        monkeypatch.setattr(loop, "getaddrinfo", flaky)
+        monkeypatch.setattr(asyncio, "sleep", _no_sleep)
+        t = UdpTransport(parse_endpoint("udpout:rover.local:14550", "--connect"))
+        await t.open()
+        assert tries == ["rover.local", "rover.local"] and t.peer == ("127.0.0.1", 14550)
+        t.close()
+        monkeypatch.setattr(transport, "RESOLVE_WAIT_S", 0.5)
+        bad = UdpTransport(parse_endpoint("udpout:never.local:14550", "--connect"))
+        with pytest.raises(LinkError, match=r"cannot resolve never\.local"):
+            await bad.open()
+    asyncio.run(go())
+
+
+_real_sleep = asyncio.sleep
+
+
+async def _no_sleep(_s: float) -> None:
+    await _real_sleep(0)

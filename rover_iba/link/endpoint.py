@@ -10,6 +10,7 @@ the same machine, and opening a port to the network must be asked for (``udpin:0
 from __future__ import annotations
 
 import enum
+import ipaddress
 from dataclasses import dataclass
 
 from rover_iba.errors import ConfigError
@@ -35,7 +36,23 @@ class Endpoint:
     def __str__(self) -> str:
         if self.kind is LinkKind.SERIAL:
             return f"{self.device}:{self.baud}"
-        return f"{self.kind.value}:{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.kind.value}:{host}:{self.port}"
+
+
+def _host(text: str, given: str, source: str) -> str:
+    """The host part: an IPv6 address in brackets loses them; one without brackets must be a
+    whole address (``udpout:fd00::2`` with the port forgotten would otherwise read as host
+    ``fd00:``, port 2)."""
+    if text.startswith("[") and text.endswith("]"):
+        return text[1:-1]
+    if ":" in text:
+        try:
+            ipaddress.ip_address(text.split("%", 1)[0])
+        except ValueError:
+            raise ConfigError(source, "connect", f"an IPv6 address goes in brackets, [ADDRESS]:PORT; "
+                                                 f"got {given!r}") from None
+    return text
 
 
 def _port(text: str, source: str) -> int:
@@ -55,7 +72,8 @@ def parse_endpoint(text: str, source: str = "--connect") -> Endpoint:
         raise ConfigError(source, "connect", "expected udp:PORT, udpout:HOST:PORT, tcp:HOST:PORT or DEVICE:BAUD")
     scheme, sep, rest = s.partition(":")
     if sep and scheme in ("udp", "udpin", "udpout", "tcp"):
-        host, _, port = rest.rpartition(":")
+        host_text, _, port = rest.rpartition(":")
+        host = _host(host_text, text, source)
         if scheme == "udpout" or scheme == "tcp":
             if not host:
                 raise ConfigError(source, "connect", f"expected {scheme}:HOST:PORT, got {text!r}")

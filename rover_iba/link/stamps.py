@@ -16,11 +16,24 @@ from __future__ import annotations
 import contextlib
 import socket
 import struct
+import threading
 import time
+from typing import Any
 
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # 35 on Linux (SO_TIMESTAMPNS_OLD)
 _STAMP_SPACE = socket.CMSG_SPACE(16)
 MAX_WAIT_S = 10.0   # a datagram "older" than this is a clock step, not a wait: dated by its read
+MAX_DATAGRAM = 65536
+_buffers = threading.local()   # one receive buffer per thread, reused for every datagram
+
+
+def _buffer() -> tuple[bytearray, memoryview]:
+    got: tuple[bytearray, memoryview] | None = getattr(_buffers, "buf", None)
+    if got is None:
+        raw = bytearray(MAX_DATAGRAM)
+        got = (raw, memoryview(raw))
+        _buffers.buf = got
+    return got
 
 
 def stamped_socket(local: tuple[str, int], blocking: bool = False) -> socket.socket:
@@ -56,11 +69,19 @@ def kernel_stamp(ancillary: list[tuple[int, int, bytes]]) -> float | None:
     return None
 
 
-def stamped_recv(sock: socket.socket) -> tuple[bytes, tuple[str, int], float]:
+def stamped_recv(sock: socket.socket) -> tuple[bytes, tuple[Any, ...], float]:
     """One datagram, its sender, and when it arrived (time.monotonic seconds; never later than
     the read). Raises what ``recvmsg`` raises (BlockingIOError when a non-blocking socket is
-    empty)."""
-    data, ancillary, _flags, addr = sock.recvmsg(65536, _STAMP_SPACE)
+    empty).
+
+    The datagram is read into a buffer reused for every read and copied out at its own size:
+    ``recvmsg(65536)`` would allocate 64 KiB from glibc's main heap for every datagram and
+    shrink it (cheaper this way; no effect on the soak's memory was measurable,
+    docs/reliability.md, Soak). A datagram longer than the buffer cannot reach us: 65,507 bytes
+    is UDP's most over IPv4, and MAVLink frames are at most 280."""
+    raw, view = _buffer()
+    size, ancillary, _flags, addr = sock.recvmsg_into([raw], _STAMP_SPACE)
+    data = bytes(view[:size])
     now_mono, now_real = time.monotonic(), time.time()
     stamp = kernel_stamp(ancillary)
     if stamp is None:

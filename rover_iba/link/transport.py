@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import socket
 from collections import deque
@@ -28,6 +29,9 @@ from rover_iba.link.stamps import stamped_recv, stamped_socket
 
 _CLOSED = b""
 UDP_BATCH = 256   # datagrams read per readable event at most (the loop's other work runs between)
+RESOLVE_WAIT_S = 30.0   # udpout: how long a host name may take to resolve at start-up
+RESOLVE_TRY_S = 5.0     # one lookup at most (getaddrinfo has no timeout of its own)
+log = logging.getLogger(__name__)
 
 
 class Transport(Protocol):
@@ -101,10 +105,10 @@ class UdpTransport(_Queued):
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__(str(endpoint))
         self.endpoint = endpoint
-        self.peer: tuple[str, int] | None = (
-            (endpoint.host, endpoint.port) if endpoint.kind is LinkKind.UDP_OUT else None)
-        self.last_source: tuple[str, int] | None = None
-        self._sources: deque[tuple[str, int]] = deque()
+        # socket addresses as the kernel gives them: an IPv6 one keeps its flow info and scope
+        self.peer: tuple[Any, ...] | None = None   # udpout: resolved in open()
+        self.last_source: tuple[Any, ...] | None = None
+        self._sources: deque[tuple[Any, ...]] = deque()
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_arrival_s = -math.inf
@@ -119,14 +123,44 @@ class UdpTransport(_Queued):
             self.peer = self.last_source
 
     async def open(self) -> None:
-        local = ((self.endpoint.host, self.endpoint.port) if self.endpoint.kind is LinkKind.UDP_LISTEN
-                 else ("0.0.0.0" if self.endpoint.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+        self._loop = asyncio.get_running_loop()
+        if self.endpoint.kind is LinkKind.UDP_LISTEN:
+            local = (self.endpoint.host, self.endpoint.port)
+        else:
+            # the peer's address is looked up once here, never per send: a name lookup can block
+            # the loop for seconds on a Pi whose resolver is not answering
+            self.peer = await self._resolve(self.endpoint.host, self.endpoint.port)
+            loopback = self.peer[0] in ("127.0.0.1", "::1")
+            local = (("::1" if loopback else "::") if ":" in str(self.peer[0])
+                     else ("127.0.0.1" if loopback else "0.0.0.0"), 0)
         try:
             self._sock = stamped_socket(local)
         except OSError as exc:
             raise LinkError(f"{self.name}: cannot bind {local[0]}:{local[1]}: {exc.strerror or exc}") from exc
-        self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self._sock.fileno(), self._readable)
+
+    async def _resolve(self, host: str, port: int) -> tuple[Any, ...]:
+        """The first UDP address ``host`` names (IPv4 preferred, as a name like localhost may
+        name both), as the whole socket address (an IPv6 link-local one keeps its scope, the
+        interface it is on). A name that does not resolve yet (a resolver still starting at
+        boot) is asked again for up to RESOLVE_WAIT_S, each try bounded by RESOLVE_TRY_S."""
+        assert self._loop is not None
+        deadline = self._loop.time() + RESOLVE_WAIT_S
+        while True:
+            try:
+                infos = await asyncio.wait_for(self._loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM),
+                                               RESOLVE_TRY_S)
+                break
+            except (OSError, UnicodeError, TimeoutError) as exc:
+                if self._loop.time() + 1.0 > deadline:
+                    raise LinkError(f"{self.name}: cannot resolve {host}: {exc or 'no answer'}") from exc
+                log.warning("%s: cannot resolve %s yet (%s); trying again", self.name, host, exc or "no answer")
+                await asyncio.sleep(1.0)
+        infos.sort(key=lambda info: info[0] != socket.AF_INET)
+        for family, _type, _proto, _name, addr in infos:
+            if family in (socket.AF_INET, socket.AF_INET6):
+                return tuple(addr)
+        raise LinkError(f"{self.name}: {host} has no IPv4 or IPv6 address")
 
     def _readable(self) -> None:
         sock = self._sock
@@ -143,7 +177,7 @@ class UdpTransport(_Queued):
             # a socket is first in, first out: two reads of two clocks must not reorder them
             arrival = self._last_arrival_s = max(arrival, self._last_arrival_s)
             if data:
-                self._sources.append((str(addr[0]), int(addr[1])))
+                self._sources.append(tuple(addr))
                 self._deliver(data, arrival)
 
     def send(self, data: bytes) -> None:

@@ -105,6 +105,27 @@ async def _drive(broker: Broker, minutes: float, rng: random.Random, svc: subpro
     return goals
 
 
+def rss_trend(samples: list[tuple[float, int]]) -> dict[str, float]:
+    """The resident set's trend, less at the mercy of one sample than last-against-10 % (glibc's
+    heap swings by several MB from one sample to the next): the median of the run's last tenth
+    against the median of its second tenth, and the least-squares slope after the first tenth
+    (MB a minute of wall time). ``samples`` are (monotonic s, kB)."""
+    n = len(samples)
+    if n < 20:
+        return {}
+    tenth = n // 10
+    early = sorted(kb for _, kb in samples[tenth:2 * tenth])
+    late = sorted(kb for _, kb in samples[-tenth:])
+    early_kb, late_kb = early[len(early) // 2], late[len(late) // 2]
+    rest = samples[tenth:]
+    mt = sum(t for t, _ in rest) / len(rest)
+    mk = sum(kb for _, kb in rest) / len(rest)
+    slope_kb_s = (sum((t - mt) * (kb - mk) for t, kb in rest) / max(sum((t - mt) ** 2 for t, _ in rest), 1e-9))
+    return {"median_2nd_tenth": early_kb, "median_last_tenth": late_kb,
+            "median_growth_pct": round(100.0 * (late_kb - early_kb) / early_kb, 1),
+            "slope_mb_per_min": round(slope_kb_s * 60.0 / 1024.0, 3)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.rigs.soak", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=30.0)
@@ -169,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         base = samples[max(0, len(samples) // 10)][1]
         result["rss_kb"] = {"at_10pct": base, "last": samples[-1][1], "max": max(kb for _, kb in samples),
                             "growth_pct": round(100.0 * (samples[-1][1] - base) / base, 1),
+                            **rss_trend(samples),
                             "every_minute": [kb for _, kb in samples[::6]]}
     sitl_stats = args.out / "sitl-stats.json"
     if sitl_stats.exists():

@@ -162,16 +162,21 @@
     if (exposed.samples.length > SAMPLES_KEPT) exposed.samples.splice(0, exposed.samples.length - SAMPLES_KEPT);
     pendingSamples.length = 0;
   }
-  function resize() {
+  // The backing store follows the canvas's laid-out size, checked at every frame: the layout can
+  // change it without a window resize (the panel, the page zoom), and setting it clears the canvas.
+  function matchBacking() {
     const dpr = window.devicePixelRatio || 1;
     const [w, h] = cssSize();
-    canvas.width = Math.max(1, Math.round(w * dpr));
-    canvas.height = Math.max(1, Math.round(h * dpr));
+    const bw = Math.max(1, Math.round(w * dpr)), bh = Math.max(1, Math.round(h * dpr));
+    if (canvas.width !== bw || canvas.height !== bh) {
+      canvas.width = bw;
+      canvas.height = bh;
+    }
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    requestDraw();
   }
 
   function draw() {
+    matchBacking();
     const [w, h] = cssSize();
     ctx.clearRect(0, 0, w, h);
     ctx.fillStyle = "#fbfbf8";
@@ -794,12 +799,16 @@
     requestDraw();
   }, { passive: false });
 
-  window.addEventListener("resize", resize);
+  window.addEventListener("resize", requestDraw);
+  if (window.ResizeObserver) new ResizeObserver(requestDraw).observe(canvas);
+  // a browser may drop a canvas's pixels (the GPU process reset under load, a laptop waking):
+  // draw again once it gives the context back
+  canvas.addEventListener("contextrestored", requestDraw);
   setInterval(() => {          // ages and stale marks move on without new data
     const now = Date.now();
     for (const r of rovers.values()) renderCard(r, now);
     requestDraw();
   }, 1000);
-  resize();
+  requestDraw();
   connect();
 })();

@@ -1,0 +1,16 @@
+"""Figures the end-to-end layer measures, appended to out/<kind>/figures.jsonl as it runs, for
+the tables in docs/ (what a run measured, whatever its test then asserts)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from tests.conftest import ROOT
+
+
+def record_figure(kind: str, **figure: Any) -> None:
+    path = ROOT / "out" / kind / "figures.jsonl"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as f:
+        f.write(json.dumps(figure, default=str) + "\n")
