@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import csv
 import math
+import socket
+from pathlib import Path
 
 import pytest
 
@@ -10,8 +15,9 @@ from rover_iba.config import RoverConfig
 from rover_iba.mavlink.dialect import UINT16_MAX, MAVMessage, mavlink
 from rover_iba.mavlink.geodesy import latlon_from_ned
 from rover_iba.world import World, load_world
-from sitl.attach import Attachment, PoseSource, sitl_home
+from sitl.attach import COMPONENT, TRAJECTORY_COLUMNS, Attachment, AttachStats, PoseSource, run_attached, sitl_home
 from sitl.autopilot import sensor_kind
+from sitl.links import free_udp_port
 from sitl.sensor_faults import SensorFault, SensorFaults
 from tests.conftest import WORLDS
 
@@ -191,3 +197,57 @@ def test_blanked_sectors_are_not_sent(ardupilot8_config: RoverConfig, lidar_conf
     _feed(att, sitl.at(0.0, 0.0, 0.0))
     od = _feed(att, sitl.at(4.0, 0.0, 0.0, dt_ms=200))[0]
     assert od.distances[0] == UINT16_MAX and od.distances[5] != UINT16_MAX   # lidar: "unknown" slots
+
+
+def test_run_attached_drives_a_udp_sitl_end_to_end_in_one_process(lidar_config: RoverConfig, tmp_path: Path) -> None:
+    """The asyncio shell round the Attachment, against a fake SITL on a UDP socket (the genuine
+    one's ``udpclient``): it learns the autopilot from its HEARTBEAT, replies to where the SITL
+    sends from, feeds ranges from the fed pose, writes the ground truth, and ends at the
+    duration asked in the SITL's seconds."""
+    world = load_world(WORLDS / "paper.toml")
+    port = free_udp_port()
+    traj = tmp_path / "truth.csv"
+    heard: list[MAVMessage] = []
+
+    async def fake_sitl(sock: socket.socket, stop: asyncio.Event) -> None:
+        sitl = FakeSitl(world)
+        parser = M.MAVLink(None)
+        hb = _from(M.MAVLink_heartbeat_message(M.MAV_TYPE_GROUND_ROVER, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0, 3))
+        north = 0.0
+        while not stop.is_set():
+            north += 0.02
+            for m in [hb, *sitl.at(north, 0.0, 0.0, dt_ms=40)]:
+                sock.sendto(m.get_msgbuf(), ("127.0.0.1", port))
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    for m in parser.parse_buffer(sock.recv(65536)) or []:
+                        heard.append(m)
+                        if m.get_type() == "COMMAND_LONG":
+                            ack = _from(M.MAVLink_command_ack_message(m.command, M.MAV_RESULT_ACCEPTED))
+                            sock.sendto(ack.get_msgbuf(), ("127.0.0.1", port))
+            await asyncio.sleep(0.04)
+
+    async def go() -> AttachStats:
+        stop, sitl_done = asyncio.Event(), asyncio.Event()
+        att = Attachment(world, lidar_config, sensor_kind(lidar_config), range_rate_hz=10.0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            sock.setblocking(False)
+            feeder = asyncio.create_task(fake_sitl(sock, sitl_done))
+            try:
+                return await asyncio.wait_for(run_attached(att, f"udp:127.0.0.1:{port}", traj, stop, duration_s=2.0),
+                                              30.0)
+            finally:
+                sitl_done.set()
+                await feeder
+
+    stats = asyncio.run(go())
+    assert stats.sim_s >= 2.0 and stats.pose_source == "simstate"
+    kinds = {m.get_type() for m in heard}
+    assert {"HEARTBEAT", "OBSTACLE_DISTANCE"} <= kinds, kinds
+    ranges = [m for m in heard if m.get_type() == "OBSTACLE_DISTANCE"]
+    assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, COMPONENT) for m in ranges)
+    rows = list(csv.DictReader(traj.open()))
+    assert len(rows) >= 10 and list(rows[0]) == TRAJECTORY_COLUMNS
+    xs = [float(r["x_m"]) for r in rows]
+    assert xs == sorted(xs) and xs[-1] > xs[0]   # the pose it was fed, moving north
