@@ -22,6 +22,7 @@
 #   make bench-car   every planner on the car (configs/rover-car.toml), lidar72, and the
 #                    Reeds-Shepp reference paths (OMPL, the car extra) -> out/bench-car/
 #   make bench-ardupilot  rover-iba, BendyRuler and simple avoidance on ArduPilot's SITL -> out/ardupilot-h2h/
+#   make bench-three-way  iba offline, on the bundled SITL and on ArduPilot's, world by world -> out/three-way/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -38,7 +39,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-docs known-misses clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-three-way bench-docs known-misses clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -148,6 +149,10 @@ bench-ardupilot: venv
 	$(PY) -m sitl.rigs.head_to_head --worlds paper,u-trap,h-shape,rooms,clutter,goal-enclosed \
 	  --sensors configs/sensors/lidar72.toml --controllers iba,bendyruler,simple --model rover-skid \
 	  --speedup 8 --out out/ardupilot-h2h
+
+# iba offline, on the bundled SITL and on ArduPilot's own, world by world -> out/three-way/
+bench-three-way: venv
+	$(PY) -m sitl.rigs.three_way --out out/three-way
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench

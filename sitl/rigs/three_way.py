@@ -1,0 +1,139 @@
+"""The same planner three ways, world by world: offline, on the bundled SITL, on ArduPilot's own.
+
+    python -m sitl.rigs.three_way --worlds paper,u-trap,h-shape,rooms,clutter,goal-enclosed \\
+        --sensors configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml --out out/three-way
+
+For each world and range layout: ``iba`` in the offline benchmark (rover_iba.bench.runner, the
+pure planner on the pure simulator), then ``rover-iba`` as a process against the bundled SITL
+(``rover-iba-sitl``), then against a genuine ArduRover SITL (``ARDUPILOT_ROVER_SITL``, skid-steer
+model, the world attached; the head-to-head rig's ``run_one``). Paths and contacts come from each
+run's ground truth (the bundled SITL's trajectory, the attached sensors' SIMSTATE track), measured
+the same way (sitl/rigs/head_to_head.py ``measure``). Without a genuine SITL that column says so.
+Writes results.json and summary.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rover_iba.bench.runner import run_episode
+from rover_iba.config import load_rover_config
+from rover_iba.world import load_world
+from sitl.links import free_udp_port
+from sitl.rigs.ardupilot import find_ardupilot
+from sitl.rigs.head_to_head import measure, run_one
+from sitl.rigs.processes import end_all
+
+ROOT = Path(__file__).resolve().parents[2]
+VEHICLE = ROOT / "configs" / "rover.toml"
+EXIT = {0: "reached", 3: "unreachable"}
+
+
+def bundled(world_path: Path, sensors: Path, speedup: float, work: Path, tolerance_m: float) -> dict[str, Any]:
+    """rover-iba against the bundled SITL: outcome as the service said it, path from the truth."""
+    world = load_world(world_path)
+    work.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    traj = work / "truth.csv"
+    limit_s = 4.0 * world.straight_line_m / load_rover_config(VEHICLE, sensors).vehicle.max_speed_mps + 120.0
+    with open(work / "sitl.log", "w") as log:
+        sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--world", str(world_path), "--no-tcp",
+                                 "--out", f"udp:127.0.0.1:{port}", "--sensors", str(sensors), "--lidar-hz", "20",
+                                 "--trajectory", str(traj), "--speedup", f"{speedup:g}",
+                                 "--stats", str(work / "sitl.json")],
+                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log)
+    procs = [sitl]
+    try:
+        with open(work / "service.log", "w") as log:
+            svc = subprocess.Popen([sys.executable, "-m", "rover_iba.cli", "--connect", f"udp:127.0.0.1:{port}",
+                                    "--goal", f"{world.goal.x_m},{world.goal.y_m}", "--arm", "--speedup",
+                                    f"{speedup:g}", "--stats", str(work / "service.json")],
+                                   cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        procs.append(svc)
+        try:
+            code: int | None = svc.wait(limit_s / speedup + 60)
+        except subprocess.TimeoutExpired:
+            code = None
+    finally:
+        end_all(list(reversed(procs)), grace_s=10.0)
+    rows = []
+    with traj.open() as f:
+        for r in csv.DictReader(f):
+            if None not in r.values():
+                rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float("nan"), int(r["collided"])))
+    m = measure(np.array(rows, dtype=np.float64).reshape(-1, 5), world, tolerance_m)
+    said = EXIT.get(code if code is not None else -1, "timeout" if code is None else f"exit {code}")
+    sitl_stats = json.loads((work / "sitl.json").read_text()) if (work / "sitl.json").exists() else {}
+    return {"outcome": "reached" if m["reached"] else said, "path_m": m["path_length_m"] if m["reached"] else None,
+            "contacts": m["contacts"], "speedup": sitl_stats.get("speedup_achieved")}
+
+
+def table(results: list[dict[str, Any]]) -> str:
+    def cell(r: dict[str, Any] | None) -> str:
+        if r is None:
+            return "not run"
+        path = f", {r['path_m']:.1f} m" if r.get("path_m") is not None else ""
+        touch = f", **{r['contacts']} contacts**" if r.get("contacts") else ""
+        return f"{r['outcome']}{path}{touch}"
+
+    lines = ["| world | sensors | offline | bundled SITL | genuine ArduPilot | genuine / offline path |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        g, o = r.get("genuine"), r["offline"]
+        ratio = (f"{g['path_m'] / o['path_m']:.2f}" if g and g.get("path_m") and o.get("path_m") else "")
+        lines.append(f"| {r['world']} | {r['sensors']} | {cell(o)} | {cell(r['bundled'])} | {cell(g)} | {ratio} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sitl.rigs.three_way", description=__doc__.split("\n\n")[0])
+    p.add_argument("--worlds", default="paper,u-trap,h-shape,rooms,clutter,goal-enclosed")
+    p.add_argument("--sensors", default="configs/sensors/lidar72.toml,configs/sensors/ardupilot8.toml")
+    p.add_argument("--speedup", type=float, default=8.0)
+    p.add_argument("--tolerance", type=float, default=0.5, help="goal reached within this (m) in ground truth")
+    p.add_argument("--out", type=Path, default=Path("out/three-way"))
+    args = p.parse_args(argv)
+    build, why = find_ardupilot()
+    if build is None:
+        print(f"three_way: no genuine SITL ({why}): that column is left out", file=sys.stderr)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any]] = []
+    for name in filter(None, args.worlds.split(",")):
+        world_path = Path(name) if name.endswith(".toml") else ROOT / "configs" / "worlds" / f"{name}.toml"
+        world = load_world(world_path)
+        for sensors_text in filter(None, args.sensors.split(",")):
+            sensors = Path(sensors_text)
+            t0 = time.monotonic()
+            off = run_episode(world, "iba", load_rover_config(VEHICLE, sensors), record=False)
+            row: dict[str, Any] = {
+                "world": world.name, "sensors": sensors.stem,
+                # the offline simulator stops at a contact: its outcome is then "collision"
+                "offline": {"outcome": off.outcome, "path_m": off.path_length_m if off.outcome == "reached" else None,
+                            "contacts": int(off.outcome == "collision")},
+                "bundled": bundled(world_path, sensors, args.speedup,
+                                   args.out / "runs" / f"{world.name}__{sensors.stem}__bundled", args.tolerance)}
+            if build is not None:
+                g, _track = run_one(build, world_path, sensors, "iba", "rover-skid", args.speedup, args.out,
+                                    args.tolerance, None)
+                row["genuine"] = {"outcome": g.outcome, "path_m": g.path_length_m if g.outcome == "reached" else None,
+                                  "contacts": g.contacts, "speedup": g.sitl_speedup}
+            row["wall_s"] = round(time.monotonic() - t0, 1)
+            print(json.dumps(row), flush=True)
+            results.append(row)
+            (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    (args.out / "summary.md").write_text(table(results))
+    print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""The three-way rig's table (sitl/rigs/three_way.py): one row per world and layout, contacts
+shown, the genuine/offline ratio only where both reached."""
+
+from __future__ import annotations
+
+from sitl.rigs.three_way import table
+
+
+def test_the_table_shows_contacts_and_the_ratio_only_where_both_reached() -> None:
+    rows = [
+        {"world": "paper", "sensors": "lidar72", "offline": {"outcome": "reached", "path_m": 60.0, "contacts": 0},
+         "bundled": {"outcome": "reached", "path_m": 61.0, "contacts": 0},
+         "genuine": {"outcome": "reached", "path_m": 66.0, "contacts": 2}},
+        {"world": "rooms", "sensors": "ardupilot8", "offline": {"outcome": "reached", "path_m": 50.0, "contacts": 0},
+         "bundled": {"outcome": "timeout", "path_m": None, "contacts": 0}},
+    ]
+    lines = table(rows).splitlines()
+    assert len(lines) == 4
+    assert lines[2] == ("| paper | lidar72 | reached, 60.0 m | reached, 61.0 m | reached, 66.0 m, **2 contacts** "
+                        "| 1.10 |")
+    assert lines[3] == "| rooms | ardupilot8 | reached, 50.0 m | timeout | not run |  |"
