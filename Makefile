@@ -170,6 +170,7 @@ bench-docs: venv
 	  --section out/bench-car/reference.md \
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  $(if $(wildcard out/ardupilot-h2h/summary.md),--section out/ardupilot-h2h/summary.md) \
+	  $(if $(wildcard out/three-way/summary.md),--section out/three-way/summary.md) \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

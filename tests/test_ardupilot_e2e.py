@@ -79,9 +79,6 @@ class Gcs:
 # Measured misses on genuine ArduPilot, each in docs/ardupilot.md (tests/known_misses.py: they
 # run with ROVER_IBA_KNOWN_MISSES=1, as make ardupilot-e2e does).
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("ardupilot8", "h-shape"): "measured 68.5 m against 46.5 m offline (a fresh-clone CI run here, 2026-12-16; "
-                               "docs/ardupilot.md)",
-    ("ardupilot8", "clutter"): "measured 74.5 m against 57.4 m offline (the same run; docs/ardupilot.md)",
     ("ardupilot8", "rooms"): "measured a false 'unreachable' after 410 m: the circuit proof that small "
                              "speed changes flip (docs/planners.md)",
 }

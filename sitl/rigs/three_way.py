@@ -130,7 +130,11 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(row), flush=True)
             results.append(row)
             (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    (args.out / "summary.md").write_text(table(results))
+    (args.out / "summary.md").write_text(
+        "## Three ways: offline, the bundled SITL, genuine ArduPilot\n\n"
+        f"`make bench-three-way` (sitl/rigs/three_way.py): `iba` from each world's own start offline, as the "
+        f"service on the bundled SITL, and on a genuine ArduRover SITL (skid-steer model, the world attached), "
+        f"x{args.speedup:g}; paths from each run's ground truth.\n\n" + table(results))
     print(table(results))
     return 0
 
