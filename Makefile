@@ -152,7 +152,7 @@ bench-ardupilot: venv
 
 # iba offline, on the bundled SITL and on ArduPilot's own, world by world -> out/three-way/
 bench-three-way: venv
-	$(PY) -m sitl.rigs.three_way --out out/three-way
+	$(PY) -m sitl.rigs.three_way --speedup 6 --out out/three-way
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import signal
@@ -171,11 +172,28 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
         loop.add_signal_handler(sig, stop.set)
     service = Service(config, vehicle, clock, arm=args.arm, stop=stop)
     tracing = memtrace.start()   # ROVER_IBA_TRACEMALLOC=FILE: where the memory goes (the soak)
-    try:
-        await vehicle.start()
-    except LinkError as exc:
-        print(f"rover-iba: {exc}", file=sys.stderr)
-        return int(Outcome.LINK_LOST)
+    # a signal while the link opens (a host name still resolving at boot) ends the run at once
+    starting = asyncio.ensure_future(vehicle.start())
+    stopping = asyncio.ensure_future(stop.wait())
+    await asyncio.wait({starting, stopping}, return_when=asyncio.FIRST_COMPLETED)
+    stopping.cancel()
+    early: Outcome | None = None
+    if not starting.done():
+        starting.cancel()
+        with contextlib.suppress(asyncio.CancelledError, LinkError):
+            await starting
+        early = Outcome.INTERRUPTED
+    else:
+        try:
+            starting.result()
+        except LinkError as exc:
+            print(f"rover-iba: {exc}", file=sys.stderr)
+            early = Outcome.LINK_LOST
+    if early is not None:
+        if tracing is not None:
+            tracing.cancel()
+        await vehicle.close()
+        return int(early)
     try:
         if args.serve:
             outcome = await _serve(service, clock, bridge_opts)

@@ -60,7 +60,7 @@ class RunStats:
     forwarded: int = 0
 
 
-TRAJ_FLUSH_S = 1.0   # simulated seconds between flushes of the trajectory file
+TRAJ_FLUSH_S = 0.5   # simulated seconds between flushes of the trajectory file
 
 
 class Server:

@@ -247,6 +247,10 @@ def test_run_attached_drives_a_udp_sitl_end_to_end_in_one_process(lidar_config: 
     assert {"HEARTBEAT", "OBSTACLE_DISTANCE"} <= kinds, kinds
     ranges = [m for m in heard if m.get_type() == "OBSTACLE_DISTANCE"]
     assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, COMPONENT) for m in ranges)
+    # straight behind (beam 36 of 72, 180 degrees) is the arena's south edge, 8 m behind the world's
+    # start: the ranges come from the pose fed, which drove about 1 m north
+    behind_m = [m.distances[36] / 100.0 for m in ranges]
+    assert behind_m[0] == pytest.approx(8.0, abs=0.15) and behind_m[-1] - behind_m[0] > 0.5, behind_m
     rows = list(csv.DictReader(traj.open()))
     assert len(rows) >= 10 and list(rows[0]) == TRAJECTORY_COLUMNS
     xs = [float(r["x_m"]) for r in rows]

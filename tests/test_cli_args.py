@@ -42,3 +42,43 @@ def test_a_missing_goal_value_is_still_an_error_and_options_stay_options() -> No
 def test_a_pair_that_is_not_two_finite_numbers_is_refused(text: str) -> None:
     with pytest.raises(argparse.ArgumentTypeError):
         pair(text)
+
+
+def test_a_signal_while_a_host_name_resolves_ends_the_run_at_once(tmp_path: object) -> None:
+    """A resolver that never answers (a Pi at boot) must not make the service deaf to SIGTERM:
+    it exits 130 (interrupted) at once, not after the lookup's whole bound, and its exit is
+    not held by the lookup's thread."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import ROOT
+    script = ("import socket, time, sys\n"
+              "socket.getaddrinfo = lambda *a, **k: time.sleep(600)\n"   # a resolver that never answers
+              "from rover_iba.cli import main\n"
+              "sys.exit(main(['--connect', 'udpout:rover.local:14550', '--goal', '1,1']))\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        # the service says it is still waiting for the lookup (after RESOLVE_TRY_S): its signal
+        # handlers are in place by then, however slowly this machine started it
+        import select
+        assert proc.stdout is not None
+        seen, deadline = "", time.monotonic() + 40
+        while "cannot resolve rover.local yet" not in seen and time.monotonic() < deadline:
+            if select.select([proc.stdout], [], [], 0.5)[0]:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                seen += line
+        assert "cannot resolve rover.local yet" in seen, seen
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(20)
+        took = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert code == 130 and took < 15.0, (code, took)   # RESOLVE_WAIT_S is 30 s

@@ -30,7 +30,8 @@ from tests.conftest import ROVER_TOML
     ("udp:127.0.0.1:14551", LinkKind.UDP_LISTEN, "127.0.0.1", 14551, "", 0),
     ("udpout:10.0.0.2:14550", LinkKind.UDP_OUT, "10.0.0.2", 14550, "", 0),
     ("udpout:[fd00::2]:14550", LinkKind.UDP_OUT, "fd00::2", 14550, "", 0),
-    ("udpout:::1:14550", LinkKind.UDP_OUT, "::1", 14550, "", 0),
+    ("udpout:[::1]:14550", LinkKind.UDP_OUT, "::1", 14550, "", 0),
+    ("udpin:[::]:14550", LinkKind.UDP_LISTEN, "::", 14550, "", 0),
     ("tcp:127.0.0.1:5760", LinkKind.TCP, "127.0.0.1", 5760, "", 0),
     ("/dev/serial0:921600", LinkKind.SERIAL, "", 0, "/dev/serial0", 921600),
     ("/dev/ttyACM0,115200", LinkKind.SERIAL, "", 0, "/dev/ttyACM0", 115200),
@@ -42,9 +43,15 @@ def test_connection_strings(text: str, kind: LinkKind, host: str, port: int, dev
     assert parse_endpoint(str(e)) == e   # what the logs call it reads back as the same link
 
 
-def test_an_ipv6_host_without_its_port_is_refused_not_misread() -> None:
+@pytest.mark.parametrize("text", ["udpout:fd00::2", "udpout:fd00::1:2", "udpout:::1:14550", "tcp:fe80::1:5760"])
+def test_an_ipv6_host_without_brackets_is_refused_not_guessed(text: str) -> None:
     with pytest.raises(ConfigError, match="brackets"):
-        parse_endpoint("udpout:fd00::2")
+        parse_endpoint(text)
+
+
+def test_an_ipv6_host_without_its_port_is_refused_not_misread() -> None:
+    with pytest.raises(ConfigError, match="port is missing"):
+        parse_endpoint("udpin:[fe80::1%eth0]")
     assert str(parse_endpoint("udpout:[fe80::2%eth1]:14550")) == "udpout:[fe80::2%eth1]:14550"
 
 

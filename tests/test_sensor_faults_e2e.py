@@ -70,13 +70,14 @@ def _run_batch(tmp_path: Path,
             else:   # it should stop and stay stopped: give it STILL_S simulated seconds, then end it
                 deadline = time.monotonic() + 40
                 while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:
-                    time.sleep(0.1)
-                # the SITL's clock, not the wall's (it may run slower than asked): the next flush
-                # after the message, so no later than the moment the service said it
+                    time.sleep(0.02)
+                # the SITL's clock, not the wall's (it may run slower than asked): the first flush
+                # after the message was seen, so no earlier than the moment the service said it
+                # (later by at most the flush interval, 0.5 s, and the polls)
                 flushed_s = _sim_time(traj)
                 deadline = time.monotonic() + 20
                 while _sim_time(traj) <= flushed_s and time.monotonic() < deadline:
-                    time.sleep(0.05)
+                    time.sleep(0.02)
                 said_s = _sim_time(traj)
                 deadline = time.monotonic() + 60
                 while _sim_time(traj) < said_s + STILL_S and time.monotonic() < deadline:
@@ -97,7 +98,7 @@ def _run_batch(tmp_path: Path,
 
 def _sim_time(traj: Path) -> float:
     """The SITL's simulated time in its last complete trajectory row (it flushes the file every
-    simulated second, sitl/server.py), or -1 before there is one."""
+    half simulated second, sitl/server.py), or -1 before there is one."""
     try:
         text = traj.read_text()
     except OSError:

@@ -19,3 +19,12 @@ def test_the_table_shows_contacts_and_the_ratio_only_where_both_reached() -> Non
     assert lines[2] == ("| paper | lidar72 | reached, 60.0 m | reached, 61.0 m | reached, 66.0 m, **2 contacts** "
                         "| 1.10 |")
     assert lines[3] == "| rooms | ardupilot8 | reached, 50.0 m | timeout | not run |  |"
+
+
+def test_an_outcome_comes_from_the_truth_within_one_limit() -> None:
+    from sitl.rigs.three_way import classify
+    assert classify(True, 100.0, 300.0, "reached") == "reached"
+    assert classify(True, 301.0, 300.0, "reached") == "timeout"            # there, but too late
+    assert classify(False, None, 300.0, "reached") == "said reached, not in truth"
+    assert classify(False, None, 300.0, "unreachable") == "unreachable"
+    assert classify(False, None, 300.0, "wall budget ran out") == "wall budget ran out"

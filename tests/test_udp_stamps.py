@@ -201,7 +201,8 @@ def test_udpout_reaches_its_peer_and_looks_it_up_once(host: str) -> None:
         peer.settimeout(5.0)
 
         async def go() -> None:
-            t = UdpTransport(parse_endpoint(f"udpout:{host}:{peer.getsockname()[1]}", "--connect"))
+            where = f"[{host}]" if ":" in host else host
+            t = UdpTransport(parse_endpoint(f"udpout:{where}:{peer.getsockname()[1]}", "--connect"))
             await t.open()
             try:
                 assert t.peer is not None and t.peer[0] in ("127.0.0.1", "::1")   # numeric: no lookup per send
@@ -218,19 +219,19 @@ def test_udpout_reaches_its_peer_and_looks_it_up_once(host: str) -> None:
 def test_a_name_not_resolving_yet_is_asked_again_then_gives_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     """At boot a resolver may not answer yet: the lookup is tried again (bounded), and a name
     that never resolves ends in a LinkError naming it, not a hang."""
-    async def go() -> None:
-        loop = asyncio.get_running_loop()
-        real = loop.getaddrinfo
-        tries: list[str] = []
+    real = socket.getaddrinfo
+    tries: list[str] = []
 
-        async def flaky(host: str, port: int, **kw: Any) -> Any:
-            tries.append(host)
-            if host == "rover.local" and len(tries) == 1:
-                raise socket.gaierror(socket.EAI_AGAIN, "Temporary failure in name resolution")
-            if host == "never.local":
-                raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
-            return await real("127.0.0.1", port, **kw)
-        monkeypatch.setattr(loop, "getaddrinfo", flaky)
+    def flaky(host: str, port: int, *a: Any, **kw: Any) -> Any:
+        tries.append(host)
+        if host == "rover.local" and len(tries) == 1:
+            raise socket.gaierror(socket.EAI_AGAIN, "Temporary failure in name resolution")
+        if host == "never.local":
+            raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+        return real("127.0.0.1", port, *a, **kw)
+
+    async def go() -> None:
+        monkeypatch.setattr(socket, "getaddrinfo", flaky)
         monkeypatch.setattr(asyncio, "sleep", _no_sleep)
         t = UdpTransport(parse_endpoint("udpout:rover.local:14550", "--connect"))
         await t.open()
@@ -238,7 +239,7 @@ def test_a_name_not_resolving_yet_is_asked_again_then_gives_a_clear_error(monkey
         t.close()
         monkeypatch.setattr(transport, "RESOLVE_WAIT_S", 0.5)
         bad = UdpTransport(parse_endpoint("udpout:never.local:14550", "--connect"))
-        with pytest.raises(LinkError, match=r"cannot resolve never\.local"):
+        with pytest.raises(LinkError, match=r"cannot resolve never\.local: .*not known"):
             await bad.open()
     asyncio.run(go())
 
@@ -248,3 +249,24 @@ _real_sleep = asyncio.sleep
 
 async def _no_sleep(_s: float) -> None:
     await _real_sleep(0)
+
+
+def test_a_slow_lookup_is_waited_for_not_asked_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """getaddrinfo has no timeout: a lookup that is slow to answer is waited for (and the wait
+    logged), never abandoned for a second one that would hold another thread."""
+    real = socket.getaddrinfo
+    tries: list[str] = []
+
+    def slow(host: str, port: int, *a: Any, **kw: Any) -> Any:
+        tries.append(host)
+        time.sleep(0.35)
+        return real("127.0.0.1", port, *a, **kw)
+
+    async def go() -> None:
+        monkeypatch.setattr(socket, "getaddrinfo", slow)
+        monkeypatch.setattr(transport, "RESOLVE_TRY_S", 0.1)
+        t = UdpTransport(parse_endpoint("udpout:slow.local:14550", "--connect"))
+        await t.open()
+        assert tries == ["slow.local"] and t.peer == ("127.0.0.1", 14550)
+        t.close()
+    asyncio.run(go())

@@ -10,7 +10,6 @@ the same machine, and opening a port to the network must be asked for (``udpin:0
 from __future__ import annotations
 
 import enum
-import ipaddress
 from dataclasses import dataclass
 
 from rover_iba.errors import ConfigError
@@ -41,17 +40,13 @@ class Endpoint:
 
 
 def _host(text: str, given: str, source: str) -> str:
-    """The host part: an IPv6 address in brackets loses them; one without brackets must be a
-    whole address (``udpout:fd00::2`` with the port forgotten would otherwise read as host
-    ``fd00:``, port 2)."""
+    """The host part: an IPv6 address goes in brackets, which it loses here. An unbracketed one
+    is refused whatever it looks like: ``udpout:fd00::1:2`` could be [fd00::1]:2 or fd00::1:2
+    with the port forgotten."""
     if text.startswith("[") and text.endswith("]"):
         return text[1:-1]
-    if ":" in text:
-        try:
-            ipaddress.ip_address(text.split("%", 1)[0])
-        except ValueError:
-            raise ConfigError(source, "connect", f"an IPv6 address goes in brackets, [ADDRESS]:PORT; "
-                                                 f"got {given!r}") from None
+    if ":" in text or "[" in text or "]" in text:
+        raise ConfigError(source, "connect", f"an IPv6 address goes in brackets, [ADDRESS]:PORT; got {given!r}")
     return text
 
 
@@ -72,6 +67,8 @@ def parse_endpoint(text: str, source: str = "--connect") -> Endpoint:
         raise ConfigError(source, "connect", "expected udp:PORT, udpout:HOST:PORT, tcp:HOST:PORT or DEVICE:BAUD")
     scheme, sep, rest = s.partition(":")
     if sep and scheme in ("udp", "udpin", "udpout", "tcp"):
+        if rest.startswith("[") and rest.endswith("]"):
+            raise ConfigError(source, "connect", f"expected [ADDRESS]:PORT, the port is missing in {text!r}")
         host_text, _, port = rest.rpartition(":")
         host = _host(host_text, text, source)
         if scheme == "udpout" or scheme == "tcp":

@@ -20,6 +20,7 @@ import contextlib
 import logging
 import math
 import socket
+import threading
 from collections import deque
 from typing import Any, Protocol
 
@@ -30,7 +31,7 @@ from rover_iba.link.stamps import stamped_recv, stamped_socket
 _CLOSED = b""
 UDP_BATCH = 256   # datagrams read per readable event at most (the loop's other work runs between)
 RESOLVE_WAIT_S = 30.0   # udpout: how long a host name may take to resolve at start-up
-RESOLVE_TRY_S = 5.0     # one lookup at most (getaddrinfo has no timeout of its own)
+RESOLVE_TRY_S = 5.0     # how long a lookup is waited for before the wait is logged
 log = logging.getLogger(__name__)
 
 
@@ -94,6 +95,34 @@ class _Queued:
         return data
 
 
+def _lookup(loop: asyncio.AbstractEventLoop, host: str, port: int) -> asyncio.Future[Any]:
+    """getaddrinfo on a daemon thread of its own: a lookup the resolver never answers then
+    holds neither the loop's executor nor the process's exit (asyncio.run waits for its
+    executor's threads; a daemon thread is simply left behind)."""
+    future: asyncio.Future[Any] = loop.create_future()
+
+    def settle(result: Any, error: BaseException | None) -> None:
+        if future.done():
+            return
+        if error is not None:
+            future.set_exception(error)
+        else:
+            future.set_result(result)
+
+    def run() -> None:
+        try:
+            infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except (OSError, UnicodeError) as exc:
+            with contextlib.suppress(RuntimeError):   # the loop has closed: nobody is waiting
+                loop.call_soon_threadsafe(settle, None, exc)
+            return
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(settle, infos, None)
+
+    threading.Thread(target=run, name=f"resolve {host}", daemon=True).start()
+    return future
+
+
 class UdpTransport(_Queued):
     """``udpin``: listen, and reply to the sender of the last datagram that held a genuine
     autopilot frame (a stray datagram from elsewhere cannot redirect the setpoints);
@@ -143,18 +172,29 @@ class UdpTransport(_Queued):
         """The first UDP address ``host`` names (IPv4 preferred, as a name like localhost may
         name both), as the whole socket address (an IPv6 link-local one keeps its scope, the
         interface it is on). A name that does not resolve yet (a resolver still starting at
-        boot) is asked again for up to RESOLVE_WAIT_S, each try bounded by RESOLVE_TRY_S."""
+        boot) is asked again for up to RESOLVE_WAIT_S; a lookup that does not answer is waited
+        for, not abandoned for a new one (getaddrinfo has no timeout: each abandoned lookup
+        would keep a thread)."""
         assert self._loop is not None
         deadline = self._loop.time() + RESOLVE_WAIT_S
+        lookup: asyncio.Future[Any] | None = None
         while True:
+            if lookup is None:
+                lookup = _lookup(self._loop, host, port)
+            left = deadline - self._loop.time()
             try:
-                infos = await asyncio.wait_for(self._loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM),
-                                               RESOLVE_TRY_S)
+                infos = await asyncio.wait_for(asyncio.shield(lookup), max(0.0, min(RESOLVE_TRY_S, left)))
                 break
-            except (OSError, UnicodeError, TimeoutError) as exc:
-                if self._loop.time() + 1.0 > deadline:
-                    raise LinkError(f"{self.name}: cannot resolve {host}: {exc or 'no answer'}") from exc
-                log.warning("%s: cannot resolve %s yet (%s); trying again", self.name, host, exc or "no answer")
+            except TimeoutError:
+                why = "no answer"
+            except (OSError, UnicodeError) as exc:
+                why, lookup = str(exc) or type(exc).__name__, None
+            if self._loop.time() + 1.0 > deadline:
+                if lookup is not None:
+                    lookup.cancel()
+                raise LinkError(f"{self.name}: cannot resolve {host}: {why}")
+            log.warning("%s: cannot resolve %s yet (%s); trying again", self.name, host, why)
+            if lookup is None:
                 await asyncio.sleep(1.0)
         infos.sort(key=lambda info: info[0] != socket.AF_INET)
         for family, _type, _proto, _name, addr in infos:

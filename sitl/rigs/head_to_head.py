@@ -83,6 +83,8 @@ def _truth(path: Path) -> np.ndarray:
     if path.exists():
         with path.open() as f:
             for r in csv.DictReader(f):
+                if None in r.values() or "" in r.values():
+                    continue   # a row cut short (a process that had to be killed) is not a reading
                 rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float(r["clearance_m"]),
                              int(r["collided"])))
     return np.array(rows, dtype=np.float64).reshape(-1, 5)

@@ -203,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "soak.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
     print(json.dumps(result, indent=1, sort_keys=True))
     ok = (result.get("service_alive_at_end") and result.get("sitl_alive_at_end")
-          and result.get("rss_kb", {}).get("growth_pct", 0) < 10
+          # the trend's medians, not the one sample at 10 %, which falls in the dip after the
+          # start-up peak (docs/reliability.md, Soak)
+          and result.get("rss_kb", {}).get("median_growth_pct", 0) < 10
           and result.get("sitl", {}).get("collisions", 1) == 0)
     return 0 if ok else 1
 

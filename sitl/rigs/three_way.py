@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -38,13 +39,32 @@ VEHICLE = ROOT / "configs" / "rover.toml"
 EXIT = {0: "reached", 3: "unreachable"}
 
 
+def time_limit_s(world_path: Path, sensors: Path) -> float:
+    """One limit in simulated seconds for all three columns: the head-to-head rig's."""
+    return 4.0 * load_world(world_path).straight_line_m / load_rover_config(VEHICLE, sensors).vehicle.max_speed_mps \
+        + 120.0
+
+
+def classify(reached_in_truth: bool, truth_time_s: float | None, limit_s: float, said: str) -> str:
+    """A run's outcome from its ground truth, within the limit, and what the service said."""
+    if reached_in_truth and truth_time_s is not None and truth_time_s <= limit_s:
+        return "reached"
+    if reached_in_truth:
+        return "timeout"
+    if said == "reached":
+        return "said reached, not in truth"
+    return said
+
+
 def bundled(world_path: Path, sensors: Path, speedup: float, work: Path, tolerance_m: float) -> dict[str, Any]:
-    """rover-iba against the bundled SITL: outcome as the service said it, path from the truth."""
+    """rover-iba against the bundled SITL: outcome as the service said it, path from the truth.
+    The wall budget is generous (the SITL may run slower than asked); the limit is simulated time."""
     world = load_world(world_path)
-    work.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
     port = free_udp_port()
     traj = work / "truth.csv"
-    limit_s = 4.0 * world.straight_line_m / load_rover_config(VEHICLE, sensors).vehicle.max_speed_mps + 120.0
+    limit_s = time_limit_s(world_path, sensors)
     with open(work / "sitl.log", "w") as log:
         sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--world", str(world_path), "--no-tcp",
                                  "--out", f"udp:127.0.0.1:{port}", "--sensors", str(sensors), "--lidar-hz", "20",
@@ -60,20 +80,25 @@ def bundled(world_path: Path, sensors: Path, speedup: float, work: Path, toleran
                                    cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         procs.append(svc)
         try:
-            code: int | None = svc.wait(limit_s / speedup + 60)
+            code: int | None = svc.wait(2.0 * limit_s / speedup + 60)
         except subprocess.TimeoutExpired:
             code = None
     finally:
         end_all(list(reversed(procs)), grace_s=10.0)
     rows = []
-    with traj.open() as f:
-        for r in csv.DictReader(f):
-            if None not in r.values():
-                rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float("nan"), int(r["collided"])))
+    if traj.exists():
+        with traj.open() as f:
+            for r in csv.DictReader(f):
+                if None not in r.values() and "" not in r.values():   # a row cut short is not a reading
+                    rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float("nan"),
+                                 int(r["collided"])))
     m = measure(np.array(rows, dtype=np.float64).reshape(-1, 5), world, tolerance_m)
-    said = EXIT.get(code if code is not None else -1, "timeout" if code is None else f"exit {code}")
+    sim_end_s = rows[-1][0] if rows else 0.0
+    said = EXIT.get(code, f"exit {code}") if code is not None else (
+        "timeout" if sim_end_s >= limit_s else "wall budget ran out")
     sitl_stats = json.loads((work / "sitl.json").read_text()) if (work / "sitl.json").exists() else {}
-    return {"outcome": "reached" if m["reached"] else said, "path_m": m["path_length_m"] if m["reached"] else None,
+    outcome = classify(bool(m["reached"]), m["time_s"], limit_s, said)
+    return {"outcome": outcome, "path_m": m["path_length_m"] if outcome == "reached" else None,
             "contacts": m["contacts"], "speedup": sitl_stats.get("speedup_achieved")}
 
 
@@ -113,19 +138,28 @@ def main(argv: list[str] | None = None) -> int:
         for sensors_text in filter(None, args.sensors.split(",")):
             sensors = Path(sensors_text)
             t0 = time.monotonic()
-            off = run_episode(world, "iba", load_rover_config(VEHICLE, sensors), record=False)
+            limit_s = time_limit_s(world_path, sensors)
+            off = run_episode(world, "iba", load_rover_config(VEHICLE, sensors), time_limit_s=limit_s, record=False)
             row: dict[str, Any] = {
-                "world": world.name, "sensors": sensors.stem,
-                # the offline simulator stops at a contact: its outcome is then "collision"
+                "world": world.name, "sensors": sensors.stem, "time_limit_s": round(limit_s, 1),
+                # the offline simulator stops at a contact: its outcome is then "collision"; its
+                # path is the runner's own sum to the planner's goal tolerance
                 "offline": {"outcome": off.outcome, "path_m": off.path_length_m if off.outcome == "reached" else None,
-                            "contacts": int(off.outcome == "collision")},
-                "bundled": bundled(world_path, sensors, args.speedup,
-                                   args.out / "runs" / f"{world.name}__{sensors.stem}__bundled", args.tolerance)}
+                            "contacts": int(off.outcome == "collision")}}
+            try:
+                row["bundled"] = bundled(world_path, sensors, args.speedup,
+                                         args.out / "runs" / f"{world.name}__{sensors.stem}__bundled", args.tolerance)
+            except Exception as exc:   # one broken run is a row that says so, not a lost table
+                row["bundled"] = {"outcome": f"error: {exc}"[:80], "path_m": None, "contacts": 0}
             if build is not None:
-                g, _track = run_one(build, world_path, sensors, "iba", "rover-skid", args.speedup, args.out,
-                                    args.tolerance, None)
-                row["genuine"] = {"outcome": g.outcome, "path_m": g.path_length_m if g.outcome == "reached" else None,
-                                  "contacts": g.contacts, "speedup": g.sitl_speedup}
+                try:
+                    g, _track = run_one(build, world_path, sensors, "iba", "rover-skid", args.speedup, args.out,
+                                        args.tolerance, limit_s)
+                    row["genuine"] = {"outcome": g.outcome,
+                                      "path_m": g.path_length_m if g.outcome == "reached" else None,
+                                      "contacts": g.contacts, "speedup": g.sitl_speedup}
+                except Exception as exc:
+                    row["genuine"] = {"outcome": f"error: {exc}"[:80], "path_m": None, "contacts": 0}
             row["wall_s"] = round(time.monotonic() - t0, 1)
             print(json.dumps(row), flush=True)
             results.append(row)
@@ -134,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         "## Three ways: offline, the bundled SITL, genuine ArduPilot\n\n"
         f"`make bench-three-way` (sitl/rigs/three_way.py): `iba` from each world's own start offline, as the "
         f"service on the bundled SITL, and on a genuine ArduRover SITL (skid-steer model, the world attached), "
-        f"x{args.speedup:g}; paths from each run's ground truth.\n\n" + table(results))
+        f"x{args.speedup:g}, one time limit in simulated seconds for all three (4 x straight-line time + 120 s); "
+        f"paths from each run's ground truth (offline: the runner's own).\n\n" + table(results))
     print(table(results))
     return 0
 
