@@ -172,23 +172,7 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
         loop.add_signal_handler(sig, stop.set)
     service = Service(config, vehicle, clock, arm=args.arm, stop=stop)
     tracing = memtrace.start()   # ROVER_IBA_TRACEMALLOC=FILE: where the memory goes (the soak)
-    # a signal while the link opens (a host name still resolving at boot) ends the run at once
-    starting = asyncio.ensure_future(vehicle.start())
-    stopping = asyncio.ensure_future(stop.wait())
-    await asyncio.wait({starting, stopping}, return_when=asyncio.FIRST_COMPLETED)
-    stopping.cancel()
-    early: Outcome | None = None
-    if not starting.done():
-        starting.cancel()
-        with contextlib.suppress(asyncio.CancelledError, LinkError):
-            await starting
-        early = Outcome.INTERRUPTED
-    else:
-        try:
-            starting.result()
-        except LinkError as exc:
-            print(f"rover-iba: {exc}", file=sys.stderr)
-            early = Outcome.LINK_LOST
+    early = await _open_link(vehicle, stop)
     if early is not None:
         if tracing is not None:
             tracing.cancel()
@@ -209,6 +193,26 @@ async def _run(config: RoverConfig, endpoint: Endpoint, spec: GoalSpec, args: ar
     print(f"rover-iba: {st.message}: {st.outcome}, {st.time_s:.1f} s, path {st.path_length_m:.1f} m",
           file=sys.stderr, flush=True)
     return int(outcome)
+
+
+async def _open_link(vehicle: Vehicle, stop: asyncio.Event) -> Outcome | None:
+    """Open the link; the run's outcome if it ends here: a link that cannot open, or a signal
+    while it opens (a host name still resolving at boot ends the run at once)."""
+    starting = asyncio.ensure_future(vehicle.start())
+    stopping = asyncio.ensure_future(stop.wait())
+    await asyncio.wait({starting, stopping}, return_when=asyncio.FIRST_COMPLETED)
+    stopping.cancel()
+    if not starting.done():
+        starting.cancel()
+        with contextlib.suppress(asyncio.CancelledError, LinkError):
+            await starting
+        return Outcome.INTERRUPTED
+    try:
+        starting.result()
+    except LinkError as exc:
+        print(f"rover-iba: {exc}", file=sys.stderr)
+        return Outcome.LINK_LOST
+    return None
 
 
 async def _serve(service: Service, clock: Clock, bridge_opts: BridgeOptions | None) -> Outcome:

@@ -112,18 +112,18 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
         problems.append(f"{run.collided_rows} ground-truth samples in contact")
     if run.code != EXIT[truth] or offline.outcome != truth:
         problems.append(f"exit {run.code}, offline {offline.outcome}, truth {truth}")
-    figure = {"figure": "genuine outcome", "world": world, "sensors": sensors.stem, "exit": run.code,
+    figure = {"world": world, "sensors": sensors.stem, "exit": run.code,
               "contact_samples": run.collided_rows, "offline_outcome": offline.outcome,
               "offline_path_m": round(offline.path_length_m, 2), "path_m": run.stats.get("path_length_m"),
               "time_s": run.stats.get("time_s"), "offline_time_s": round(offline.time_s, 1)}
     if problems or truth != "reached" or not run.stats:
-        record_figure("ardupilot", **figure)
+        record_figure("ardupilot", "genuine outcome", **figure)
     assert not problems, f"{'; '.join(problems)}\n{run.why()}"
     if truth != "reached" or not run.stats:
         return
     genuine_m = run.stats["path_length_m"]
     nearest_m = _nearest_offline_path(w, load_rover_config(ROVER_TOML, sensors), offline.path_length_m, genuine_m)
-    record_figure("ardupilot", **figure, nudged_offline_path_m=round(nearest_m, 2))
+    record_figure("ardupilot", "genuine outcome", **figure, nudged_offline_path_m=round(nearest_m, 2))
     if nearest_m != offline.path_length_m:
         warnings.warn(f"{world}/{sensors.stem}: genuine path {genuine_m:.1f} m held to a nudged offline run "
                       f"({nearest_m:.1f} m; from the world's start {offline.path_length_m:.1f} m)", stacklevel=1)

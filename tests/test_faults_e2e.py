@@ -18,21 +18,15 @@ from typing import Any
 import pytest
 
 from rover_iba.world import load_world
-from tests.conftest import ROOT, WORLDS
+from tests.conftest import WORLDS
+from tests.figures import record_figure
 from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
 # the service calls the link lost after 1 s of silence ([safety] link_timeout_s); the proxy's own
 # measure of the silence it delivered may be a tick or two shorter
 LINK_SILENT_MS = 800
-
-
-def record(name: str, **values: Any) -> None:
-    FIGURES.parent.mkdir(parents=True, exist_ok=True)
-    with FIGURES.open("a") as f:
-        f.write(json.dumps({"figure": name, "t": time.strftime("%Y-%m-%d %H:%M:%S"), **values}) + "\n")
 
 
 def goal_of(world: str) -> str:
@@ -86,9 +80,10 @@ def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
             assert 0.15 < c["lost"] / c["in"] < 0.25, (world, direction, c)
         st = json.loads(stats.read_text())
         down = link_stats[world]["to_service"]
-        record("lossy link", world=world, loss_pct=20, jitter_ms=50, outcome="reached", time_s=round(st["time_s"], 1),
-               path_m=round(st["path_length_m"], 1), stale_ticks=st["stale_ticks"], collisions=0,
-               lost_to_service=down["lost"], in_to_service=down["in"], max_gap_ms=gap_ms)
+        record_figure("reliability", "lossy link", world=world, loss_pct=20, jitter_ms=50, outcome="reached",
+                      time_s=round(st["time_s"], 1), path_m=round(st["path_length_m"], 1),
+                      stale_ticks=st["stale_ticks"], collisions=0, lost_to_service=down["lost"],
+                      in_to_service=down["in"], max_gap_ms=gap_ms)
 
 
 def _setpoints(tlog: Path) -> list[tuple[float, float]]:
@@ -140,8 +135,8 @@ def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp
     moving_after = [t for t, vx in points if t > best[1] and abs(vx) > 1e-6]
     assert moving_after, "never drove on after the blackout"
     assert all(r["collided"] == 0 for r in trajectory(traj))
-    record("blackout to the service", blackout_s=3.0, zero_setpoints_s=round(zero_s, 2),
-           resumed_after_s=round(moving_after[0] - best[1], 2))
+    record_figure("reliability", "blackout to the service", blackout_s=3.0, zero_setpoints_s=round(zero_s, 2),
+                  resumed_after_s=round(moving_after[0] - best[1], 2))
 
 
 GUIDED_TIMEOUT_S = 3.0        # Rover/mode_guided.cpp: fixed, no parameter (Rover has no GUID_TIMEOUT)
@@ -221,6 +216,6 @@ def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp
     assert all(r["collided"] == 0 for r in rows)
     if how == "SIGSTOP":
         assert [t for t, vx in points if t > last_before + 2.0 and abs(vx) > 1e-6], "never drove on after SIGCONT"
-    record(f"service {how}", timeout_s=GUIDED_TIMEOUT_S,
-           stop_text_after_last_setpoint_s=round(texts[0] - last_before, 2),
-           stopped_after_last_setpoint_s=round(stopped_at - last_before, 2))
+    record_figure("reliability", f"service {how}", timeout_s=GUIDED_TIMEOUT_S,
+                  stop_text_after_last_setpoint_s=round(texts[0] - last_before, 2),
+                  stopped_after_last_setpoint_s=round(stopped_at - last_before, 2))

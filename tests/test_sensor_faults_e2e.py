@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from rover_iba.world import load_world
-from tests.conftest import ROOT, WORLDS
+from tests.conftest import WORLDS
+from tests.figures import record_figure
 from tests.known_misses import known_miss
 from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
@@ -22,7 +23,6 @@ pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # on an idle machine; scaled when the batch starts (tests/timing.py)
 STILL_S = 12.0   # simulated seconds the rover is watched after "stale ranges, stopped"
 BRAKE_S = 2.0    # of which the first may still be braking
-FIGURES = ROOT / "out" / "reliability" / "figures.jsonl"
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
 # 3 reported unreachable and stopped; None: it must stop and stay stopped)
@@ -148,9 +148,7 @@ def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, case: i
             moving = [row["t_s"] for row in watched if abs(float(row["speed_mps"])) >= 0.01]
             assert not moving, (name, said_s, moving[:5])
         st: dict[str, object] = r["stats"]  # type: ignore[assignment]
-        FIGURES.parent.mkdir(parents=True, exist_ok=True)
-        with FIGURES.open("a") as f:
-            f.write(json.dumps({"figure": "sensor fault", "case": name, "faults": faults, "collisions": collisions,
-                                "outcome": st.get("outcome"), "time_s": st.get("time_s"),
-                                "guarded_beams": st.get("guarded_beams"), "pose_jumps": st.get("pose_jumps"),
-                                "frozen_ticks": st.get("frozen_ticks"), "stale_ticks": st.get("stale_ticks")}) + "\n")
+        record_figure("reliability", "sensor fault", case=name, faults=faults, collisions=collisions,
+                      outcome=st.get("outcome"), time_s=st.get("time_s"), guarded_beams=st.get("guarded_beams"),
+                      pose_jumps=st.get("pose_jumps"), frozen_ticks=st.get("frozen_ticks"),
+                      stale_ticks=st.get("stale_ticks"))

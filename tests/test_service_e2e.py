@@ -70,7 +70,7 @@ def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) 
         offline = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(ROVER_TOML, sensors),
                               record=False)
         st = json.loads(stats.read_text()) if stats.exists() else {}
-        record_figure("service", figure="bundled outcome", world=world, sensors=sensors.stem, exit=code,
+        record_figure("service", "bundled outcome", world=world, sensors=sensors.stem, exit=code,
                       contact=collided(traj), offline_outcome=offline.outcome,
                       offline_path_m=round(offline.path_length_m, 2), path_m=st.get("path_length_m"),
                       time_s=st.get("time_s"), offline_time_s=round(offline.time_s, 1))

@@ -3,6 +3,9 @@ shown, the genuine/offline ratio only where both reached."""
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 from sitl.rigs.three_way import table
 
 
@@ -28,3 +31,15 @@ def test_an_outcome_comes_from_the_truth_within_one_limit() -> None:
     assert classify(False, None, 300.0, "reached") == "said reached, not in truth"
     assert classify(False, None, 300.0, "unreachable") == "unreachable"
     assert classify(False, None, 300.0, "wall budget ran out") == "wall budget ran out"
+
+
+def test_one_truth_reader_serves_both_sitls_and_drops_a_row_cut_short(tmp_path: Path) -> None:
+    from sitl.rigs.head_to_head import read_truth
+    bundled = tmp_path / "bundled.csv"
+    bundled.write_text("t_s,x_m,y_m,yaw_rad,speed_mps,collided\n0.0,1.0,2.0,0,0,0\n0.02,1.1,2.0,0,0.5,1\n0.04,1.2")
+    attached = tmp_path / "attached.csv"
+    attached.write_text("t_s,x_m,y_m,yaw_rad,speed_mps,collided,clearance_m\n0.0,1.0,2.0,0,0,0,0.75\n")
+    b, a = read_truth(bundled), read_truth(attached)
+    assert b.shape == (2, 5) and math.isnan(b[0, 3]) and b[1, 4] == 1.0
+    assert a.tolist() == [[0.0, 1.0, 2.0, 0.75, 0.0]]
+    assert read_truth(tmp_path / "missing.csv").shape == (0, 5)

@@ -78,16 +78,24 @@ class H2HResult:
     note: str = ""
 
 
-def _truth(path: Path) -> np.ndarray:
+def read_truth(path: Path) -> np.ndarray:
+    """A ground-truth CSV as rows of (t, x, y, clearance, collided): the attached sensors' (with
+    clearance) or the bundled SITL's (without: NaN). A row cut short (a process that had to be
+    killed) is not a reading."""
     rows = []
     if path.exists():
         with path.open() as f:
             for r in csv.DictReader(f):
                 if None in r.values() or "" in r.values():
-                    continue   # a row cut short (a process that had to be killed) is not a reading
-                rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float(r["clearance_m"]),
-                             int(r["collided"])))
+                    continue
+                rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]),
+                             float(r.get("clearance_m", "nan")), int(r["collided"])))
     return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
+
+def default_limit_s(world: World, max_speed_mps: float) -> float:
+    """A run's time limit in simulated seconds: 4 x the straight-line time + 120 s."""
+    return 4.0 * world.straight_line_m / max_speed_mps + 120.0
 
 
 def measure(truth: np.ndarray, world: World, tolerance_m: float) -> dict[str, Any]:
@@ -191,8 +199,7 @@ def run_one(build: ArduPilotBuild, world_path: Path, sensors: Path, controller: 
     # ArduPilot's default model is a car: the service (and the attached sensors' body) use the car config
     vehicle = ROOT / "configs" / ("rover-car.toml" if model == "rover" else "rover.toml")
     config = load_rover_config(vehicle, sensors)
-    straight_s = world.straight_line_m / config.vehicle.max_speed_mps
-    limit_s = time_limit_s if time_limit_s is not None else 4.0 * straight_s + 120.0
+    limit_s = time_limit_s if time_limit_s is not None else default_limit_s(world, config.vehicle.max_speed_mps)
     t0 = time.monotonic()
     ap = start_ardupilot(build, world, model=model, speedup=speedup, params={**COMMON, **PARAMS[controller]},
                          workdir=work, sensors=sensors, world_path=world_path, trajectory=work / "truth.csv",
@@ -225,7 +232,7 @@ def run_one(build: ArduPilotBuild, world_path: Path, sensors: Path, controller: 
     finally:
         ap.stop()
     attach = json.loads((work / "attach.json").read_text()) if (work / "attach.json").exists() else {}
-    m = measure(_truth(work / "truth.csv"), world, tolerance_m)
+    m = measure(read_truth(work / "truth.csv"), world, tolerance_m)
     outcome = "reached" if m["reached"] else ("unreachable" if said == "unreachable" else
                                               "timeout" if said in ("timeout", "exit None") else said)
     if outcome == "reached" and m["time_s"] is not None and m["time_s"] > limit_s:

@@ -19,11 +19,14 @@ import asyncio
 import json
 import os
 import random
+import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rover_iba.memtrace import resident_kb
 from rover_iba.mqtt.connection import make_client
@@ -114,13 +117,10 @@ def rss_trend(samples: list[tuple[float, int]]) -> dict[str, float]:
     if n < 20:
         return {}
     tenth = n // 10
-    early = sorted(kb for _, kb in samples[tenth:2 * tenth])
-    late = sorted(kb for _, kb in samples[-tenth:])
-    early_kb, late_kb = early[len(early) // 2], late[len(late) // 2]
-    rest = samples[tenth:]
-    mt = sum(t for t, _ in rest) / len(rest)
-    mk = sum(kb for _, kb in rest) / len(rest)
-    slope_kb_s = (sum((t - mt) * (kb - mk) for t, kb in rest) / max(sum((t - mt) ** 2 for t, _ in rest), 1e-9))
+    early_kb = statistics.median_high(kb for _, kb in samples[tenth:2 * tenth])
+    late_kb = statistics.median_high(kb for _, kb in samples[-tenth:])
+    t, kb = np.array(samples[tenth:], dtype=np.float64).T
+    slope_kb_s = float(np.polyfit(t - t[0], kb, 1)[0])
     return {"median_2nd_tenth": early_kb, "median_last_tenth": late_kb,
             "median_growth_pct": round(100.0 * (late_kb - early_kb) / early_kb, 1),
             "slope_mb_per_min": round(slope_kb_s * 60.0 / 1024.0, 3)}

@@ -15,7 +15,6 @@ Writes results.json and summary.md.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 import subprocess
@@ -24,14 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from sitl.links import free_udp_port
 from sitl.rigs.ardupilot import find_ardupilot
-from sitl.rigs.head_to_head import measure, run_one
+from sitl.rigs.head_to_head import default_limit_s, measure, read_truth, run_one
 from sitl.rigs.processes import end_all
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,8 +38,7 @@ EXIT = {0: "reached", 3: "unreachable"}
 
 def time_limit_s(world_path: Path, sensors: Path) -> float:
     """One limit in simulated seconds for all three columns: the head-to-head rig's."""
-    return 4.0 * load_world(world_path).straight_line_m / load_rover_config(VEHICLE, sensors).vehicle.max_speed_mps \
-        + 120.0
+    return default_limit_s(load_world(world_path), load_rover_config(VEHICLE, sensors).vehicle.max_speed_mps)
 
 
 def classify(reached_in_truth: bool, truth_time_s: float | None, limit_s: float, said: str) -> str:
@@ -85,15 +81,9 @@ def bundled(world_path: Path, sensors: Path, speedup: float, work: Path, toleran
             code = None
     finally:
         end_all(list(reversed(procs)), grace_s=10.0)
-    rows = []
-    if traj.exists():
-        with traj.open() as f:
-            for r in csv.DictReader(f):
-                if None not in r.values() and "" not in r.values():   # a row cut short is not a reading
-                    rows.append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), float("nan"),
-                                 int(r["collided"])))
-    m = measure(np.array(rows, dtype=np.float64).reshape(-1, 5), world, tolerance_m)
-    sim_end_s = rows[-1][0] if rows else 0.0
+    truth = read_truth(traj)
+    m = measure(truth, world, tolerance_m)
+    sim_end_s = float(truth[-1, 0]) if len(truth) else 0.0
     said = EXIT.get(code, f"exit {code}") if code is not None else (
         "timeout" if sim_end_s >= limit_s else "wall budget ran out")
     sitl_stats = json.loads((work / "sitl.json").read_text()) if (work / "sitl.json").exists() else {}
