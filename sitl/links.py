@@ -22,13 +22,6 @@ MAX_TCP_BACKLOG_BYTES = 1 << 20
 Receiver = Callable[["Link", bytes], None]
 
 
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port nobody is bound to right now (for --out addresses in demos and tests)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 class Link:
     """One MAVLink channel of the vehicle."""
 

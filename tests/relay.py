@@ -19,7 +19,7 @@ from typing import Any
 
 from rover_iba.link.stamps import kernel_stamp, stamped_socket
 from rover_iba.mavlink.framing import FrameCodec
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 
 __all__ = ["Client", "FaultProxyProcess", "ServiceProcess", "SitlProcess", "UdpRelay", "frames_from", "free_udp_port",
            "run_sitl", "start_fault_proxy", "start_service"]

@@ -17,7 +17,7 @@ from rover_iba.mavlink.geodesy import latlon_from_ned
 from rover_iba.world import World, load_world
 from sitl.attach import COMPONENT, TRAJECTORY_COLUMNS, Attachment, AttachStats, PoseSource, run_attached, sitl_home
 from sitl.autopilot import sensor_kind
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.sensor_faults import SensorFault, SensorFaults
 from tests.conftest import WORLDS
 

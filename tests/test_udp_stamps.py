@@ -22,7 +22,7 @@ from rover_iba.link.transport import UdpTransport
 from rover_iba.link.vehicle import Vehicle
 from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.framing import FrameCodec
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 
 BLOCKED_S = 0.3
 SETTLE_S = 0.3   # Linux switches receive stamping on lazily (a deferred static key) once the first

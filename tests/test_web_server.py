@@ -35,7 +35,7 @@ from rover_iba.web.auth import (
 )
 from rover_iba.web.layers import tiles_from
 from rover_iba.web.server import COOKIE, MapServer, WebOptions
-from sitl.rigs.mqtt_broker import free_tcp_port
+from sitl.ports import free_tcp_port
 from tests.conftest import ROOT
 
 PASSWORD = "correct horse battery"

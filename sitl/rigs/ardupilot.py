@@ -37,7 +37,7 @@ from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.world import World
 from sitl.attach import sitl_home
 from sitl.autopilot import sensor_kind
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.rigs.processes import end_all
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from rover_iba.world import load_world
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 EXIT_MEANING = {0: "goal reached", 1: "vehicle not ready", 2: "bad usage", 3: "goal unreachable",

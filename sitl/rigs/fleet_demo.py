@@ -34,7 +34,7 @@ from rover_iba.mqtt.connection import make_client
 from rover_iba.mqtt.protocol import ends_goal
 from rover_iba.types import Point2D, Pose2D
 from rover_iba.world import load_world, world_to_toml
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.rigs.mqtt_broker import ROOT, Broker, run_broker
 from sitl.rigs.processes import end_all
 from sitl.rigs.web_map import (

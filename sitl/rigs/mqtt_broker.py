@@ -24,18 +24,13 @@ from pathlib import Path
 from typing import Any
 
 from rover_iba.mqtt.connection import BrokerAddress, BrokerLogin
+from sitl.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 MOSQUITTO = shutil.which("mosquitto") or (Path("/usr/sbin/mosquitto") if Path("/usr/sbin/mosquitto").exists() else None)
 if os.environ.get("ROVER_IBA_TEST_BROKER") == "amqtt":  # to run the fallback where mosquitto is installed
     MOSQUITTO = None
 USERS = ("operator", "rover1", "rover2", "rover3")
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

@@ -45,7 +45,7 @@ from pathlib import Path
 
 from rover_iba.world import World
 from sitl.attach import sitl_home
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.rigs.processes import end_all
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -32,6 +32,7 @@ from typing import Any
 
 from rover_iba.world import load_world
 from sitl.autopilot import BootTimes
+from sitl.ports import bindable, free_udp_port
 from sitl.rigs.fidelity_script import open_wire, run_script
 from sitl.rigs.lockstep import lockstep_wire
 from sitl.rigs.processes import end_all
@@ -49,13 +50,7 @@ BUNDLED_WORLD = ROOT / "configs" / "worlds" / "empty.toml"
 
 
 def _udp_port_free(port: int) -> bool:
-    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
-        with socket.socket(socket.AF_INET, kind) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return False
-    return True
+    return bindable(port, socket.SOCK_DGRAM) and bindable(port, socket.SOCK_STREAM)
 
 
 def pick_instance(rng: random.Random) -> int:
@@ -65,12 +60,6 @@ def pick_instance(rng: random.Random) -> int:
         if all(_udp_port_free(p + 10 * n) for p in (5760, 5761, 5762, 5763, 5501, 5502, 5503)):
             return n
     raise RuntimeError("no free ArduPilot SITL instance number in 20..90")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _end(proc: subprocess.Popen[bytes]) -> None:
@@ -119,7 +108,7 @@ def record_genuine(binary: Path, defaults: list[Path], speedup: float = DEFAULT_
         cmd = [str(binary), "--model", "rover-skid", "--speedup", f"{speedup:g}", "--home", HOME,
                "--defaults", ",".join(str(p) for p in [*defaults, extra]), "-I", str(instance),
                "--serial0", f"udpclient:127.0.0.1:{port_a}", "--serial1", f"udpclient:127.0.0.1:{port_b}",
-               "--serial2", "none", "--rc-in-port", str(free_port())]
+               "--serial2", "none", "--rc-in-port", str(free_udp_port())]
         with open(scratch / "ardurover.log", "wb") as log:
             proc = subprocess.Popen(cmd, cwd=scratch, stdout=log, stderr=subprocess.STDOUT)
         try:

@@ -25,6 +25,7 @@ from typing import Any
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from sitl.autopilot import BootTimes
+from sitl.ports import free_udp_port
 from sitl.rigs.car_steering_script import run_car_script
 from sitl.rigs.fidelity_script import open_wire
 from sitl.rigs.lockstep import lockstep_wire
@@ -37,7 +38,6 @@ from sitl.rigs.record_ardupilot import (
     ROOT,
     _end,
     _scratch,
-    free_port,
     pick_instance,
 )
 
@@ -59,7 +59,7 @@ def record_genuine_car(binary: Path, defaults: Path, speedup: float = DEFAULT_SP
         cmd = [str(binary), "--model", "rover", "--speedup", f"{speedup:g}", "--home", HOME,
                "--defaults", f"{defaults},{extra}", "-I", str(pick_instance(random.Random(seed))),
                "--serial0", f"udpclient:127.0.0.1:{port_a}", "--serial1", f"udpclient:127.0.0.1:{port_b}",
-               "--serial2", "none", "--rc-in-port", str(free_port())]
+               "--serial2", "none", "--rc-in-port", str(free_udp_port())]
         with open(scratch / "ardurover.log", "wb") as log:
             proc = subprocess.Popen(cmd, cwd=scratch, stdout=log, stderr=subprocess.STDOUT)
         try:

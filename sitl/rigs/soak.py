@@ -31,7 +31,7 @@ import numpy as np
 from rover_iba.memtrace import resident_kb
 from rover_iba.mqtt.connection import make_client
 from rover_iba.mqtt.protocol import ends_goal
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.rigs.mqtt_broker import ROOT, Broker, run_broker
 from sitl.rigs.processes import end_all
 

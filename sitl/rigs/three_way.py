@@ -26,7 +26,7 @@ from typing import Any
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
-from sitl.links import free_udp_port
+from sitl.ports import free_udp_port
 from sitl.rigs.ardupilot import find_ardupilot
 from sitl.rigs.head_to_head import default_limit_s, measure, read_truth, run_one
 from sitl.rigs.processes import end_all
