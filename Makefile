@@ -23,6 +23,7 @@
 #                    Reeds-Shepp reference paths (OMPL, the car extra) -> out/bench-car/
 #   make bench-ardupilot  rover-iba, BendyRuler and simple avoidance on ArduPilot's SITL -> out/ardupilot-h2h/
 #   make bench-three-way  iba offline, on the bundled SITL and on ArduPilot's, world by world -> out/three-way/
+#   make bench-sensitivity  iba on every public world from six starts 1 mm apart -> out/sensitivity/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 
 PYTHON ?= python3
@@ -39,7 +40,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-three-way bench-docs known-misses clean distclean
+.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-three-way bench-sensitivity bench-docs known-misses clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -154,6 +155,9 @@ bench-ardupilot: venv
 bench-three-way: venv
 	$(PY) -m sitl.rigs.three_way --speedup 6 --out out/three-way
 
+bench-sensitivity: venv
+	$(PY) -m rover_iba.bench.sensitivity --worlds configs/worlds --sensors $(LAYOUTS) --markdown out/sensitivity/summary.md
+
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench
 	@test -f out/bench-gen/results.json || $(MAKE) --no-print-directory bench-gen
@@ -171,6 +175,7 @@ bench-docs: venv
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  $(if $(wildcard out/ardupilot-h2h/summary.md),--section out/ardupilot-h2h/summary.md) \
 	  $(if $(wildcard out/three-way/summary.md),--section out/three-way/summary.md) \
+	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

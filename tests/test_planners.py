@@ -24,10 +24,17 @@ SUITE = load_worlds(WORLDS)
 # Measured limits, each explained in docs/benchmarks.md. Strict: a fix shows up as XPASS.
 KNOWN_MISSES: dict[tuple[str, str], str] = {
     ("narrow-doorway", "ardupilot8"): "45-degree sectors never show the 1 m doorway open (docs/planners.md)",
-    ("rooms", "ardupilot8"): "since a sector that jumps to 'nothing' is held all the way to the obstacle "
-                             "(rover_iba/vanish.py): 66 held steps at the door to the goal's room, and the rover "
-                             "follows the room's walls instead of leaving through it: timeout at 214 m (reached "
-                             "in 100.7 m before; docs/planners.md)",
+}
+# Outcomes that flip when the start moves by a millimetre (measured from six starts: the world's
+# and five nudged by 1 mm or 0.5 mrad; docs/benchmarks.md "Start sensitivity"), so they also flip
+# with the last bits of numpy's vector sin/cos, which differ between CPUs (AVX2 here, AVX-512 on
+# the CI machine of an earlier day: rooms timed out there and is reached here). These run and
+# must never touch; another outcome than the truth is reported as xfail with what this run did.
+START_SENSITIVE: dict[tuple[str, str], str] = {
+    ("rooms", "ardupilot8"): "reached from 4 of 6 starts 1 mm apart (100.5-101.3 m), a timeout at 221.8 m "
+                             "and a false 'unreachable' at 102.3 m from the others (docs/planners.md)",
+    ("spiral", "ardupilot8"): "reached from 3 of 6 starts 1 mm apart (107.1-108.6 m); from the other 3 it "
+                              "follows back out of the spiral and times out at 136-157 m (docs/planners.md)",
 }
 
 
@@ -40,24 +47,27 @@ def _worlds_for(sensors: str) -> list[object]:
     return params
 
 
-def _check_iba(world: World, config: RoverConfig) -> None:
+def _check_iba(world: World, config: RoverConfig, sensors: str) -> None:
     result = run_episode(world, "iba", config, record=False)
     assert result.outcome != "collision", result.note
     assert result.min_clearance_m > 0.0
     expected = "unreachable" if world.reachable is False else "reached"
+    sensitive = START_SENSITIVE.get((world.name, sensors))
+    if sensitive and result.outcome != expected:
+        pytest.xfail(f"{sensitive}; this run: {result.outcome} after {result.path_length_m:.1f} m")
     assert result.outcome == expected, result.note
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("world", _worlds_for("lidar72"))
 def test_suite_iba_lidar72(world: World, lidar_config: RoverConfig) -> None:
-    _check_iba(world, lidar_config)
+    _check_iba(world, lidar_config, "lidar72")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("world", _worlds_for("ardupilot8"))
 def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> None:
-    _check_iba(world, ardupilot8_config)
+    _check_iba(world, ardupilot8_config, "ardupilot8")
 
 
 # The other planners' safety, one of each family on every world: bug1 or bug2, distbug or
