@@ -156,7 +156,8 @@ bench-three-way: venv
 	$(PY) -m sitl.rigs.three_way --speedup 6 --out out/three-way
 
 bench-sensitivity: venv
-	$(PY) -m rover_iba.bench.sensitivity --worlds configs/worlds --sensors $(LAYOUTS) --markdown out/sensitivity/summary.md
+	$(PY) -m rover_iba.bench.sensitivity --worlds configs/worlds --sensors $(LAYOUTS) $(JOBS_ARG) \
+	  --markdown out/sensitivity/summary.md
 
 bench-docs: venv
 	@test -f $(BENCH_OUT)/results.json || $(MAKE) --no-print-directory bench

@@ -32,6 +32,7 @@ def test_the_table_counts_each_outcome_and_marks_a_flip() -> None:
 
 def test_the_command_runs_every_start_and_writes_the_table(tmp_path: Path) -> None:
     out = tmp_path / "t.md"
-    assert main(["--worlds", str(WORLDS / "empty.toml"), "--sensors", "configs/sensors/lidar72.toml",
-                 "--jobs", "1", "--markdown", str(out)]) == 0
+    configs = WORLDS.parent
+    assert main(["--worlds", str(WORLDS / "empty.toml"), "--sensors", str(configs / "sensors" / "lidar72.toml"),
+                 "--vehicle", str(configs / "rover.toml"), "--jobs", "1", "--markdown", str(out)]) == 0
     assert f"| empty | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in out.read_text()

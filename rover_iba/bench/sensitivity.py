@@ -21,10 +21,11 @@ from pathlib import Path
 
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
-from rover_iba.types import Pose2D
+from rover_iba.types import Pose2D, wrap_angle
 from rover_iba.world import World, load_world, load_worlds
 
-# (east m, north m, yaw rad) added to the start: the world's own, then four 1 mm moves and a turn
+# (x m, y m, yaw rad) added to the start (the world frame: x north, y east): the world's own,
+# then four 1 mm moves and a turn
 NUDGES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (-0.001, 0.0, 0.0), (0.0, 0.001, 0.0), (0.0, -0.001, 0.0),
     (0.0, 0.0, 0.0005))
@@ -40,7 +41,7 @@ class Trial:
 
 def nudged(world: World, nudge: tuple[float, float, float]) -> World:
     s = world.start
-    return replace(world, start=Pose2D(s.x_m + nudge[0], s.y_m + nudge[1], s.yaw_rad + nudge[2]))
+    return replace(world, start=Pose2D(s.x_m + nudge[0], s.y_m + nudge[1], wrap_angle(s.yaw_rad + nudge[2])))
 
 
 def run_trial(world: World, algorithm: str, vehicle: Path, sensors: Path,
@@ -65,7 +66,8 @@ def table(worlds: Sequence[World], trials: Sequence[Trial]) -> str:
         parts = []
         for outcome, n in sorted(counts.items(), key=lambda kv: -kv[1]):
             paths = [t.path_length_m for t in mine if t.outcome == outcome]
-            span = f"{min(paths):.1f}" if max(paths) - min(paths) < 0.05 else f"{min(paths):.1f}-{max(paths):.1f}"
+            lo, hi = f"{min(paths):.1f}", f"{max(paths):.1f}"
+            span = lo if lo == hi else f"{lo}-{hi}"
             parts.append(f"{outcome} {n} ({span})")
         right = counts.get(truth(w), 0)
         lines.append(f"| {w.name} | {truth(w)} | {right}/{len(mine)} | {', '.join(parts)} | "
@@ -77,7 +79,7 @@ def section(worlds: Sequence[World], algorithm: str, vehicle: Path, sensors: Seq
             jobs: int) -> str:
     """The docs/benchmarks.md section: a table per sensor layout."""
     out = [f"## Start sensitivity: {algorithm} from starts 1 mm apart\n",
-           f"Each world from {len(NUDGES)} starts: its own, moved 1 mm east, west, north and south, and "
+           f"Each world from {len(NUDGES)} starts: its own, moved 1 mm north, south, east and west, and "
            f"turned by {NUDGES[-1][2] * 1000:.1f} mrad ({vehicle.name}; "
            "`python -m rover_iba.bench.sensitivity`, `make bench-sensitivity`). A world whose outcome "
            "flips here also flips with the last bits of floating point from one CPU to another.\n"]
