@@ -10,9 +10,11 @@ import numpy as np
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import BoundaryFollower, RangeView, drive
+from rover_iba.planners.bug_core import STALL_RADIUS_M, STANDSTILL_GIVE_UP_S
+from rover_iba.planners.distbug import DistBug
 from rover_iba.planners.iba import IntelligentBug
 from rover_iba.sensing import RangeSimulator
-from rover_iba.types import Observation, Point2D, Pose2D, RangeScan, wrap_angle
+from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, RangeScan, wrap_angle
 from rover_iba.world import PolygonObstacle, World
 
 N = 72
@@ -82,6 +84,24 @@ def test_met_again_right_after_a_leave_the_same_side_is_kept(lidar_config: Rover
     assert planner.choose_side(obs, 10.0) == fresh
 
 
+def test_met_again_after_turning_away_from_the_wall_the_side_is_chosen_afresh(lidar_config: RoverConfig) -> None:
+    """A leave that turned away from the followed wall to head for the goal meets another
+    obstacle, not that wall's corner: the side is chosen afresh. Within 10 degrees of the
+    heading, or on the wall's side, the leave's side is kept."""
+    planner, obs = _facing_a_wall(lidar_config)
+    fresh = planner.choose_side(obs, 10.0)
+    side = -fresh
+    planner.follower.start(side, 0.0)      # the wall toward -side of the heading
+    for yaw, moved_m, kept in ((-side * 0.5, 1.0, False), (-side * 0.1, 1.0, True), (side * 0.5, 1.0, True),
+                               (-side * 0.5, 0.2, True)):
+        # yaw -side*0.5: the goal (bearing 0) lies 0.5 rad toward +side, away from the wall;
+        # 0.2 m since the leave is nearer than the wall was kept (0.75 m): leave and meet chattering
+        planner._yaw = yaw
+        planner.on_leave(obs.pose.point, "free path toward the goal")
+        planner.travel_m += moved_m
+        assert planner.choose_side(obs, 10.0) == (side if kept else fresh), (yaw, moved_m)
+
+
 def test_after_a_memory_way_or_by_the_papers_rules_the_side_is_chosen_afresh(lidar_config: RoverConfig) -> None:
     planner, obs = _facing_a_wall(lidar_config)
     fresh = planner.choose_side(obs, 10.0)
@@ -96,3 +116,46 @@ def test_after_a_memory_way_or_by_the_papers_rules_the_side_is_chosen_afresh(lid
     paper.follower.start(-fresh_paper, 0.0)
     paper.on_leave(obs.pose.point, "free path toward the goal")
     assert paper.choose_side(obs, 10.0) == fresh_paper
+
+
+def test_a_rover_that_never_moves_ends_unreachable_after_the_standstill_bound() -> None:
+    """Whatever the planner asks, a rover that stays inside the stall circle (its commands
+    stopped downstream, as the setpoint safety stops a boxed-in car) ends the run unreachable
+    after its standstill bound, not at the benchmark's time limit; moving on resets the bound; a
+    new goal (the service resets the planner) starts it again. (A 20 s bound for the test's time;
+    the default is STANDSTILL_GIVE_UP_S, and the paper's planners have none.)"""
+    bound_s = 20.0
+    empty = RangeScan.from_sequences(BEARINGS, np.full(N, math.radians(5.0)), np.full(N, math.inf),
+                                     np.full(N, 0.1), np.full(N, 12.0))
+
+    def planner_for(goal: Point2D) -> IntelligentBug:
+        planner = IntelligentBug(PlannerParams())
+        assert planner.standstill_s == STANDSTILL_GIVE_UP_S
+        planner.standstill_s = bound_s
+        planner.reset(Pose2D(0.0, 0.0, 0.0), goal)
+        return planner
+
+    planner = planner_for(Point2D(30.0, 0.0))
+    t, ended = 0.0, None
+    while t < 2.0 * bound_s and ended is None:
+        drift = 0.4 * STALL_RADIUS_M * math.sin(t)      # shuffling about inside the circle
+        cmd = planner.step(Observation(t, Pose2D(drift, 0.0, 0.0), empty))
+        if cmd.status is not PlanStatus.RUNNING:
+            ended = (t, cmd)
+        t += 0.1
+    assert ended is not None
+    assert bound_s < ended[0] < bound_s + 0.5
+    assert ended[1].status is PlanStatus.UNREACHABLE and "no way out" in ended[1].note
+    moving = planner_for(Point2D(300.0, 0.0))
+    for i in range(int(2.0 * bound_s / 0.1)):     # 0.1 m a step: never still
+        cmd = moving.step(Observation(i * 0.1, Pose2D(0.1 * i, 0.0, 0.0), empty))
+        assert cmd.status is PlanStatus.RUNNING, cmd.note
+    again = planner_for(Point2D(30.0, 0.0))
+    t = 0.0
+    for goal in (Point2D(30.0, 0.0), Point2D(0.0, 30.0)):
+        again.reset(Pose2D(0.0, 0.0, 0.0), goal)
+        for _ in range(int(0.8 * bound_s / 0.1)):
+            assert again.step(Observation(t, Pose2D(0.0, 0.0, 0.0), empty)).status is PlanStatus.RUNNING
+            t += 0.1
+    assert IntelligentBug(PlannerParams(), paper_rules=True).standstill_s == math.inf
+    assert DistBug(PlannerParams(), paper_rule=True).standstill_s == math.inf

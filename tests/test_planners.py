@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -28,13 +29,24 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
 # Outcomes that flip when the start moves by a millimetre (measured from six starts: the world's
 # and five nudged by 1 mm or 0.5 mrad; docs/benchmarks.md "Start sensitivity"), so they also flip
 # with the last bits of numpy's vector sin/cos, which differ between CPUs (AVX2 here, AVX-512 on
-# the CI machine of an earlier day: rooms timed out there and is reached here). These run and
-# must never touch; another outcome than the truth is reported as xfail with what this run did.
-START_SENSITIVE: dict[tuple[str, str], str] = {
-    ("rooms", "ardupilot8"): "reached from 4 of 6 starts 1 mm apart (100.5-101.3 m), a timeout at 221.8 m "
-                             "and a false 'unreachable' at 102.3 m from the others (docs/planners.md)",
-    ("spiral", "ardupilot8"): "reached from 3 of 6 starts 1 mm apart (107.1-108.6 m); from the other 3 it "
-                              "follows back out of the spiral and times out at 136-157 m (docs/planners.md)",
+# the CI machine of an earlier day: rooms timed out there and is reached here). Each runs, must
+# never touch, must end in one of the outcomes measured and, reached, within the path measured
+# plus a quarter; another outcome than the truth is an xfail that says what this run did.
+
+
+@dataclass(frozen=True)
+class Sensitive:
+    why: str
+    outcomes: frozenset[str]
+    max_path_m: float
+
+
+START_SENSITIVE: dict[tuple[str, str], Sensitive] = {
+    ("rooms", "ardupilot8"): Sensitive(
+        "reached from 4 of 6 starts 1 mm apart (100.5-101.3 m), a timeout at 221.8 m and a false "
+        "'unreachable' at 102.3 m from the others (docs/planners.md)",
+        # every outcome but a collision was measured: the path cap and no contact are what bind
+        frozenset({"reached", "timeout", "unreachable"}), 1.25 * 101.3),
 }
 
 
@@ -53,8 +65,12 @@ def _check_iba(world: World, config: RoverConfig, sensors: str) -> None:
     assert result.min_clearance_m > 0.0
     expected = "unreachable" if world.reachable is False else "reached"
     sensitive = START_SENSITIVE.get((world.name, sensors))
-    if sensitive and result.outcome != expected:
-        pytest.xfail(f"{sensitive}; this run: {result.outcome} after {result.path_length_m:.1f} m")
+    if sensitive is not None:
+        assert result.outcome in sensitive.outcomes, (result.outcome, result.note)
+        if result.outcome == "reached":
+            assert result.path_length_m <= sensitive.max_path_m, result.path_length_m
+        if result.outcome != expected:
+            pytest.xfail(f"{sensitive.why}; this run: {result.outcome} after {result.path_length_m:.1f} m")
     assert result.outcome == expected, result.note
 
 

@@ -24,6 +24,13 @@ STALL_S = 15.0                      # a stall: this long ...
 STALL_RADIUS_M = 0.5                # ... without leaving a circle this wide
 STALL_NO_SQUEEZE_M = 5.0            # first answer: keep the preferred margin for this far
 STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting unreachable
+# Whatever the mode: standing this long inside a STALL_RADIUS_M circle ends the run as unreachable.
+# The stall rules above count per obstacle and per known way, and a rover that cycles between
+# them (a car boxed in between a blocked arc ahead and a reverse the setpoint safety will not
+# allow) resets both counts each time round; this bound does not reset. Two of the longest
+# escalations (a known way's three stalls, 36 s, then following's five, 75 s): a rover that stood
+# 129 s and then found its way out (a fresh 8-sector world) is let go on.
+STANDSTILL_GIVE_UP_S = 240.0
 TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target
 
 
@@ -47,6 +54,7 @@ class BugCore:
         self.follower = BoundaryFollower(params, follow_margin_m)
         self.loop = LoopWatch(params)
         self.w_goal = params.radius_m + params.goal_margin_m
+        self.standstill_s = STANDSTILL_GIVE_UP_S   # the paper's planners: inf (no rule it does not state)
         self._ready = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -66,6 +74,7 @@ class BugCore:
         self._goal_free: float | None = None
         self._turn_sign = 0.0
         self._stall_anchor: tuple[Point2D, float] | None = None
+        self._still: tuple[Point2D, float] | None = None   # where the rover stood still since when
         self._yaw = start.yaw_rad
         self._no_squeeze_until_m = 0.0
         self.stalls = 0
@@ -98,6 +107,12 @@ class BugCore:
             return self.finish(PlanStatus.REACHED, f"goal reached after {self.travel_m:.1f} m")
         if self.travel_m > self.max_travel_m:
             return self.finish(PlanStatus.UNREACHABLE, "travel bound exceeded")
+        if self._still is None or here.distance_to(self._still[0]) > STALL_RADIUS_M:
+            self._still = (here, obs.t_s)
+        elif obs.t_s - self._still[1] > self.standstill_s:
+            return self.finish(PlanStatus.UNREACHABLE,
+                               f"no way out it can drive: within {STALL_RADIUS_M:g} m of ({self._still[0].x_m:.1f}, "
+                               f"{self._still[0].y_m:.1f}) for {obs.t_s - self._still[1]:.0f} s, whatever it tried")
         if self.mode is Mode.ROUTE:
             routed = self.route_step(obs, d_goal, moved)
             if routed is not None:

@@ -30,6 +30,8 @@ destination"). The paper states nothing more, so three readings are ours:
 
 from __future__ import annotations
 
+import math
+
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.bug_core import BugCore
 from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D
@@ -78,6 +80,7 @@ class DistBug(BugCore):
         self.paper_rule = paper_rule
         if paper_rule:
             self.name = "distbug-paper"
+            self.standstill_s = math.inf   # the paper states no such rule
         self.minimum = LocalMinimumWatch(LOCAL_MIN_HYSTERESIS_M)
 
     def reset(self, start: Pose2D, goal: Point2D) -> None:

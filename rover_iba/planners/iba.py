@@ -66,7 +66,8 @@ FREE_FROM_M = 0.1
 EDGE_JUMP_M = 0.5        # a neighbour this much farther makes a beam an edge beam
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
-REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before
+REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
+AWAY_FROM_WALL_RAD = math.radians(10.0)   # ...unless the goal lies farther off the other side
 
 
 def choose_side_by_edges(core: BugCore, obs: Observation, default: int) -> int:
@@ -109,6 +110,7 @@ class IntelligentBug(BugCore):
         self.use_memory = memory and params.memory and not paper_rules
         if paper_rules:
             self.name = "iba-paper"
+            self.standstill_s = math.inf
         elif not self.use_memory:
             self.name = "iba-nomem"
 
@@ -129,7 +131,7 @@ class IntelligentBug(BugCore):
         self.revisits = LoopWatch(self.params)
         self.revisits.start(start.point)
         self._at = start.point
-        self._left: tuple[int, float] | None = None   # the side followed and the travel at the last leave
+        self._left: tuple[int, float, float] | None = None   # side followed, travel and yaw at the last leave
 
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
@@ -167,14 +169,17 @@ class IntelligentBug(BugCore):
 
     # ------------------------------------------------------------------ decisions
     def choose_side(self, obs: Observation, d_goal: float) -> int:
-        if not self.paper_rules and self._left is not None and self.travel_m - self._left[1] <= REMEET_M:
+        if not self.paper_rules and self._left is not None and self.travel_m - self._left[1] <= REMEET_M \
+                and self._goal_on_followed_side(obs):
             # Met again right after leaving (the corner the leave aimed past, a wall seen late):
             # the same obstacle, the same way round. Choosing afresh there flipped the side on
             # ArduPilot's SITL (paper, 8 sectors: round block A's north corner, then back round
             # its far side: 74-95 m against 62 m offline), the leave and the meet chattering.
             return self._left[0]
         if self.memory is not None and self.params.memory_side_choice:
-            route = self.plan(obs)
+            # with the body's margin the smeared arcs of wide sectors can close every way (spiral,
+            # 8 sectors, at the inner wall): without it the plan still says which way round
+            route = self.plan(obs) or self.plan(obs, relaxed=True)
             if route is not None:
                 side = side_of_route(route, obs.pose.point, self.goal)
                 if side is not None:
@@ -185,7 +190,24 @@ class IntelligentBug(BugCore):
         return 1 if self.paper_rules else self.params.leave_confirm_steps
 
     def on_leave(self, here: Point2D, reason: str) -> None:
-        self._left = (self.follower.side, self.travel_m)
+        self._left = (self.follower.side, self.travel_m, self._yaw)
+
+    def _goal_on_followed_side(self, obs: Observation) -> bool:
+        """Could what blocks the way now be the followed wall's obstacle (its corner)? Yes while
+        the rover has moved less since the leave than the distance it kept from that wall, or
+        where the goal, seen from here, is not clearly away from the wall's side of the heading
+        at the leave (more than 10 degrees off it on the other side). A rover that turned away
+        from the wall to head for the goal meets something else: in spiral with the 8 sectors,
+        leaving the corridor's outer wall for the goal, it met the inner wall and kept the outer
+        wall's side there, which led back out of the spiral (docs/planners.md)."""
+        assert self._left is not None
+        side, left_at_m, yaw = self._left
+        if self.travel_m - left_at_m < self.follower.w_follow:
+            return True   # still about as near the wall as it kept: that wall, leave and meet chattering
+        # the follower turns away from its wall by +side (heading = wall bearing + side * k * step),
+        # so the wall lies toward -side of the heading
+        turn = wrap_angle(obs.pose.point.bearing_to(self.goal) - yaw)
+        return turn * side <= AWAY_FROM_WALL_RAD
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self.goal_visible(d_goal):
