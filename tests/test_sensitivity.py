@@ -32,7 +32,10 @@ def test_the_table_counts_each_outcome_and_marks_a_flip() -> None:
 
 def test_the_command_runs_every_start_and_writes_the_table(tmp_path: Path) -> None:
     out = tmp_path / "t.md"
+    short = tmp_path / "short.toml"     # the empty world with its goal 3 m off: six runs in a second
+    short.write_text((WORLDS / "empty.toml").read_text().replace('name = "empty"', 'name = "short"')
+                     .replace("x_m = 30.0", "x_m = 3.0"))
     configs = WORLDS.parent
-    assert main(["--worlds", str(WORLDS / "empty.toml"), "--sensors", str(configs / "sensors" / "lidar72.toml"),
+    assert main(["--worlds", str(short), "--sensors", str(configs / "sensors" / "lidar72.toml"),
                  "--vehicle", str(configs / "rover.toml"), "--jobs", "1", "--markdown", str(out)]) == 0
-    assert f"| empty | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in out.read_text()
+    assert f"| short | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in out.read_text()
