@@ -27,8 +27,8 @@ STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting un
 # Whatever the mode: standing this long inside a STALL_RADIUS_M circle ends the run as unreachable.
 # The stall rules above count per obstacle and per known way, and a rover that cycles between
 # them (a car boxed in between a blocked arc ahead and a reverse the setpoint safety will not
-# allow) resets both counts each time round; this bound does not reset. Two of the longest
-# escalations (a known way's three stalls, 36 s, then following's five, 75 s): a rover that stood
+# allow) resets both counts each time round; this bound does not reset. A little over two of the
+# longest escalations (a known way's three stalls, 36 s, then following's five, 75 s): a rover that stood
 # 129 s and then found its way out (a fresh 8-sector world) is let go on.
 STANDSTILL_GIVE_UP_S = 240.0
 TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target
