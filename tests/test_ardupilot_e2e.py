@@ -280,18 +280,22 @@ def test_a_killed_service_leaves_the_rover_to_ardupilots_own_3_s_stop(tmp_path: 
         try:
             assert gcs.pump(120, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.x > 3.0), svc.log()[-1500:]
             svc.stop()                                        # SIGKILL
-            killed = gcs.pump(5, lambda m: m.get_type() == "SYSTEM_TIME")
-            assert killed is not None
-            killed_ms = killed.time_boot_ms
             stopped = gcs.pump(20, lambda m: m.get_type() == "STATUSTEXT" and "target not received" in m.text)
             assert stopped is not None, gcs.texts
+            # STATUSTEXT has no time stamp: the next stamped message in the stream stands for it.
+            # Stamps, not the moment the test reads them: under load the test's reader lags the
+            # stream by seconds of SITL time (a CI run measured the kill 11 s before rest that way)
+            stamped = gcs.pump(5, lambda m: getattr(m, "time_boot_ms", None) is not None)
+            assert stamped is not None
+            stopped_ms = stamped.time_boot_ms
             at_rest = gcs.pump(20, lambda m: m.get_type() == "LOCAL_POSITION_NED"
                                and abs(m.vx) < 0.02 and abs(m.vy) < 0.02)
             assert at_rest is not None
         finally:
             svc.stop()
             gcs.close()
-        assert at_rest.time_boot_ms - killed_ms < 3000 + 2000     # 3 s of the last setpoint, then braking
+        # ArduPilot's own 3 s (its text says so), then braking to rest
+        assert at_rest.time_boot_ms - stopped_ms < 2000, (stopped_ms, at_rest.time_boot_ms)
 
 
 def test_serving_one_mqtt_goal_on_genuine_ardupilot(tmp_path: Path) -> None:
