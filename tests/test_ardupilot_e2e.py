@@ -13,7 +13,6 @@ import math
 import os
 import time
 import warnings
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +20,9 @@ import pytest
 from pymavlink import mavutil
 
 from rover_iba.bench.runner import run_episode
+from rover_iba.bench.sensitivity import nudged
 from rover_iba.config import RoverConfig, load_rover_config
 from rover_iba.mavlink.geodesy import latlon_from_ned
-from rover_iba.types import Pose2D
 from rover_iba.world import World, load_world
 from sitl.attach import sitl_home
 from tests.ardupilot_process import (
@@ -155,9 +154,7 @@ def _nearest_offline_path(w: World, config: RoverConfig, offline_m: float, genui
     for dx, dy, dyaw in NUDGES:
         if abs(genuine_m - best) <= 0.15 * best:
             break
-        s = w.start
-        nudged = replace(w, start=Pose2D(s.x_m + dx, s.y_m + dy, s.yaw_rad + math.radians(dyaw)))
-        r = run_episode(nudged, "iba", config, record=False)
+        r = run_episode(nudged(w, (dx, dy, math.radians(dyaw))), "iba", config, record=False)
         if r.outcome == "reached" and r.path_length_m <= NUDGED_AT_MOST * offline_m and \
                 abs(r.path_length_m - genuine_m) < abs(best - genuine_m):
             best = r.path_length_m
