@@ -37,7 +37,7 @@ import numpy as np
 
 from rover_iba.autopilot import Autopilot
 from rover_iba.clock import Clock
-from rover_iba.config import RoverConfig
+from rover_iba.config import RoverConfig, VehicleLimits
 from rover_iba.errors import CommandRejectedError, ConfigError, LinkError
 from rover_iba.gates import (
     End,
@@ -194,6 +194,11 @@ class Service:
         self._stop_stream: asyncio.Task[None] | None = None   # stop setpoints while engaging (PX4)
 
     @property
+    def drive_vehicle(self) -> VehicleLimits:
+        """The configured vehicle as its autopilot lets the service drive it (PX4: no reversing)."""
+        return self.autopilot.drivable(self.config.vehicle)
+
+    @property
     def autopilot(self) -> Autopilot:
         """The vehicle's autopilot (known from its first HEARTBEAT, before anything is asked)."""
         ap = self.vehicle.autopilot
@@ -308,6 +313,9 @@ class Service:
                 await self.vehicle.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT,
                                            ap.heartbeat_interval_us)
         await self._read_vehicle_params(ap)
+        if self.drive_vehicle != self.config.vehicle:
+            log.warning("%s: the configured vehicle can reverse, but not under %s setpoints: planning without "
+                        "reversing", ap.label, self.autopilot.mode_name(ap.drive_mode))
         await self._wait(ap.ready_wait, lambda: self.vehicle.ready, svc.ready_timeout_s)
         await self._wait("LOCAL_POSITION_NED and ATTITUDE",
                          lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
@@ -478,7 +486,7 @@ class Service:
 
     def _gates(self, version: int) -> tuple[Pipeline, LifetimeGate]:
         """The tick's gates for one goal, in the order docs/reliability.md lists them."""
-        svc, vehicle, planner = self.config.service, self.config.vehicle, self.config.planner
+        svc, vehicle, planner = self.config.service, self.drive_vehicle, self.config.planner
         gates: list[Gate] = [
             OrdersGate(self.orders, version, self),
             LinkGate(svc.link_timeout_s, svc.link_lost_exit_s, svc.stale_s, self),
@@ -504,7 +512,7 @@ class Service:
         planner, the command-lifetime bound, one setpoint. The planner's clock runs only while it
         drives: time the gates held the rover still is not the planner's to count as a stall."""
         v, ap = self.vehicle, self.autopilot
-        planner = make_planner(self.planner_name, self.config.vehicle, self.config.planner,
+        planner = make_planner(self.planner_name, self.drive_vehicle, self.config.planner,
                                setpoint_lifetime_s=self.setpoint_lifetime_s)
         now = self.clock.now()
         pose, _ = v.pose(now)
@@ -566,7 +574,7 @@ class Service:
                     if runnable != cmd:
                         self.stats.unrunnable += 1
                         cmd = runnable
-                    v.send_setpoint(ap.wire(self.config.vehicle, cmd))   # e.g. ArduPilot's car: the rate it needs
+                    v.send_setpoint(ap.wire(self.drive_vehicle, cmd))   # e.g. ArduPilot's car: the rate it needs
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
                 else:

@@ -86,3 +86,17 @@ class Operator:
 
     def on(self, topic: str) -> list[Any]:
         return [h.doc for h in self.heard if h.topic == topic]
+
+
+async def serve_one_goal(broker: Any, x_m: float, y_m: float, hand_over: Callable[[], None], parked: str) -> None:
+    """An operator's one goal to ``rover1`` (``rover-iba --serve``) through ``broker``: wait for the
+    service to say it is ready, let the pilot park the rover (``hand_over``, in a thread) until
+    its state says mode ``parked``, send the goal, require it accepted and then reached."""
+    async with Operator(broker.login("operator")) as op:
+        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("ready"), 150)
+        await asyncio.to_thread(hand_over)    # after its boot, so the autopilot's own start-up has had its say
+        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("mode") == parked, 30)
+        await op.send("rover-iba/rover1/goal", {"id": "g1", "x_m": x_m, "y_m": y_m})
+        ack = await op.wait_for("rover-iba/rover1/ack", lambda d: d.get("id") == "g1", 30)
+        assert ack.doc["accepted"], ack.doc
+        await op.wait_for("rover-iba/rover1/event", lambda d: d.get("event") == "reached", 150)

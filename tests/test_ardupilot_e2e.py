@@ -32,7 +32,7 @@ from tests.ardupilot_process import (
     genuine,
     need_ardupilot,
 )
-from tests.broker_process import Operator, run_broker
+from tests.broker_process import run_broker, serve_one_goal
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
 from tests.figures import record_figure
 from tests.known_misses import known_miss
@@ -311,23 +311,12 @@ def test_serving_one_mqtt_goal_on_genuine_ardupilot(tmp_path: Path) -> None:
         try:
             w = load_world(WORLDS / "single-block.toml")
             goal = w.goal
-            asyncio.run(_one_goal(broker, goal.x_m - w.start.x_m, goal.y_m - w.start.y_m, hand_over))
+            asyncio.run(serve_one_goal(broker, goal.x_m - w.start.x_m, goal.y_m - w.start.y_m, hand_over, "HOLD"))
         finally:
             gcs.close()
             svc.stop()
         ap.stop()
         assert attach_stats(ap)["collisions"] == 0
-
-
-async def _one_goal(broker: Any, x_m: float, y_m: float, hand_over: Any) -> None:
-    async with Operator(broker.login("operator")) as op:
-        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("ready"), 150)
-        await asyncio.to_thread(hand_over)    # after its boot, so the mode switch has had its say
-        await op.wait_for("rover-iba/rover1/state", lambda d: isinstance(d, dict) and d.get("mode") == "HOLD", 30)
-        await op.send("rover-iba/rover1/goal", {"id": "g1", "x_m": x_m, "y_m": y_m})
-        ack = await op.wait_for("rover-iba/rover1/ack", lambda d: d.get("id") == "g1", 30)
-        assert ack.doc["accepted"], ack.doc
-        await op.wait_for("rover-iba/rover1/event", lambda d: d.get("event") == "reached", 150)
 
 
 def test_a_blanked_proximity_sector_is_not_taken_for_free_space(tmp_path: Path) -> None:

@@ -161,3 +161,21 @@ def test_only_ardupilot_gets_its_car_steering_correction_on_the_wire() -> None:
     assert ardupilot.wire(car, cmd).yaw_rate_radps != cmd.yaw_rate_radps   # the correction is there
     assert ardupilot.wire(skid, cmd) == cmd
     assert px4.wire(car, cmd) == cmd and px4.wire(skid, cmd) == cmd        # PX4 converts rates itself
+
+
+def test_a_car_that_can_reverse_is_planned_without_reversing_on_px4_only() -> None:
+    from pathlib import Path
+
+    from rover_iba.config import load_rover_config
+    from rover_iba.planners.base import PlannerParams
+    root = Path(__file__).resolve().parent.parent
+    config = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    car = config.vehicle
+    assert car.can_reverse and car.max_reverse_speed_mps > 0.0
+    on_px4 = Px4Rover().drivable(car)
+    assert not on_px4.can_reverse and on_px4.max_reverse_speed_mps == 0.0
+    assert on_px4.min_turn_radius_m == car.min_turn_radius_m and on_px4.body == car.body
+    assert ArduPilotRover().drivable(car) == car
+    assert Px4Rover().drivable(on_px4) == on_px4
+    assert PlannerParams.from_config(on_px4, config.planner).max_reverse_speed_mps == 0.0   # what it plans
+    assert PlannerParams.from_config(car, config.planner).max_reverse_speed_mps > 0.0

@@ -10,7 +10,7 @@ import numpy as np
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import BoundaryFollower, RangeView, drive
-from rover_iba.planners.bug_core import STALL_RADIUS_M, STANDSTILL_GIVE_UP_S
+from rover_iba.planners.bug_core import NO_REVERSE_STANDSTILL_S, STALL_RADIUS_M, STANDSTILL_GIVE_UP_S
 from rover_iba.planners.distbug import DistBug
 from rover_iba.planners.iba import IntelligentBug
 from rover_iba.sensing import RangeSimulator
@@ -159,3 +159,31 @@ def test_a_rover_that_never_moves_ends_unreachable_after_the_standstill_bound() 
             t += 0.1
     assert IntelligentBug(PlannerParams(), paper_rules=True).standstill_s == math.inf
     assert DistBug(PlannerParams(), paper_rule=True).standstill_s == math.inf
+
+
+def test_a_car_that_cannot_reverse_nose_on_to_a_block_says_unreachable_within_its_shorter_bound() -> None:
+    """Measured on PX4's SIH rover (docs/px4.md): a car that cannot reverse stopped nose-on to
+    paper's block A with 0.4 m to spare, no forward arc free, and stood; PX4 did not hold it still
+    (4-8 mm/s of creep). Offline, from that pose: unreachable, never a collision, within
+    NO_REVERSE_STANDSTILL_S of standing, not STANDSTILL_GIVE_UP_S; the same car allowed to reverse
+    keeps the long bound (it has a way out to try)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from rover_iba.bench.runner import run_episode
+    from rover_iba.config import load_rover_config
+    from rover_iba.world import load_world
+
+    root = Path(__file__).resolve().parent.parent
+    config = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    no_reverse = replace(config, vehicle=replace(config.vehicle, can_reverse=False, max_reverse_speed_mps=0.0))
+    paper = load_world(root / "configs" / "worlds" / "paper.toml")
+    nose_on = replace(paper, start=Pose2D(12.98, -0.25, math.radians(1.5)))   # block A's face at x = 14
+    result = run_episode(nose_on, "iba", no_reverse, record=False)
+    assert result.outcome == "unreachable", result.note
+    assert "no way out" in result.note and result.min_clearance_m > 0.0
+    assert NO_REVERSE_STANDSTILL_S < result.time_s < NO_REVERSE_STANDSTILL_S + 5.0
+    assert IntelligentBug(PlannerParams.from_config(no_reverse.vehicle, no_reverse.planner)).standstill_s \
+        == NO_REVERSE_STANDSTILL_S
+    assert IntelligentBug(PlannerParams.from_config(config.vehicle, config.planner)).standstill_s \
+        == STANDSTILL_GIVE_UP_S

@@ -18,6 +18,7 @@ import json
 import os
 import time
 from contextlib import aclosing
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,7 @@ from tests.sitl_process import start_service
 from tests.timing import measured_once
 
 ROOT = Path(__file__).resolve().parent.parent
+CAR_TOML = ROOT / "configs" / "rover-car.toml"   # PX4's SIH rover is a car
 
 
 def _find() -> tuple[Any, str]:
@@ -53,29 +55,42 @@ NOMINAL = 3.0   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at
 speedup = measured_once(NOMINAL)
 
 
-def _start(tmp_path: Path, world: str) -> Px4Process:
+def _start(tmp_path: Path, world: str, vehicle: Path | None = None) -> Px4Process:
+    """PX4 at ``world``'s start with the world attached; ``vehicle``: the body the sensors carry."""
     assert BUILD is not None
     w = load_world(WORLDS / f"{world}.toml")
     return start_px4(BUILD, w, speedup=speedup(), workdir=tmp_path / "px4", world_path=WORLDS / f"{world}.toml",
-                     trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72)
+                     trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72,
+                     vehicle=vehicle)
 
 
-@known_miss(
-    "measured: 3 reached of 6 (x1.9-2.7, 177-254 s simulated, path 66-74 m, nothing touched); "
-    "3 times the default skid-steer config's turn on the spot at block A, which PX4's Ackermann rover "
-    "cannot run (sent as a stop: 3462 of ~4300 ticks), held it there while the stopped rover crept "
-    "0.1-5.9 mm/s, twice into the block and, blind inside it, through it; needs the car config (docs/px4.md); "
-    "passed in 2 of 3 e2e runs here on 2026-12-16")
-def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path: Path) -> None:
-    w = load_world(WORLDS / "paper.toml")
+PX4_WORLDS = {   # world -> what was measured with the car config (configs/rover-car.toml, x3; docs/px4.md)
+    "paper": "2026-12-17, 3 runs: boxed in nose-on at block A twice (no reversing under OFFBOARD; PX4's "
+             "heading off 9-23 degrees from SIH's truth), then unreachable, nothing touched; once, standing "
+             "there, SIH's rover crept 0.38 m into the block under zero setpoints",
+    "u-trap": "2026-12-17, 1 run: SIH's state diverged (position 1.4e7 m) after 90 s simulated",
+    "clutter": "2026-12-17, 1 run: 46.7 m in, boxed in nose-on, SIH's rover crept into the block while "
+               "stopped (contact after 15 s standing), then unreachable",
+}
+
+
+@pytest.mark.parametrize("world", [pytest.param(w, marks=known_miss(why)) for w, why in PX4_WORLDS.items()])
+def test_a_public_world_is_driven_on_genuine_px4_with_the_car_config_and_nothing_touched(tmp_path: Path,
+                                                                                          world: str) -> None:
+    """The offline outcome with the car config (planned without reversing, as on PX4) and no
+    ground-truth contact; reached: a path at least the straight line."""
+    from rover_iba.bench.runner import run_episode
+    from rover_iba.config import load_rover_config
+
+    w = load_world(WORLDS / f"{world}.toml")
     wall0 = time.monotonic()
-    px4 = _start(tmp_path, "paper")
+    px4 = _start(tmp_path, world, CAR_TOML)
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm",
-                            "--stats", str(tmp_path / "stats.json"), speedup=speedup())
+                            "--config", str(CAR_TOML), "--stats", str(tmp_path / "stats.json"), speedup=speedup())
         try:
-            code = svc.wait(200)
+            code = svc.wait(300)
         finally:
             svc.stop()
     finally:
@@ -85,10 +100,13 @@ def test_the_paper_world_is_reached_on_genuine_px4_with_nothing_touched(tmp_path
     attach = json.loads((tmp_path / "attach.json").read_text()) if (tmp_path / "attach.json").exists() else {}
     assert attach.get("pose_source") == "hil_state_quaternion", attach
     assert collided_rows(tmp_path / "truth.csv") == 0 and attach.get("collisions") == 0, attach
-    assert "PX4: COM_OF_LOSS_T 1" in log, log[-3000:]
-    assert code == 0, f"exit {code} after {wall:.0f} s\n{log[-3000:]}"
-    stats = json.loads((tmp_path / "stats.json").read_text())
-    assert stats["path_length_m"] >= 52.4 - 0.3
+    assert "PX4: COM_OF_LOSS_T 1" in log and "planning without reversing" in log, log[-3000:]
+    config = load_rover_config(CAR_TOML, LIDAR72)
+    offline = run_episode(w, "iba", replace(config, vehicle=p.Px4Rover().drivable(config.vehicle)), record=False)
+    assert code == {"reached": 0, "unreachable": 3}[offline.outcome], f"exit {code} after {wall:.0f} s\n{log[-3000:]}"
+    if offline.outcome == "reached":
+        stats = json.loads((tmp_path / "stats.json").read_text())
+        assert stats["path_length_m"] >= w.start.point.distance_to(w.goal) - 0.3
 
 
 async def _pilot_takes_over(gcs_port: int, timeout_s: float) -> tuple[str, float]:
@@ -213,3 +231,46 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
     assert stopped is not None and stopped < left[0] + 5.0, (left, stopped, texts)
     print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.2f} s later (wall, x{speedup():g}), below 0.1 m/s "
           f"{stopped:.2f} s later; {[t for t in texts if 'ailsafe' in t]}")
+
+
+def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
+    """``--serve --mqtt`` on PX4: the pilot parks the rover in AUTO.LOITER (PX4's Hold) from the
+    ground-station link, an operator's goal (8 m ahead, 3 m to the right: a turn) goes through the
+    broker, the car drives it in OFFBOARD and reports it reached. The open field keeps this test
+    about serving: the planner on PX4 is the paper test's (a single block measured a false
+    "unreachable", boxed in nose-on, and SIH's creep in Hold then touched it: docs/px4.md)."""
+    from pymavlink import mavutil
+
+    from tests.broker_process import run_broker, serve_one_goal
+
+    os.environ.setdefault("MAVLINK20", "1")
+    with run_broker(tmp_path) as broker:
+        px4 = _start(tmp_path, "empty", CAR_TOML)
+        gcs: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255,
+                                              source_component=190)
+        try:
+            svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
+                                "--target-system", str(px4.system_id), "--config", str(CAR_TOML), "--serve",
+                                "--mqtt", broker.url, "--vehicle-id", "rover1", "--arm", speedup=speedup(),
+                                env=broker.env("rover1"))
+
+            def hand_over() -> None:
+                main, sub = p.main_sub(p.AUTO_LOITER)
+                deadline = time.monotonic() + 20.0
+                while time.monotonic() < deadline:
+                    gcs.mav.command_long_send(px4.system_id, 1, p.M.MAV_CMD_DO_SET_MODE, 0,
+                                              p.M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0)
+                    m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
+                    if m is not None and m.get_srcSystem() == px4.system_id and m.custom_mode == p.AUTO_LOITER:
+                        return
+                raise AssertionError("PX4 did not take AUTO.LOITER from the ground station")
+            try:
+                asyncio.run(serve_one_goal(broker, 8.0, 3.0, hand_over, "AUTO.LOITER"))
+            finally:
+                svc.stop()
+        finally:
+            gcs.close()
+            px4.stop()
+    attach = json.loads((tmp_path / "attach.json").read_text())
+    assert attach["collisions"] == 0 and collided_rows(tmp_path / "truth.csv") == 0, attach
+    assert "planning without reversing" in svc.log(), svc.log()[-2000:]

@@ -128,13 +128,37 @@ class ScriptedPx4:
         return M.MAV_RESULT_ACCEPTED
 
 
-async def _start(named: str = "auto") -> tuple[Service, ScriptedPx4, asyncio.Task[None]]:
+async def _start(named: str = "auto", config: RoverConfig | None = None
+                 ) -> tuple[Service, ScriptedPx4, asyncio.Task[None]]:
     a, b = MemoryTransport.pair()
     px4 = ScriptedPx4(b)
     task = asyncio.create_task(px4.serve())
     vehicle = Vehicle(a, Clock(), autopilot_system=SYSID, autopilot=named)
     await vehicle.start()
-    return Service(RoverConfig(), vehicle, Clock(), arm=True), px4, task
+    return Service(config or RoverConfig(), vehicle, Clock(), arm=True), px4, task
+
+
+def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog: Any) -> None:
+    from pathlib import Path
+
+    from rover_iba.config import load_rover_config
+    root = Path(__file__).resolve().parent.parent
+    car = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    assert car.vehicle.can_reverse
+
+    async def go() -> None:
+        service, px4, task = await _start(config=car)
+        with caplog.at_level("WARNING", logger="rover_iba"):
+            outcome = await asyncio.wait_for(service.run(GoalSpec(north_m=1.5, east_m=0.0)), 60)
+        assert outcome == Outcome.REACHED, service.stats.message
+        assert not service.drive_vehicle.can_reverse and service.drive_vehicle.max_reverse_speed_mps == 0.0
+        assert service.drive_vehicle.min_turn_radius_m == car.vehicle.min_turn_radius_m
+        assert service.stats.unrunnable == 0
+        assert max(math.hypot(m.vx, m.vy) for _, m in px4.setpoints) > 0.3
+        await service.vehicle.close()
+        task.cancel()
+    asyncio.run(go())
+    assert any("planning without reversing" in r.getMessage() for r in caplog.records)
 
 
 def test_a_px4_rover_is_driven_in_offboard_with_velocity_setpoints_and_left_in_loiter() -> None:

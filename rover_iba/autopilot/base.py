@@ -108,6 +108,11 @@ class Autopilot(abc.ABC):
         """What the autopilot will actually do with ``command`` (the same, unless it cannot)."""
         return command
 
+    def drivable(self, vehicle: VehicleLimits) -> VehicleLimits:
+        """The vehicle as this autopilot lets the service drive it: the planner is made for these
+        limits, so it never plans a move the setpoint cannot carry (the same, unless it cannot)."""
+        return vehicle
+
     def wire(self, vehicle: VehicleLimits, command: VelocityCommand) -> VelocityCommand:
         """The command as it must be written for this autopilot to make the planner's path (the
         same unless its controller needs a correction, e.g. ArduPilot's car steering)."""

@@ -30,10 +30,15 @@ import enum
 import math
 import struct
 from collections.abc import Mapping
+from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from rover_iba.autopilot.base import Autopilot, ModeRequest, VehicleStatus
 from rover_iba.mavlink.dialect import TYPE_MASK_VELOCITY, MAVMessage, mavlink
 from rover_iba.types import VelocityCommand
+
+if TYPE_CHECKING:
+    from rover_iba.config import VehicleLimits
 
 M = mavlink
 PRESTREAM_S = 1.0              # setpoints before asking for OFFBOARD (PX4 needs them above 2 Hz)
@@ -184,6 +189,13 @@ class Px4Rover(Autopilot):
         if command.speed_mps > 0.0 or (command.speed_mps == 0.0 and command.yaw_rate_radps == 0.0):
             return command
         return VelocityCommand(0.0, 0.0, command.status, command.mode, command.note)
+
+    def drivable(self, vehicle: VehicleLimits) -> VehicleLimits:
+        """No reversing: an OFFBOARD velocity is a speed (its norm) and a course, so a car that
+        can reverse under a pilot still cannot under the service, and its planner must know."""
+        if not vehicle.can_reverse:
+            return vehicle
+        return replace(vehicle, can_reverse=False, max_reverse_speed_mps=0.0)
 
     def setpoint_lifetime_s(self, params: Mapping[str, float]) -> float:
         loss_t = params.get("COM_OF_LOSS_T", DEFAULT_OF_LOSS_T_S)

@@ -31,6 +31,11 @@ STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting un
 # longest escalations (a known way's three stalls, 36 s, then following's five, 75 s): a rover that stood
 # 129 s and then found its way out (a fresh 8-sector world) is let go on.
 STANDSTILL_GIVE_UP_S = 240.0
+# A car that cannot reverse (PX4's OFFBOARD, or a config that says so) has nothing left to try once
+# it has stood through both sides' escalations (a stall every STALL_S): standing on does not open an
+# arc, and an autopilot that does not hold a stopped rover quite still (PX4's SIH rover crept 4-8 mm/s
+# under zero-velocity setpoints, measured: docs/px4.md) drifts toward what it faces meanwhile.
+NO_REVERSE_STANDSTILL_S = 60.0
 TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target
 
 
@@ -54,7 +59,8 @@ class BugCore:
         self.follower = BoundaryFollower(params, follow_margin_m)
         self.loop = LoopWatch(params)
         self.w_goal = params.radius_m + params.goal_margin_m
-        self.standstill_s = STANDSTILL_GIVE_UP_S   # the paper's planners: inf (no rule it does not state)
+        boxed_for_good = params.car and params.max_reverse_speed_mps <= 0.0
+        self.standstill_s = NO_REVERSE_STANDSTILL_S if boxed_for_good else STANDSTILL_GIVE_UP_S   # paper's: inf
         self._ready = False
 
     # ------------------------------------------------------------------ lifecycle
