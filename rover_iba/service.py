@@ -315,7 +315,7 @@ class Service:
         await self._read_vehicle_params(ap)
         if self.drive_vehicle != self.config.vehicle:
             log.warning("%s: the configured vehicle can reverse, but not under %s setpoints: planning without "
-                        "reversing", ap.label, self.autopilot.mode_name(ap.drive_mode))
+                        "reversing", ap.label, ap.mode_name(ap.drive_mode))
         await self._wait(ap.ready_wait, lambda: self.vehicle.ready, svc.ready_timeout_s)
         await self._wait("LOCAL_POSITION_NED and ATTITUDE",
                          lambda: self.vehicle.pose(self.clock.now())[0] is not None, svc.ready_timeout_s)
@@ -511,8 +511,8 @@ class Service:
         Each tick: one :class:`Tick` of the vehicle's state, the gates (rover_iba/gates/), the
         planner, the command-lifetime bound, one setpoint. The planner's clock runs only while it
         drives: time the gates held the rover still is not the planner's to count as a stall."""
-        v, ap = self.vehicle, self.autopilot
-        planner = make_planner(self.planner_name, self.drive_vehicle, self.config.planner,
+        v, ap, drivable = self.vehicle, self.autopilot, self.drive_vehicle
+        planner = make_planner(self.planner_name, drivable, self.config.planner,
                                setpoint_lifetime_s=self.setpoint_lifetime_s)
         now = self.clock.now()
         pose, _ = v.pose(now)
@@ -574,7 +574,7 @@ class Service:
                     if runnable != cmd:
                         self.stats.unrunnable += 1
                         cmd = runnable
-                    v.send_setpoint(ap.wire(self.drive_vehicle, cmd))   # e.g. ArduPilot's car: the rate it needs
+                    v.send_setpoint(ap.wire(drivable, cmd))   # e.g. ArduPilot's car: the rate it needs
                     if released_by_range and v.range_arrived_perf is not None:
                         self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
                 else:

@@ -18,7 +18,7 @@ import pytest
 from rover_iba.mqtt.connection import BrokerLogin, make_client
 from sitl.rigs.mqtt_broker import MOSQUITTO, ROOT, Broker, run_broker
 
-__all__ = ["ROOT", "Broker", "Operator", "need_mosquitto", "run_broker"]
+__all__ = ["ROOT", "Broker", "Operator", "need_mosquitto", "run_broker", "serve_one_goal"]
 need_mosquitto = pytest.mark.skipif(MOSQUITTO is None, reason="authentication and ACLs need mosquitto")
 
 

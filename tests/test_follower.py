@@ -164,7 +164,7 @@ def test_a_rover_that_never_moves_ends_unreachable_after_the_standstill_bound() 
 def test_a_car_that_cannot_reverse_nose_on_to_a_block_says_unreachable_within_its_shorter_bound() -> None:
     """Measured on PX4's SIH rover (docs/px4.md): a car that cannot reverse stopped nose-on to
     paper's block A with 0.4 m to spare, no forward arc free, and stood; PX4 did not hold it still
-    (4-8 mm/s of creep). Offline, from that pose: unreachable, never a collision, within
+    (4-10 mm/s of creep). Offline, from that pose: unreachable, never a collision, within
     NO_REVERSE_STANDSTILL_S of standing, not STANDSTILL_GIVE_UP_S; the same car allowed to reverse
     keeps the long bound (it has a way out to try)."""
     from dataclasses import replace

@@ -66,11 +66,11 @@ def _start(tmp_path: Path, world: str, vehicle: Path | None = None) -> Px4Proces
 
 PX4_WORLDS = {   # world -> what was measured with the car config (configs/rover-car.toml, x3; docs/px4.md)
     "paper": "2026-12-17, 3 runs: boxed in nose-on at block A twice (no reversing under OFFBOARD; PX4's "
-             "heading off 9-23 degrees from SIH's truth), then unreachable, nothing touched; once, standing "
-             "there, SIH's rover crept 0.38 m into the block under zero setpoints",
-    "u-trap": "2026-12-17, 1 run: SIH's state diverged (position 1.4e7 m) after 90 s simulated",
+             "heading about 9 degrees off SIH's truth on the way), then unreachable, nothing touched; once, "
+             "standing there, SIH's rover crept 0.38 m into the block under zero setpoints (docs/px4.md)",
+    "u-trap": "2026-12-17, 1 run: SIH's state diverged (position 1.4e7 m) after 90 s simulated (docs/px4.md)",
     "clutter": "2026-12-17, 1 run: 46.7 m in, boxed in nose-on, SIH's rover crept into the block while "
-               "stopped (contact after 15 s standing), then unreachable",
+               "stopped (contact after 15 s standing), then unreachable (docs/px4.md)",
 }
 
 
@@ -102,8 +102,11 @@ def test_a_public_world_is_driven_on_genuine_px4_with_the_car_config_and_nothing
     assert collided_rows(tmp_path / "truth.csv") == 0 and attach.get("collisions") == 0, attach
     assert "PX4: COM_OF_LOSS_T 1" in log and "planning without reversing" in log, log[-3000:]
     config = load_rover_config(CAR_TOML, LIDAR72)
-    offline = run_episode(w, "iba", replace(config, vehicle=p.Px4Rover().drivable(config.vehicle)), record=False)
-    assert code == {"reached": 0, "unreachable": 3}[offline.outcome], f"exit {code} after {wall:.0f} s\n{log[-3000:]}"
+    offline = run_episode(w, config.planner.name, replace(config, vehicle=p.Px4Rover().drivable(config.vehicle)),
+                          record=False)
+    exits = {"reached": 0, "unreachable": 3}
+    assert offline.outcome in exits, f"offline: {offline.outcome} ({offline.note})"
+    assert code == exits[offline.outcome], f"exit {code} after {wall:.0f} s\n{log[-3000:]}"
     if offline.outcome == "reached":
         stats = json.loads((tmp_path / "stats.json").read_text())
         assert stats["path_length_m"] >= w.start.point.distance_to(w.goal) - 0.3
@@ -255,13 +258,16 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
                                 env=broker.env("rover1"))
 
             def hand_over() -> None:
+                while gcs.recv_match(blocking=False) is not None:   # what PX4 sent before we asked
+                    pass
                 main, sub = p.main_sub(p.AUTO_LOITER)
                 deadline = time.monotonic() + 20.0
                 while time.monotonic() < deadline:
                     gcs.mav.command_long_send(px4.system_id, 1, p.M.MAV_CMD_DO_SET_MODE, 0,
                                               p.M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, 0, 0, 0, 0)
                     m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0)
-                    if m is not None and m.get_srcSystem() == px4.system_id and m.custom_mode == p.AUTO_LOITER:
+                    if (m is not None and m.get_srcSystem() == px4.system_id and m.get_srcComponent() == 1
+                            and m.custom_mode == p.AUTO_LOITER):
                         return
                 raise AssertionError("PX4 did not take AUTO.LOITER from the ground station")
             try:
@@ -273,4 +279,5 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
             px4.stop()
     attach = json.loads((tmp_path / "attach.json").read_text())
     assert attach["collisions"] == 0 and collided_rows(tmp_path / "truth.csv") == 0, attach
-    assert "planning without reversing" in svc.log(), svc.log()[-2000:]
+    log = svc.log()
+    assert "PX4: COM_OF_LOSS_T 1" in log and "planning without reversing" in log, log[-2000:]

@@ -138,13 +138,21 @@ async def _start(named: str = "auto", config: RoverConfig | None = None
     return Service(config or RoverConfig(), vehicle, Clock(), arm=True), px4, task
 
 
-def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog: Any) -> None:
+def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog: Any, monkeypatch: Any) -> None:
     from pathlib import Path
 
+    import rover_iba.service
     from rover_iba.config import load_rover_config
     root = Path(__file__).resolve().parent.parent
     car = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
     assert car.vehicle.can_reverse
+    made_for: list[Any] = []     # the vehicle each planner the service made was made for
+    real_make = rover_iba.service.make_planner
+
+    def recording_make(name: str, vehicle: Any, *args: Any, **kwargs: Any) -> Any:
+        made_for.append(vehicle)
+        return real_make(name, vehicle, *args, **kwargs)
+    monkeypatch.setattr(rover_iba.service, "make_planner", recording_make)
 
     async def go() -> None:
         service, px4, task = await _start(config=car)
@@ -155,6 +163,8 @@ def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog
         assert service.drive_vehicle.min_turn_radius_m == car.vehicle.min_turn_radius_m
         assert service.stats.unrunnable == 0
         assert max(math.hypot(m.vx, m.vy) for _, m in px4.setpoints) > 0.3
+        driven = made_for[-1]                    # the one drive_to made (the first only checks the name)
+        assert not driven.can_reverse and driven.max_reverse_speed_mps == 0.0 and driven.is_car
         await service.vehicle.close()
         task.cancel()
     asyncio.run(go())

@@ -26,17 +26,16 @@ BINARY = Path(os.environ.get("ARDUPILOT_ROVER_SITL", ""))
                     reason="ARDUPILOT_ROVER_SITL is not set to an ardurover binary")
 def test_genuine_sitl_still_does_what_was_recorded() -> None:
     recorded = json.loads(FIXTURE.read_text(encoding="utf-8"))
-    gaps = []
-    for _ in range(3):   # a run whose lidar feed paused (the host stalled the client) is recorded again
-        again = record_genuine(BINARY, default_files(BINARY))
-        gaps.append(again["feed"]["max_gap_s"])
-        if again["feed"]["steady"]:
-            break
-    else:
+    # Recorded at x2: the feed's 0.4 s steadiness bound is simulated time, so the scripted client
+    # may be stalled 0.2 s of wall time. At x4 (0.1 s) three tries in a row were stalled on the
+    # 2-core machine, 0.40-0.46 s simulated, and spent 99 s before the skip; x10 and x4
+    # recordings agreed (tests/fidelity_compare.py), the speed-up is not what is compared.
+    again = record_genuine(BINARY, default_files(BINARY), speedup=2.0)
+    if not again["feed"]["steady"]:
         # what ArduPilot does after a feed pause is not what was recorded, by design: the host, not
         # ArduPilot, failed to give the scripted client its time, so there is nothing to compare
-        pytest.skip(f"the host stalled the scripted client in 3 of 3 recordings (longest feed gaps {gaps} s, "
-                    "steady means <= 0.4 s): not a measurement of ArduPilot")
+        pytest.skip(f"the host stalled the scripted client (longest feed gap {again['feed']['max_gap_s']} s "
+                    "simulated at x2, steady means <= 0.4 s): not a measurement of ArduPilot")
     assert again["header"]["what"] == "genuine ArduRover SITL"
     found = compare(recorded, again)
     assert found == [], "\n".join(found)

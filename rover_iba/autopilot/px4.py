@@ -193,7 +193,7 @@ class Px4Rover(Autopilot):
     def drivable(self, vehicle: VehicleLimits) -> VehicleLimits:
         """No reversing: an OFFBOARD velocity is a speed (its norm) and a course, so a car that
         can reverse under a pilot still cannot under the service, and its planner must know."""
-        if not vehicle.can_reverse:
+        if not (vehicle.is_car and vehicle.can_reverse):   # a skid rover's planner never reverses
             return vehicle
         return replace(vehicle, can_reverse=False, max_reverse_speed_mps=0.0)
 

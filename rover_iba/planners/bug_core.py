@@ -33,7 +33,7 @@ STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting un
 STANDSTILL_GIVE_UP_S = 240.0
 # A car that cannot reverse (PX4's OFFBOARD, or a config that says so) has nothing left to try once
 # it has stood through both sides' escalations (a stall every STALL_S): standing on does not open an
-# arc, and an autopilot that does not hold a stopped rover quite still (PX4's SIH rover crept 4-8 mm/s
+# arc, and an autopilot that does not hold a stopped rover quite still (PX4's SIH rover crept 4-10 mm/s
 # under zero-velocity setpoints, measured: docs/px4.md) drifts toward what it faces meanwhile.
 NO_REVERSE_STANDSTILL_S = 60.0
 TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target

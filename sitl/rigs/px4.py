@@ -58,9 +58,9 @@ ROVER_PARAMS: dict[str, float] = {
     "COM_OF_LOSS_T": 1.0,      # PX4's default, which the speed factor would otherwise scale
     "RO_SPEED_P": 0.2,         # the airframe's 0.001 leaves the speed loop open: at 0.44 m/s the SIH rover
                                # never broke away from its static friction (measured)
-    "RO_SPEED_I": 0.0,         # held still by zero-velocity setpoints, the SIH rover crept 8.3 mm/s with
-                               # 0.4, 9.5 with 0.1, 4.2 with 0 (its EKF, 30 s, x3; driving 0.43-0.48 m/s
-                               # at 0.44 asked either way): docs/px4.md
+    "RO_SPEED_I": 0.0,         # under zero-velocity setpoints the SIH rover crept 8.3 mm/s with 0.4,
+                               # 9.5 with 0.1, 4.2 with 0 (its EKF, 30 s, x3); with 0 it still drove
+                               # 0.43-0.48 m/s asked 0.44: docs/px4.md
     "RO_MAX_THR_SPEED": 2.6,   # the SIH rover's speed per unit throttle near 0.44 m/s (feed-forward)
     "RO_ACCEL_LIM": 1.0,       # gentle speed steps: no breakaway overshoot
     "RO_SPEED_LIM": 0.44,      # the vehicle's top speed (configs/rover.toml), as WP_SPEED on ArduPilot
