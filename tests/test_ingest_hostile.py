@@ -1,5 +1,6 @@
-"""Hostile frames into the ingest path (issue 6): 100,000 mutated frames (the script does a
-million), and frames from systems and components that are not the autopilot."""
+"""Hostile frames into the ingest path (issue 6): 40,000 mutated frames (the script does a
+million; 100,000 here took 45 s of make test on the 2-core machine), and frames from systems and
+components that are not the autopilot."""
 
 from __future__ import annotations
 
@@ -17,15 +18,16 @@ from rover_iba.types import Pose2D
 from sitl.rigs.fuzz import run
 
 
-def test_100k_mutated_frames_no_crash_no_non_finite_every_message_accounted() -> None:
-    result = run(100_000, seed=7)
+def test_40k_mutated_frames_no_crash_no_non_finite_every_message_accounted() -> None:
+    result = run(40_000, seed=7)
     failures = {k: v for k, v in result["failures"].items() if not k.startswith("not encodable")}
     assert failures == {}, failures
     assert result["accounted"], (result["delivered"], result["outcomes"])
+    # seed 7 measured: 13,318 bad frames, 19,614 applied, 7,223 dropped, 1,999 planner steps
     assert result["codec"]["bad_frames"] > 10_000          # the byte-level mutations were seen and counted
-    assert result["outcomes"]["dropped"] > 10_000 and result["outcomes"]["applied"] > 10_000
-    assert result["planner_steps"] > 2_000
-    assert result["failures"].get("not encodable (skipped)", 0) < 1_000
+    assert result["outcomes"]["dropped"] > 4_000 and result["outcomes"]["applied"] > 10_000
+    assert result["planner_steps"] > 1_000
+    assert result["failures"].get("not encodable (skipped)", 0) < 400
 
 
 def _vehicle() -> tuple[Vehicle, FrameCodec]:
