@@ -164,6 +164,7 @@ def test_only_ardupilot_gets_its_car_steering_correction_on_the_wire() -> None:
 
 
 def test_a_car_that_can_reverse_is_planned_without_reversing_on_px4_only() -> None:
+    from dataclasses import replace
     from pathlib import Path
 
     from rover_iba.config import load_rover_config
@@ -177,5 +178,8 @@ def test_a_car_that_can_reverse_is_planned_without_reversing_on_px4_only() -> No
     assert on_px4.min_turn_radius_m == car.min_turn_radius_m and on_px4.body == car.body
     assert ArduPilotRover().drivable(car) == car
     assert Px4Rover().drivable(on_px4) == on_px4
+    skid = load_rover_config(root / "configs" / "rover.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
+    skid_that_may_reverse = replace(skid, can_reverse=True, max_reverse_speed_mps=0.3)
+    assert Px4Rover().drivable(skid_that_may_reverse) == skid_that_may_reverse   # its planner never reverses
     assert PlannerParams.from_config(on_px4, config.planner).max_reverse_speed_mps == 0.0   # what it plans
     assert PlannerParams.from_config(car, config.planner).max_reverse_speed_mps > 0.0

@@ -23,7 +23,8 @@ def test_40k_mutated_frames_no_crash_no_non_finite_every_message_accounted() -> 
     failures = {k: v for k, v in result["failures"].items() if not k.startswith("not encodable")}
     assert failures == {}, failures
     assert result["accounted"], (result["delivered"], result["outcomes"])
-    # seed 7 measured: 13,318 bad frames, 19,614 applied, 7,223 dropped, 1,999 planner steps
+    # seed 7 measured: 13,318 bad frames, 19,614 applied, 7,223 dropped, 1,999 planner steps (2,000 at
+    # most: a step every 20 frames), no frame left not encodable
     assert result["codec"]["bad_frames"] > 10_000          # the byte-level mutations were seen and counted
     assert result["outcomes"]["dropped"] > 4_000 and result["outcomes"]["applied"] > 10_000
     assert result["planner_steps"] > 1_000

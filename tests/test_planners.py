@@ -1,5 +1,5 @@
 """Layer 1 and 2: IBA on every public world with both layouts, the other planners on every world
-(three of them per world: ROVER_IBA_FULL_SUITE=1 for all), and properties on generated worlds."""
+(two of the three families per world: ROVER_IBA_FULL_SUITE=1 for all), and properties on generated worlds."""
 
 from __future__ import annotations
 

@@ -258,8 +258,9 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
                                 env=broker.env("rover1"))
 
             def hand_over() -> None:
-                while gcs.recv_match(blocking=False) is not None:   # what PX4 sent before we asked
-                    pass
+                for _ in range(100_000):                 # what PX4 sent before we asked
+                    if gcs.recv_match(blocking=False) is None:
+                        break
                 main, sub = p.main_sub(p.AUTO_LOITER)
                 deadline = time.monotonic() + 20.0
                 while time.monotonic() < deadline:

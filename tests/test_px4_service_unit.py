@@ -163,7 +163,8 @@ def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog
         assert service.drive_vehicle.min_turn_radius_m == car.vehicle.min_turn_radius_m
         assert service.stats.unrunnable == 0
         assert max(math.hypot(m.vx, m.vy) for _, m in px4.setpoints) > 0.3
-        driven = made_for[-1]                    # the one drive_to made (the first only checks the name)
+        assert len(made_for) == 2                # run's early check of the name, then drive_to's
+        driven = made_for[-1]
         assert not driven.can_reverse and driven.max_reverse_speed_mps == 0.0 and driven.is_car
         await service.vehicle.close()
         task.cancel()

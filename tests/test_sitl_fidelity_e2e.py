@@ -26,8 +26,9 @@ BINARY = Path(os.environ.get("ARDUPILOT_ROVER_SITL", ""))
                     reason="ARDUPILOT_ROVER_SITL is not set to an ardurover binary")
 def test_genuine_sitl_still_does_what_was_recorded() -> None:
     recorded = json.loads(FIXTURE.read_text(encoding="utf-8"))
-    # Recorded at x2: the feed's 0.4 s steadiness bound is simulated time, so the scripted client
-    # may be stalled 0.2 s of wall time. At x4 (0.1 s) three tries in a row were stalled on the
+    # Recorded at x2: the feed's 0.4 s steadiness bound is simulated time (the 0.1 s sweep period
+    # included), so the scripted client may be stalled about 0.15 s of wall time, twice what it may
+    # at x4. At x4 three tries in a row were stalled on the
     # 2-core machine, 0.40-0.46 s simulated, and spent 99 s before the skip; x10 and x4
     # recordings agreed (tests/fidelity_compare.py), the speed-up is not what is compared.
     again = record_genuine(BINARY, default_files(BINARY), speedup=2.0)
