@@ -484,9 +484,10 @@ class Service:
                 await asyncio.wait_for(self.vehicle.range_arrived.wait(), self.clock.wall(left))
         return self.vehicle.range_arrived.is_set()
 
-    def _gates(self, version: int) -> tuple[Pipeline, LifetimeGate]:
-        """The tick's gates for one goal, in the order docs/reliability.md lists them."""
-        svc, vehicle, planner = self.config.service, self.drive_vehicle, self.config.planner
+    def _gates(self, version: int, vehicle: VehicleLimits) -> tuple[Pipeline, LifetimeGate]:
+        """The tick's gates for one goal, in the order docs/reliability.md lists them, for
+        ``vehicle`` as it is driven (:attr:`drive_vehicle`)."""
+        svc, planner = self.config.service, self.config.planner
         gates: list[Gate] = [
             OrdersGate(self.orders, version, self),
             LinkGate(svc.link_timeout_s, svc.link_lost_exit_s, svc.stale_s, self),
@@ -521,7 +522,7 @@ class Service:
         version = self.orders.version if version is None else version
         self.goal_id, self.goal_point, self.goal_version = goal_id, goal, version
         self.event(f"driving to N{goal.x_m:.1f} E{goal.y_m:.1f} ({self.planner_name})")
-        pipeline, lifetime = self._gates(version)
+        pipeline, lifetime = self._gates(version, drivable)
         dt = 1.0 / self.config.planner.control_rate_hz
         last_t = now - dt
         last_pose = pose

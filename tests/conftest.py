@@ -11,6 +11,7 @@ from rover_iba.config import RoverConfig, load_rover_config
 ROOT = Path(__file__).resolve().parent.parent
 WORLDS = ROOT / "configs" / "worlds"
 ROVER_TOML = ROOT / "configs" / "rover.toml"
+CAR_TOML = ROOT / "configs" / "rover-car.toml"
 LIDAR72 = ROOT / "configs" / "sensors" / "lidar72.toml"
 ARDUPILOT8 = ROOT / "configs" / "sensors" / "ardupilot8.toml"
 

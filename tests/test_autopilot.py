@@ -23,6 +23,7 @@ from rover_iba.gates import End, Pass, PilotGate
 from rover_iba.mavlink.dialect import TYPE_MASK_VELOCITY, TYPE_MASK_VELOCITY_YAW_RATE, RoverMode
 from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.types import VelocityCommand
+from tests.conftest import CAR_TOML, LIDAR72, ROVER_TOML
 from tests.test_gates import tick
 
 BOTH = [ArduPilotRover(), Px4Rover(yaw_gain=5.0)]
@@ -148,13 +149,10 @@ def test_px4_takes_its_yaw_gain_from_the_vehicle_and_warns_of_a_failsafe_that_dr
 
 
 def test_only_ardupilot_gets_its_car_steering_correction_on_the_wire() -> None:
-    from pathlib import Path
-
     from rover_iba.car_steering import wire_command
     from rover_iba.config import load_rover_config
-    root = Path(__file__).resolve().parent.parent
-    car = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
-    skid = load_rover_config(root / "configs" / "rover.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
+    car = load_rover_config(CAR_TOML, LIDAR72).vehicle
+    skid = load_rover_config(ROVER_TOML, LIDAR72).vehicle
     cmd = VelocityCommand(0.44, 0.3)
     ardupilot, px4 = ArduPilotRover(), Px4Rover()
     assert ardupilot.wire(car, cmd) == wire_command(car, cmd)
@@ -165,12 +163,10 @@ def test_only_ardupilot_gets_its_car_steering_correction_on_the_wire() -> None:
 
 def test_a_car_that_can_reverse_is_planned_without_reversing_on_px4_only() -> None:
     from dataclasses import replace
-    from pathlib import Path
 
     from rover_iba.config import load_rover_config
     from rover_iba.planners.base import PlannerParams
-    root = Path(__file__).resolve().parent.parent
-    config = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    config = load_rover_config(CAR_TOML, LIDAR72)
     car = config.vehicle
     assert car.can_reverse and car.max_reverse_speed_mps > 0.0
     on_px4 = Px4Rover().drivable(car)
@@ -178,7 +174,7 @@ def test_a_car_that_can_reverse_is_planned_without_reversing_on_px4_only() -> No
     assert on_px4.min_turn_radius_m == car.min_turn_radius_m and on_px4.body == car.body
     assert ArduPilotRover().drivable(car) == car
     assert Px4Rover().drivable(on_px4) == on_px4
-    skid = load_rover_config(root / "configs" / "rover.toml", root / "configs" / "sensors" / "lidar72.toml").vehicle
+    skid = load_rover_config(ROVER_TOML, LIDAR72).vehicle
     skid_that_may_reverse = replace(skid, can_reverse=True, max_reverse_speed_mps=0.3)
     assert Px4Rover().drivable(skid_that_may_reverse) == skid_that_may_reverse   # its planner never reverses
     assert PlannerParams.from_config(on_px4, config.planner).max_reverse_speed_mps == 0.0   # what it plans

@@ -168,16 +168,15 @@ def test_a_car_that_cannot_reverse_nose_on_to_a_block_says_unreachable_within_it
     NO_REVERSE_STANDSTILL_S of standing, not STANDSTILL_GIVE_UP_S; the same car allowed to reverse
     keeps the long bound (it has a way out to try)."""
     from dataclasses import replace
-    from pathlib import Path
 
     from rover_iba.bench.runner import run_episode
     from rover_iba.config import load_rover_config
     from rover_iba.world import load_world
+    from tests.conftest import CAR_TOML, LIDAR72, WORLDS
 
-    root = Path(__file__).resolve().parent.parent
-    config = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    config = load_rover_config(CAR_TOML, LIDAR72)
     no_reverse = replace(config, vehicle=replace(config.vehicle, can_reverse=False, max_reverse_speed_mps=0.0))
-    paper = load_world(root / "configs" / "worlds" / "paper.toml")
+    paper = load_world(WORLDS / "paper.toml")
     nose_on = replace(paper, start=Pose2D(12.98, -0.25, math.radians(1.5)))   # block A's face at x = 14
     result = run_episode(nose_on, "iba", no_reverse, record=False)
     assert result.outcome == "unreachable", result.note

@@ -28,14 +28,13 @@ from rover_iba.autopilot import px4 as p
 from rover_iba.world import load_world
 from sitl.rigs.px4 import ENV, Px4Process, find_px4, start_px4
 from tests.ardupilot_process import collided_rows, ekf_goal
-from tests.conftest import LIDAR72, WORLDS
+from tests.conftest import CAR_TOML, LIDAR72, WORLDS
 from tests.known_misses import known_miss
 from tests.relay import SETPOINTS_IN_FLIGHT, Relay
 from tests.sitl_process import start_service
 from tests.timing import measured_once
 
 ROOT = Path(__file__).resolve().parent.parent
-CAR_TOML = ROOT / "configs" / "rover-car.toml"   # PX4's SIH rover is a car
 
 
 def _find() -> tuple[Any, str]:
@@ -62,6 +61,14 @@ def _start(tmp_path: Path, world: str, vehicle: Path | None = None) -> Px4Proces
     return start_px4(BUILD, w, speedup=speedup(), workdir=tmp_path / "px4", world_path=WORLDS / f"{world}.toml",
                      trajectory=tmp_path / "truth.csv", attach_stats=tmp_path / "attach.json", sensors=LIDAR72,
                      vehicle=vehicle)
+
+
+def _ground_station(px4: Px4Process) -> Any:
+    """A pymavlink ground station (255/190) on PX4's ground-station link."""
+    from pymavlink import mavutil
+
+    os.environ.setdefault("MAVLINK20", "1")
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255, source_component=190)
 
 
 PX4_WORLDS = {   # world -> what was measured with the car config (configs/rover-car.toml, x3; docs/px4.md)
@@ -189,13 +196,9 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
 def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) -> None:
     """SIGKILL while driving: PX4 leaves OFFBOARD once COM_OF_LOSS_T has passed without a
     setpoint and brakes (COM_OBL_RC_ACT 0, Position mode), seen from its ground-station link."""
-    from pymavlink import mavutil
-
     w = load_world(WORLDS / "paper.toml")
     px4 = _start(tmp_path, "paper")
-    os.environ.setdefault("MAVLINK20", "1")
-    gcs: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255,
-                                          source_component=190)
+    gcs = _ground_station(px4)
     try:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
@@ -242,15 +245,11 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
     broker, the car drives it in OFFBOARD and reports it reached. The open field keeps this test
     about serving: the planner on PX4 is the paper test's (a single block measured a false
     "unreachable", boxed in nose-on, and SIH's creep in Hold then touched it: docs/px4.md)."""
-    from pymavlink import mavutil
-
     from tests.broker_process import run_broker, serve_one_goal
 
-    os.environ.setdefault("MAVLINK20", "1")
     with run_broker(tmp_path) as broker:
         px4 = _start(tmp_path, "empty", CAR_TOML)
-        gcs: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255,
-                                              source_component=190)
+        gcs = _ground_station(px4)
         try:
             svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                                 "--target-system", str(px4.system_id), "--config", str(CAR_TOML), "--serve",

@@ -139,12 +139,10 @@ async def _start(named: str = "auto", config: RoverConfig | None = None
 
 
 def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog: Any, monkeypatch: Any) -> None:
-    from pathlib import Path
-
     import rover_iba.service
     from rover_iba.config import load_rover_config
-    root = Path(__file__).resolve().parent.parent
-    car = load_rover_config(root / "configs" / "rover-car.toml", root / "configs" / "sensors" / "lidar72.toml")
+    from tests.conftest import CAR_TOML, LIDAR72
+    car = load_rover_config(CAR_TOML, LIDAR72)
     assert car.vehicle.can_reverse
     made_for: list[Any] = []     # the vehicle each planner the service made was made for
     real_make = rover_iba.service.make_planner

@@ -39,6 +39,14 @@ NO_REVERSE_STANDSTILL_S = 60.0
 TURN_DONE_RAD = math.radians(20.0)  # a turn on the spot counts as done this close to its target
 
 
+def _anchored(anchor: tuple[Point2D, float] | None, here: Point2D, t_s: float) -> tuple[Point2D, float]:
+    """Where and since when the rover has stayed inside a STALL_RADIUS_M circle: ``anchor`` kept
+    while ``here`` is inside its circle, a new one from ``here`` and ``t_s`` otherwise."""
+    if anchor is None or here.distance_to(anchor[0]) > STALL_RADIUS_M:
+        return here, t_s
+    return anchor
+
+
 class Mode(enum.Enum):
     MOTION_TO_GOAL = "motion_to_goal"
     FOLLOW_LEFT = "follow_left"      # obstacle on the robot's right, turning left round it
@@ -113,9 +121,8 @@ class BugCore:
             return self.finish(PlanStatus.REACHED, f"goal reached after {self.travel_m:.1f} m")
         if self.travel_m > self.max_travel_m:
             return self.finish(PlanStatus.UNREACHABLE, "travel bound exceeded")
-        if self._still is None or here.distance_to(self._still[0]) > STALL_RADIUS_M:
-            self._still = (here, obs.t_s)
-        elif obs.t_s - self._still[1] > self.standstill_s:
+        self._still = _anchored(self._still, here, obs.t_s)
+        if obs.t_s - self._still[1] > self.standstill_s:
             return self.finish(PlanStatus.UNREACHABLE,
                                f"no way out it can drive: within {STALL_RADIUS_M:g} m of ({self._still[0].x_m:.1f}, "
                                f"{self._still[0].y_m:.1f}) for {obs.t_s - self._still[1]:.0f} s, whatever it tried")
@@ -203,9 +210,8 @@ class BugCore:
         3. after STALL_GIVE_UP stalls on one obstacle, report the goal unreachable: the run must end.
         """
         here = obs.pose.point
-        if self._stall_anchor is None or here.distance_to(self._stall_anchor[0]) > STALL_RADIUS_M:
-            self._stall_anchor = (here, obs.t_s)
-        elif obs.t_s - self._stall_anchor[1] > STALL_S:
+        self._stall_anchor = _anchored(self._stall_anchor, here, obs.t_s)
+        if obs.t_s - self._stall_anchor[1] > STALL_S:
             self.stalls += 1
             self._stall_anchor = (here, obs.t_s)
             answer = self.on_stall(obs)
