@@ -72,6 +72,7 @@ STOP = VelocityCommand(0.0, 0.0)
 STREAM_CHECK_S = 2.0
 SECTORS_UNUSED_HZ = 1.0   # DISTANCE_SENSOR when only the proximity sectors, unused beside a lidar, would come
 DISCOVERY_S = 3.0   # with autopilot_system auto: how long to listen for other autopilots
+MODE_ATTEMPTS = 3   # drive-mode requests, for an autopilot that wants setpoints streaming first
 LATENCY_SAMPLES = 72_000  # the last hour at 20 Hz: bounded memory for long runs
 T = TypeVar("T")
 Listener = Callable[[str, dict[str, Any]], None]
@@ -125,6 +126,7 @@ class RunStats:
     frames: dict[str, int] = field(default_factory=dict)   # the codec's counters (received, bad, unsigned, ...)
     goals_accepted: int = 0
     goals_refused: int = 0
+    mode_refusals: int = 0   # drive-mode requests refused and asked again (PX4: OFFBOARD before it saw the stream)
 
     def absorb(self, pipeline: Pipeline, lifetime: LifetimeGate) -> None:
         """Fold one goal's gate counters into the run's."""
@@ -427,7 +429,7 @@ class Service:
                 if ap.prestream_s > 0:
                     self._start_stop_stream()
                     await self.clock.sleep(ap.prestream_s)
-                await v.set_mode(drive)
+                await self._ask_mode(drive)
                 if confirm:
                     deadline_s = self.clock.now() + 5.0
                     while not (await v.fresh_heartbeat() and v.mode == drive):
@@ -455,6 +457,25 @@ class Service:
         if not v.armed:
             log.info("the rover is disarmed: arm it from the ground station (or run with --arm)")
         await self._wait("the rover to be armed", lambda: v.armed, self.config.service.ready_timeout_s)
+
+    async def _ask_mode(self, drive: int) -> None:
+        """Ask for the drive mode. An autopilot that takes it only while setpoints stream may
+        refuse it if it missed some (a loaded companion computer, a lossy link): the stops go on
+        and it is asked again, up to ``MODE_ATTEMPTS`` times in all; a refusal by any other
+        autopilot is final."""
+        ap = self.autopilot
+        attempts = MODE_ATTEMPTS if ap.prestream_s > 0 else 1
+        for attempt in range(1, attempts + 1):
+            try:
+                await self.vehicle.set_mode(drive)
+                return
+            except CommandRejectedError as exc:
+                if attempt == attempts:
+                    raise
+                self.stats.mode_refusals += 1
+                log.warning("%s (try %d of %d): streaming stops %.1f s more and asking again",
+                            exc, attempt, attempts, ap.prestream_s)
+                await self.clock.sleep(ap.prestream_s)
 
     def _start_stop_stream(self) -> None:
         if self._stop_stream is None or self._stop_stream.done():

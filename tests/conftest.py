@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,6 +26,17 @@ def lidar_config() -> RoverConfig:
 @pytest.fixture(scope="session")
 def ardupilot8_config() -> RoverConfig:
     return load_rover_config(ROVER_TOML, ARDUPILOT8)
+
+
+@pytest.fixture(autouse=True)
+def _root_logging_restored() -> Iterator[None]:
+    """The CLI called in-process sets the root logger's handler to the sys.stderr pytest captured
+    for that test; later tests' log records would go to that closed stream ("Logging error")."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -37,8 +37,9 @@ class ScriptedPx4:
     20 Hz, a lidar bridge's 8 free beams (component 158); OFFBOARD only while setpoints arrive;
     its failsafe after COM_OF_LOSS_T without one (POSCTL, as measured)."""
 
-    def __init__(self, end: MemoryTransport) -> None:
+    def __init__(self, end: MemoryTransport, refuse_offboard: int = 0) -> None:
         self.end = end
+        self.refuse_offboard = refuse_offboard   # OFFBOARD requests to deny even with setpoints (it missed some)
         self.tx, self.lidar, self.rx = FrameCodec(SYSID, 1), FrameCodec(SYSID, 158), FrameCodec(SYSID, 1)
         self.mode, self.armed = p.AUTO_LOITER, False
         self.x_m = 0.0
@@ -115,8 +116,9 @@ class ScriptedPx4:
         if m.command == M.MAV_CMD_DO_SET_MODE:
             main, sub = int(m.param2), int(m.param3)
             result = M.MAV_RESULT_ACCEPTED
-            if main == p.MainMode.OFFBOARD and self.last_setpoint_age() > 0.5:
+            if main == p.MainMode.OFFBOARD and (self.last_setpoint_age() > 0.5 or self.refuse_offboard > 0):
                 result = M.MAV_RESULT_DENIED                 # "No offboard signal"
+                self.refuse_offboard -= 1
             self.modes_asked.append((self.now(), (main, sub), result))
             if result == M.MAV_RESULT_ACCEPTED:
                 self.mode = p.custom_mode(main, sub)
@@ -128,14 +130,39 @@ class ScriptedPx4:
         return M.MAV_RESULT_ACCEPTED
 
 
-async def _start(named: str = "auto", config: RoverConfig | None = None
+async def _start(named: str = "auto", config: RoverConfig | None = None, refuse_offboard: int = 0
                  ) -> tuple[Service, ScriptedPx4, asyncio.Task[None]]:
     a, b = MemoryTransport.pair()
-    px4 = ScriptedPx4(b)
+    px4 = ScriptedPx4(b, refuse_offboard)
     task = asyncio.create_task(px4.serve())
     vehicle = Vehicle(a, Clock(), autopilot_system=SYSID, autopilot=named)
     await vehicle.start()
     return Service(config or RoverConfig(), vehicle, Clock(), arm=True), px4, task
+
+
+def test_an_offboard_refusal_is_asked_again_while_the_stops_stream_and_a_third_ends_the_run() -> None:
+    async def go(refusals: int) -> tuple[Outcome, Service, ScriptedPx4]:
+        service, px4, task = await _start(refuse_offboard=refusals)
+        outcome = await asyncio.wait_for(service.run(GoalSpec(north_m=1.0, east_m=0.0)), 60)
+        await service.vehicle.close()
+        task.cancel()
+        return outcome, service, px4
+
+    outcome, service, px4 = asyncio.run(go(1))
+    assert outcome == Outcome.REACHED, service.stats.message
+    offboard = [(t, r) for t, (main, _), r in px4.modes_asked if main == p.MainMode.OFFBOARD]
+    assert [r for _, r in offboard] == [M.MAV_RESULT_DENIED, M.MAV_RESULT_ACCEPTED]
+    assert service.stats.mode_refusals == 1
+    assert offboard[1][0] - offboard[0][0] >= 0.9          # asked again after another prestream
+    between = [m for t, m in px4.setpoints if offboard[0][0] <= t <= offboard[1][0]]
+    assert len(between) >= 5 and all(m.vx == 0.0 and m.vy == 0.0 for m in between)
+
+    outcome, service, px4 = asyncio.run(go(3))
+    assert outcome == Outcome.NOT_READY and "OFFBOARD refused" in service.stats.message
+    assert [r for _, (main, _), r in px4.modes_asked if main == p.MainMode.OFFBOARD] == [M.MAV_RESULT_DENIED] * 3
+    assert service.stats.mode_refusals == 2
+    assert all(m.vx == 0.0 and m.vy == 0.0 for _, m in px4.setpoints)   # never a moving rover
+    assert px4.x_m == 0.0
 
 
 def test_a_car_config_that_can_reverse_is_driven_on_px4_without_reversing(caplog: Any, monkeypatch: Any) -> None:
