@@ -7,6 +7,7 @@
 #                    the broker with rover-iba-fleet, the fleet table until all arrive, and the
 #                    live fleet map in the browser (its URL and a login are printed)
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
+#   make test-rest   the end-to-end cases beyond make test's 15 minutes (.ci/run runs them too)
 #   make ardupilot-e2e  the service against ArduPilot's own SITL alone (needs ARDUPILOT_ROVER_SITL)
 #   make px4-e2e     the service against PX4's own SIH rover alone (needs PX4_SITL or ../shared/px4)
 #   make known-misses  the measured misses make test skips for time, run as xfail
@@ -40,7 +41,7 @@ BENCH_OUT := out/bench
 JOBS_ARG := $(if $(JOBS),--jobs $(JOBS))
 BEFORE ?=
 
-.PHONY: help venv demo fleet-demo test ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-three-way bench-sensitivity bench-docs known-misses clean distclean
+.PHONY: help venv demo fleet-demo test test-rest ardupilot-e2e px4-e2e lint bench bench-gen bench-noise bench-timing bench-sitl bench-map bench-scale bench-car bench-ardupilot bench-three-way bench-sensitivity bench-docs known-misses clean distclean
 
 help:
 	@sed -n 's/^#   //p' Makefile
@@ -91,9 +92,16 @@ known-misses: venv
 	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q -rxXs -m known_miss tests/
 
 test: venv
-	$(PY) -m pytest -q -n 2 --dist worksteal $(addprefix --ignore=,$(E2E_TESTS)) tests/
-	$(PY) -m pytest -q -n 2 --dist worksteal $(E2E_TESTS)
+	$(PY) -m pytest -q -n 2 --dist worksteal -m "not beyond_budget" $(addprefix --ignore=,$(E2E_TESTS)) tests/
+	$(PY) -m pytest -q -n 2 --dist worksteal -m "not beyond_budget" $(E2E_TESTS)
 	@$(MAKE) --no-print-directory lint
+
+# The cases beyond make test's 15 minutes (marked beyond_budget: the other half of the other
+# planners' and the paper's DistBug's matrices, half the genuine outcome matrix, the fidelity
+# re-recording, the bundled SITL's second batch and its car); .ci/run runs them after make test
+test-rest: venv
+	$(PY) -m pytest -q -n 2 --dist worksteal -m beyond_budget $(addprefix --ignore=,$(E2E_TESTS)) tests/
+	$(PY) -m pytest -q -n 2 --dist worksteal -m beyond_budget $(E2E_TESTS)
 
 lint: venv
 	$(BIN)/ruff check rover_iba sitl tests

@@ -26,6 +26,7 @@ from rover_iba.mavlink.geodesy import latlon_from_ned
 from rover_iba.world import World, load_world
 from sitl.attach import sitl_home
 from tests.ardupilot_process import (
+    GENUINE_COST_PER_X,
     attach_stats,
     drive,
     ekf_goal,
@@ -38,11 +39,13 @@ from tests.figures import record_figure
 from tests.known_misses import known_miss
 from tests.relay import SETPOINTS_IN_FLIGHT, Relay
 from tests.sitl_process import start_service
+from tests.timing import speedup_for
 
 pytestmark = [pytest.mark.slow, need_ardupilot]
 M = mavutil.mavlink
 EXIT = {"reached": 0, "unreachable": 3}
 WORLD_NAMES = ("paper", "u-trap", "h-shape", "rooms", "clutter", "goal-enclosed")
+BLANKED_SPEEDUP = 5.0
 
 
 class Gcs:
@@ -83,6 +86,13 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
 }
 
 
+# make test's share of the matrix (15 minutes on two cores): every world once, the layouts taking
+# turns, the unreachable world with the lidar; the other half is beyond_budget (make test-rest,
+# and .ci/run after make test)
+IN_BUDGET = {("lidar72", "u-trap"), ("lidar72", "rooms"), ("lidar72", "goal-enclosed"),
+             ("ardupilot8", "paper"), ("ardupilot8", "h-shape"), ("ardupilot8", "clutter")}
+
+
 def _outcome_cases() -> list[object]:
     cases: list[object] = []
     for sensors in (LIDAR72, ARDUPILOT8):
@@ -91,6 +101,8 @@ def _outcome_cases() -> list[object]:
             marks: list[pytest.MarkDecorator] = []
             if miss:
                 marks.append(known_miss(miss))
+            elif (sensors.stem, world) not in IN_BUDGET:
+                marks.append(pytest.mark.beyond_budget)
             cases.append(pytest.param(sensors, world, id=f"{sensors.stem}-{world}", marks=marks))
     return cases
 
@@ -325,7 +337,13 @@ def test_a_blanked_proximity_sector_is_not_taken_for_free_space(tmp_path: Path) 
     attached sensor is blanked while the rover drives at a block: the service must hold the
     block (rover_iba/vanish.py), never drive into it."""
     w = load_world(WORLDS / "single-block.toml")     # the block's face at x = 10
-    with genuine(tmp_path, "single-block", ARDUPILOT8, faults=("dropout:value=1,beams=338-22,start=55",)) as ap:
+    # At the usual x9-10 the rover grazed the block's corner (10, -3) twice here, by 5 mm and (with
+    # three workers) 14 mm (2026-12-17, "stale pose, stopped" beside the other worker's test): a
+    # stop 0.1-0.3 s of wall time late is 0.5-1.5 m of driving at 0.5 m/s and x10; x5 halves it;
+    # the corner margin itself is issue 11's (docs/reliability.md)
+    speedup = speedup_for(BLANKED_SPEEDUP, cost_per_x=GENUINE_COST_PER_X)
+    with genuine(tmp_path, "single-block", ARDUPILOT8, faults=("dropout:value=1,beams=338-22,start=55",),
+                 speedup=speedup) as ap:
         svc = start_service(tmp_path, f"udp:127.0.0.1:{ap.service_port}", "--goal", ekf_goal(w), "--arm",
                             speedup=ap.speedup)
         try:

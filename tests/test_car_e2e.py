@@ -30,8 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 CAR_TOML = ROOT / "configs" / "rover-car.toml"
 # The bundled car drives u-trap here (the turn round at the trap's end); slalom and u-trap are
 # driven by ArduPilot's own car below (its clutter run is a known miss). The bundled SITL is the
-# tool, ArduPilot's car the target, and make test has 15 minutes on 2 cores.
-CAR_WORLDS = ("u-trap",)
+# tool, ArduPilot's car the target, and make test has 15 minutes on 2 cores: the bundled car's run
+# is beyond that budget (make test-rest, and .ci/run after make test).
+CAR_WORLDS = (pytest.param("u-trap", marks=pytest.mark.beyond_budget),)
 # clutter on ArduPilot's car failed in 1 of 2 runs (the other reached it, 56.6 m). The failure
 # (ArduPilot 4.7 SITL at 9.3x, load 6): from 40.8 s sim
 # the car drove straight at about 0.45 m/s into the first block (contact at 55.6 s, N6.3 E-0.2)

@@ -90,9 +90,19 @@ def test_kamon_rivlin_distbug_leaves_earlier_than_the_papers(lidar_config: Rover
     assert paper.path_length_m > kamon.path_length_m
 
 
+def _layout_cases() -> list[object]:
+    """Every world with both layouts: make test one layout a world, taking turns, the other is
+    beyond its budget (make test-rest, and .ci/run after make test)."""
+    cases: list[object] = []
+    for j, w in enumerate(SUITE):
+        for k, layout in enumerate(("lidar72", "ardupilot8")):
+            marks = [pytest.mark.beyond_budget] if k != j % 2 else []
+            cases.append(pytest.param(w, layout, id=f"{w.name}-{layout}", marks=marks))
+    return cases
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("layout", ["lidar72", "ardupilot8"])
-@pytest.mark.parametrize("world", SUITE, ids=[w.name for w in SUITE])
+@pytest.mark.parametrize(("world", "layout"), _layout_cases())
 def test_distbug_paper_never_touches_and_always_ends(world: World, layout: str,
                                                      lidar_config: RoverConfig,
                                                      ardupilot8_config: RoverConfig) -> None:

@@ -88,18 +88,25 @@ def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> N
 
 # The other planners' safety, two of the three families on every world (bug1 or bug2, distbug or
 # tangentbug, iba-nomem or iba-paper), taking turns from world to world, so every planner drives
-# a third of the suite and every pair of families meets on some world. The whole matrix (every
-# planner on every world) was 42 % of the unit layer's time, and three families a world still
-# too much for make test's 15 minutes; the whole matrix runs with ROVER_IBA_FULL_SUITE=1, and
-# make bench reports the collisions of all of it (docs/benchmarks.md).
+# a third of the suite and every pair of families meets on some world. make test runs one of the
+# two a world (each planner on a sixth of the suite), the other is beyond its budget (make
+# test-rest, and .ci/run after make test). The whole matrix (every planner on every world) was
+# 42 % of the unit layer's time; it runs with ROVER_IBA_FULL_SUITE=1, and make bench reports the
+# collisions of all of it (docs/benchmarks.md).
 OTHERS = ("bug1", "distbug", "iba-nomem", "bug2", "tangentbug", "iba-paper")   # family = index % 3
 FULL_SUITE = os.environ.get("ROVER_IBA_FULL_SUITE") == "1"
 
 
 def _other_cases() -> list[object]:
     assert set(OTHERS) == {p for p in PLANNER_NAMES if p not in ("iba", "distbug-paper")}
-    return [pytest.param(w, a, id=f"{w.name}-{a}") for j, w in enumerate(SUITE) for i, a in enumerate(OTHERS)
-            if FULL_SUITE or i in (j % 6, (j + 2) % 6)]
+    cases: list[object] = []
+    for j, w in enumerate(SUITE):
+        for i, a in enumerate(OTHERS):
+            if i == j % 6:
+                cases.append(pytest.param(w, a, id=f"{w.name}-{a}"))
+            elif FULL_SUITE or i == (j + 2) % 6:
+                cases.append(pytest.param(w, a, id=f"{w.name}-{a}", marks=pytest.mark.beyond_budget))
+    return cases
 
 
 @pytest.mark.slow

@@ -26,8 +26,11 @@ pytestmark = pytest.mark.slow
 SPEEDUP = 5.0
 FAST = 10.0   # for runs that test outcomes and paths, not sub-second timing
 # the bundled SITL's outcome check; ArduPilot's own SITL runs six worlds x both layouts
-# (tests/test_ardupilot_e2e.py), so this layer keeps three
+# (tests/test_ardupilot_e2e.py), so this layer keeps three, in two batches of at most two at
+# once; the second is beyond make test's budget (make test-rest, and .ci/run after make test)
 CASES = [("paper", LIDAR72), ("u-trap", LIDAR72), ("paper", ARDUPILOT8)]
+BATCHES = [pytest.param(CASES[:2], id="lidar72"),
+           pytest.param(CASES[2:], id="ardupilot8", marks=pytest.mark.beyond_budget)]
 EXIT = {"reached": 0, "unreachable": 3}
 
 
@@ -61,11 +64,12 @@ def _drive_batch(tmp_path: Path, cases: list[tuple[str, Path]]) -> list[tuple[st
         return [(w, sn, svc, traj, st, svc.wait(600)) for w, sn, svc, traj, st in runs]
 
 
-def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path) -> None:
-    """Two at a time, so two cores are not oversubscribed by the test itself. Whatever the machine
-    did meanwhile (stale data, stalls: the service stops for them), the outcome, the path and
-    the ground truth must be the offline run's."""
-    runs = _drive_batch(tmp_path, CASES[:2]) + _drive_batch(tmp_path, CASES[2:])
+@pytest.mark.parametrize("batch", BATCHES)
+def test_service_gives_the_offline_outcome_on_the_public_worlds(tmp_path: Path, batch: list[tuple[str, Path]]) -> None:
+    """At most two at a time, so two cores are not oversubscribed by the test itself. Whatever
+    the machine did meanwhile (stale data, stalls: the service stops for them), the outcome, the
+    path and the ground truth must be the offline run's."""
+    runs = _drive_batch(tmp_path, batch)
     for world, sensors, svc, traj, stats, code in runs:
         offline = run_episode(load_world(WORLDS / f"{world}.toml"), "iba", load_rover_config(ROVER_TOML, sensors),
                               record=False)

@@ -22,6 +22,9 @@ from tests.test_sitl_fidelity import FIXTURE
 BINARY = Path(os.environ.get("ARDUPILOT_ROVER_SITL", ""))
 
 
+# 60-100 s of a two-core machine for a binary that does not change from run to run: beyond make
+# test's budget, run by make test-rest and .ci/run
+@pytest.mark.beyond_budget
 @pytest.mark.skipif(not os.environ.get("ARDUPILOT_ROVER_SITL") or not BINARY.is_file(),
                     reason="ARDUPILOT_ROVER_SITL is not set to an ardurover binary")
 def test_genuine_sitl_still_does_what_was_recorded() -> None:

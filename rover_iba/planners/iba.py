@@ -505,11 +505,15 @@ def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
     k = np.maximum(1, np.ceil(fov / FREE_SPREAD_RAD)).astype(np.int64)
     kmax = int(k.max())
     frac = np.linspace(-0.45, 0.45, kmax) if kmax > 1 else np.zeros(1)
-    ang = bearing[:, None] + np.where(k[:, None] > 1, frac[None, :], 0.0) * fov[:, None]       # beams x k
+    # the rays: a wide sector's kmax spread over its cone, a narrow beam's one along its centre
+    ray = (k[:, None] > 1) | (np.arange(kmax)[None, :] == 0)                                    # beams x k
+    ang = (bearing[:, None] + np.where(k[:, None] > 1, frac[None, :], 0.0) * fov[:, None])[ray]
     radial = np.arange(FREE_FROM_M, float(reach.max(initial=0.0)), CELL_M)                      # samples
     if not len(radial):
         return *hits, *wide_hits, empty, empty, direct
-    keep = np.broadcast_to(radial[None, None, :] < reach[:, None, None], (len(reach), kmax, len(radial)))
-    rr = np.broadcast_to(radial[None, None, :], keep.shape)[keep]
-    aa = np.broadcast_to(ang[:, :, None], keep.shape)[keep]
-    return *hits, *wide_hits, pose.x_m + rr * np.cos(aa), pose.y_m + rr * np.sin(aa), direct
+    # each ray's samples short of its reach (radial < reach), and one cosine and sine a ray
+    count = np.searchsorted(radial, np.broadcast_to(reach[:, None], ray.shape)[ray], side="left")
+    first = np.repeat(np.cumsum(count) - count, count)
+    rr = radial[np.arange(int(count.sum())) - first]
+    ca, sa = np.repeat(np.cos(ang), count), np.repeat(np.sin(ang), count)
+    return *hits, *wide_hits, pose.x_m + rr * ca, pose.y_m + rr * sa, direct

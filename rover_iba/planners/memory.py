@@ -73,6 +73,7 @@ class Route:
     def __init__(self, memory: ObstacleMemory, window: Window, cost: FloatArray, blocked: npt.NDArray[np.bool_],
                  version: int) -> None:
         self.memory, self.window, self.cost, self.blocked, self.version = memory, window, cost, blocked, version
+        self._down: npt.NDArray[np.int64] | None = None
 
     def cost_at(self, p: Point2D) -> float:
         ij = self.memory.cell(p)
@@ -102,21 +103,36 @@ class Route:
             a, b = reached[int(np.argmin(np.hypot(off[:, 0], off[:, 1])))]
             i, j = int(a) + max(0, i - k), int(b) + max(0, j - k)
         out = [mem.centre(i + w.i0, j + w.j0)]
+        down = self._downhill()
         for _ in range(max_cells):
-            c = self.cost[i, j]
-            if c <= 0.0:
+            if self.cost[i, j] <= 0.0:
                 break
-            best_c, best = c, None
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    a, b = i + di, j + dj
-                    if (di or dj) and 0 <= a < h and 0 <= b < wd and self.cost[a, b] < best_c:
-                        best_c, best = self.cost[a, b], (a, b)
-            if best is None:
+            k = int(down[i, j])
+            if k < 0:
                 break
-            i, j = best
+            i, j = divmod(k, wd)
             out.append(mem.centre(i + w.i0, j + w.j0))
         return out
+
+    def _downhill(self) -> npt.NDArray[np.int64]:
+        """Each cell's next cell down the field (flat index in the window; -1 where none is
+        lower): of the eight neighbours the lowest, the first in row-major order on a tie,
+        computed once a route (what a walk down it cell by cell asked, at every step)."""
+        if self._down is None:
+            h, wd = self.cost.shape
+            padded = np.pad(self.cost, 1, constant_values=np.inf)
+            best = self.cost.copy()
+            down = np.full((h, wd), -1, dtype=np.int64)
+            flat = np.arange(h * wd, dtype=np.int64).reshape(h, wd)
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    if di or dj:
+                        there = padded[1 + di:1 + di + h, 1 + dj:1 + dj + wd]
+                        lower = there < best
+                        best = np.where(lower, there, best)
+                        down = np.where(lower, flat + (di * wd + dj), down)
+            self._down = down
+        return self._down
 
     def waypoint(self, start: Point2D, lookahead_m: float) -> Point2D | None:
         """The farthest point of the way on, within ``lookahead_m`` along it, that the rover can
@@ -124,25 +140,50 @@ class Route:
         path = self.path(start, max_cells=int(lookahead_m / CELL_M * 1.5) + 2)
         if len(path) < 2:
             return None
-        best = path[1]
+        ends = [path[1]]
         travelled = 0.0
-        for a, b in itertools.pairwise(path):
-            travelled += a.distance_to(b)
+        for p, q in itertools.pairwise(path):
+            travelled += p.distance_to(q)
             if travelled > lookahead_m:
                 break
-            if self.clear_line(start, b):
-                best = b
-        return best
+            ends.append(q)
+        clear = self.clear_lines(start, ends[1:])
+        return ends[1 + int(np.flatnonzero(clear)[-1])] if clear.any() else path[1]
 
     def clear_line(self, a: Point2D, b: Point2D) -> bool:
         """No blocked cell on the straight segment a-b (sampled every half cell)."""
-        n = max(2, int(a.distance_to(b) / (CELL_M * 0.5)) + 1)
-        xs, ys = np.linspace(a.x_m, b.x_m, n), np.linspace(a.y_m, b.y_m, n)
+        return bool(self.clear_lines(a, [b])[0])
+
+    def clear_lines(self, a: Point2D, ends: list[Point2D]) -> npt.NDArray[np.bool_]:
+        """:meth:`clear_line` from ``a`` to each of ``ends``, in one pass: the samples are
+        numpy's linspace's own (i * step + start, the end exactly)."""
+        if not ends:
+            return np.zeros(0, dtype=bool)
+        bx = np.array([q.x_m for q in ends])
+        by = np.array([q.y_m for q in ends])
+        n = np.array([max(2, int(a.distance_to(q) / (CELL_M * 0.5)) + 1) for q in ends], dtype=np.int64)
+        first = np.cumsum(n) - n
+        step = (np.arange(int(n.sum())) - np.repeat(first, n)).astype(np.float64)
+        xs = step * np.repeat((bx - a.x_m) / (n - 1), n).astype(np.float64) + a.x_m
+        ys = step * np.repeat((by - a.y_m) / (n - 1), n).astype(np.float64) + a.y_m
+        last = first + n - 1
+        xs[last], ys[last] = bx, by
         i, j = self.memory.cells(xs, ys)
         w = self.window
         i, j = i - w.i0, j - w.j0
         inside = (i >= 0) & (i < w.shape[0]) & (j >= 0) & (j < w.shape[1])
-        return not bool(self.blocked[i[inside], j[inside]].any())
+        hit = np.zeros(len(xs), dtype=bool)
+        hit[inside] = self.blocked[i[inside], j[inside]]
+        return ~np.logical_or.reduceat(hit, first)
+
+
+def unique_ints(a: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """``np.unique`` of a small integer array by sorting: numpy 2.4's hash-based unique took ten
+    times as long on the few thousand cells of one scan (measured: 793 against 75 us)."""
+    if len(a) < 2:
+        return a
+    s = np.sort(a)
+    return s[np.concatenate(([True], s[1:] != s[:-1]))]
 
 
 def pinched(occ: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
@@ -175,12 +216,19 @@ class ObstacleMemory:
         self._graph: tuple[Window, npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray] | None = None
         self.plans = 0
         self._ring = np.array([di * self.n + dj for di in (-1, 0, 1) for dj in (-1, 0, 1)], dtype=np.int64)
+        self._near = np.zeros(self.n * self.n, dtype=bool)   # scratch for sense(), all False between calls
 
     # --- cells ----------------------------------------------------------------------------------
 
     def cells(self, x: FloatArray, y: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         return (np.floor((np.asarray(x) - self.x0) / self.cell_m).astype(np.int64),
                 np.floor((np.asarray(y) - self.y0) / self.cell_m).astype(np.int64))
+
+    def _flat(self, x: FloatArray, y: FloatArray) -> npt.NDArray[np.int64]:
+        """The flat index (i * n + j) of each point's cell, for the points inside the square."""
+        i, j = self.cells(x, y)
+        ok = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
+        return i[ok] * self.n + j[ok]
 
     def cell(self, p: Point2D) -> tuple[int, int] | None:
         i = math.floor((p.x_m - self.x0) / self.cell_m)
@@ -231,36 +279,33 @@ class ObstacleMemory:
         A free point next to a cell hit in this same scan does not clear anything: a ray that
         grazes a wall on its way to a farther part of it passes within a cell of the wall's
         surface, and would otherwise wear away the wall it runs along."""
-        hi, hj = self.cells(hits_x, hits_y)
-        ok = (hi >= 0) & (hi < self.n) & (hj >= 0) & (hj < self.n)
-        hit_cells = np.unique(hi[ok] * self.n + hj[ok])
-        fi, fj = self.cells(free_x, free_y)
-        ok = (fi >= 0) & (fi < self.n) & (fj >= 0) & (fj < self.n)
-        free_cells = np.unique(fi[ok] * self.n + fj[ok])
+        score, walls, seen = self.score.reshape(-1), self.walls.reshape(-1), self.seen_t.reshape(-1)  # views
+        hit_cells = unique_ints(self._flat(hits_x, hits_y))
+        # duplicates are harmless below (each write of a cell writes the same value): no sort
+        free_cells = self._flat(free_x, free_y)
         if len(hit_cells) and len(free_cells):
             near = (hit_cells[:, None] + self._ring[None, :]).ravel()
-            free_cells = free_cells[~np.isin(free_cells, near)]
+            near = near[(near >= 0) & (near < self._near.size)]
+            self._near[near] = True
+            free_cells = free_cells[~self._near[free_cells]]
+            self._near[near] = False
         if len(free_cells):
-            fi, fj = free_cells // self.n, free_cells % self.n
-            self.score[fi, fj] = np.maximum(0, self.score[fi, fj] - MISS).astype(np.int8)
-            self.walls[fi, fj] = np.maximum(0, self.walls[fi, fj] - MISS).astype(np.int8)
+            score[free_cells] = np.maximum(0, score[free_cells] - MISS).astype(np.int8)
+            walls[free_cells] = np.maximum(0, walls[free_cells] - MISS).astype(np.int8)
         if direct:
-            di, dj = self.cells(hits_x[:direct], hits_y[:direct])
-            ok = (di >= 0) & (di < self.n) & (dj >= 0) & (dj < self.n)
-            cells = np.unique(di[ok] * self.n + dj[ok])
-            di, dj = cells // self.n, cells % self.n
-            self.walls[di, dj] = np.minimum(CAP, self.walls[di, dj] + gain).astype(np.int8)
+            cells = unique_ints(self._flat(hits_x[:direct], hits_y[:direct]))
+            walls[cells] = np.minimum(CAP, walls[cells] + gain).astype(np.int8)
         if not len(hit_cells):
             return
-        hi, hj = hit_cells // self.n, hit_cells % self.n
         # occupied(), at these cells only (the whole grid each step cost more than the rest of sense())
-        before = (self.score[hi, hj] >= OCCUPIED) & (t_s - self.seen_t[hi, hj] <= self.max_age_s)
-        self.score[hi, hj] = np.minimum(CAP, self.score[hi, hj] + gain).astype(np.int8)
-        self.seen_t[hi, hj] = t_s
-        new = ~before & (self.score[hi, hj] >= OCCUPIED)
+        before = (score[hit_cells] >= OCCUPIED) & (t_s - seen[hit_cells] <= self.max_age_s)
+        score[hit_cells] = np.minimum(CAP, score[hit_cells] + gain).astype(np.int8)
+        seen[hit_cells] = t_s
+        new = ~before & (score[hit_cells] >= OCCUPIED)
         if new.any():
             self.version += int(new.sum())
-            self._fresh.extend(zip(hi[new].tolist(), hj[new].tolist(), strict=True))
+            fresh = hit_cells[new]
+            self._fresh.extend(zip((fresh // self.n).tolist(), (fresh % self.n).tolist(), strict=True))
 
     def block(self, points: list[Point2D], t_s: float, spread: int = 0) -> None:
         """Mark these places (and ``spread`` cells round each) as obstacles for good: the rover
