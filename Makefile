@@ -7,7 +7,7 @@
 #                    the broker with rover-iba-fleet, the fleet table until all arrive, and the
 #                    live fleet map in the browser (its URL and a login are printed)
 #   make test        unit, property and end-to-end tests, then ruff and mypy --strict
-#   make test-rest   the end-to-end cases beyond make test's 15 minutes (.ci/run runs them too)
+#   make test-rest   the planner and end-to-end cases beyond make test's 15 minutes (.ci/run runs them too)
 #   make ardupilot-e2e  the service against ArduPilot's own SITL alone (needs ARDUPILOT_ROVER_SITL)
 #   make px4-e2e     the service against PX4's own SIH rover alone (needs PX4_SITL or ../shared/px4)
 #   make known-misses  the measured misses make test skips for time, run as xfail
@@ -26,6 +26,7 @@
 #   make bench-three-way  iba offline, on the bundled SITL and on ArduPilot's, world by world -> out/three-way/
 #   make bench-sensitivity  iba on every public world from six starts 1 mm or 0.5 mrad apart -> out/sensitivity/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
+#                    and the sections measured by hand in docs/measured/
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -180,11 +181,13 @@ bench-docs: venv
 	  --extra "Public suite with 2 % noise and 2 % dropouts=out/bench-noise/results.json" \
 	  --extra "Timing: IBA alone, one process=out/bench-timing/results.json" \
 	  --extra "Car (Ackermann): configs/rover-car.toml=out/bench-car/results.json" \
-	  --section out/bench-car/reference.md \
+	  --section docs/measured/car.md --section out/bench-car/reference.md \
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  $(if $(wildcard out/ardupilot-h2h/summary.md),--section out/ardupilot-h2h/summary.md) \
 	  $(if $(wildcard out/three-way/summary.md),--section out/three-way/summary.md) \
+	  --section docs/measured/fresh-worlds-memory.md \
 	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
+	  --section docs/measured/px4.md \
 	  --out docs/benchmarks.md --img docs/img
 
 clean:

@@ -126,7 +126,7 @@ class RunStats:
     frames: dict[str, int] = field(default_factory=dict)   # the codec's counters (received, bad, unsigned, ...)
     goals_accepted: int = 0
     goals_refused: int = 0
-    mode_refusals: int = 0   # drive-mode requests refused and asked again (PX4: OFFBOARD before it saw the stream)
+    mode_retries: int = 0    # drive-mode refusals asked again (PX4: OFFBOARD before it saw the stream)
 
     def absorb(self, pipeline: Pipeline, lifetime: LifetimeGate) -> None:
         """Fold one goal's gate counters into the run's."""
@@ -472,7 +472,7 @@ class Service:
             except CommandRejectedError as exc:
                 if attempt == attempts:
                     raise
-                self.stats.mode_refusals += 1
+                self.stats.mode_retries += 1
                 log.warning("%s (try %d of %d): streaming stops %.1f s more and asking again",
                             exc, attempt, attempts, ap.prestream_s)
                 await self.clock.sleep(ap.prestream_s)

@@ -1,5 +1,6 @@
 """Layer 1 and 2: IBA on every public world with both layouts, the other planners on every world
-(two of the three families per world: ROVER_IBA_FULL_SUITE=1 for all), and properties on generated worlds."""
+(one family per world in make test, a second beyond its budget in make test-rest;
+ROVER_IBA_FULL_SUITE=1 runs all three, unmarked), and properties on generated worlds."""
 
 from __future__ import annotations
 
@@ -91,7 +92,8 @@ def test_suite_iba_ardupilot8(world: World, ardupilot8_config: RoverConfig) -> N
 # a third of the suite and every pair of families meets on some world. make test runs one of the
 # two a world (each planner on a sixth of the suite), the other is beyond its budget (make
 # test-rest, and .ci/run after make test). The whole matrix (every planner on every world) was
-# 42 % of the unit layer's time; it runs with ROVER_IBA_FULL_SUITE=1, and make bench reports the
+# 42 % of the unit layer's time; it runs with ROVER_IBA_FULL_SUITE=1 (all 126 cases, in make test
+# too), and make bench reports the
 # collisions of all of it (docs/benchmarks.md).
 OTHERS = ("bug1", "distbug", "iba-nomem", "bug2", "tangentbug", "iba-paper")   # family = index % 3
 FULL_SUITE = os.environ.get("ROVER_IBA_FULL_SUITE") == "1"
@@ -102,9 +104,9 @@ def _other_cases() -> list[object]:
     cases: list[object] = []
     for j, w in enumerate(SUITE):
         for i, a in enumerate(OTHERS):
-            if i == j % 6:
+            if i == j % 6 or FULL_SUITE:
                 cases.append(pytest.param(w, a, id=f"{w.name}-{a}"))
-            elif FULL_SUITE or i == (j + 2) % 6:
+            elif i == (j + 2) % 6:
                 cases.append(pytest.param(w, a, id=f"{w.name}-{a}", marks=pytest.mark.beyond_budget))
     return cases
 

@@ -103,11 +103,10 @@ class Route:
             a, b = reached[int(np.argmin(np.hypot(off[:, 0], off[:, 1])))]
             i, j = int(a) + max(0, i - k), int(b) + max(0, j - k)
         out = [mem.centre(i + w.i0, j + w.j0)]
-        down = self._downhill()
         for _ in range(max_cells):
             if self.cost[i, j] <= 0.0:
                 break
-            k = int(down[i, j])
+            k = int(self._downhill()[i, j])
             if k < 0:
                 break
             i, j = divmod(k, wd)
