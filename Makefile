@@ -93,12 +93,13 @@ known-misses: venv
 	ROVER_IBA_KNOWN_MISSES=1 $(PY) -m pytest -q -rxXs -m known_miss tests/
 
 test: venv
-	$(PY) -m pytest -q -n 2 --dist worksteal -m "not beyond_budget" $(addprefix --ignore=,$(E2E_TESTS)) tests/
-	$(PY) -m pytest -q -n 2 --dist worksteal -m "not beyond_budget" $(E2E_TESTS)
+	$(PY) -m pytest -q -n 2 --dist worksteal --durations=12 -m "not beyond_budget" $(addprefix --ignore=,$(E2E_TESTS)) tests/
+	$(PY) -m pytest -q -n 2 --dist worksteal --durations=12 -m "not beyond_budget" $(E2E_TESTS)
 	@$(MAKE) --no-print-directory lint
 
 # The cases beyond make test's 15 minutes (marked beyond_budget: the other half of the other
-# planners' and the paper's DistBug's matrices, half the genuine outcome matrix, the fidelity
+# planners' and the paper's DistBug's matrices, IBA with 8 sectors on every other world, a
+# property test, most of the genuine outcome matrix and ArduPilot's car on slalom, the fidelity
 # re-recording, the bundled SITL's second batch and its car); .ci/run runs them after make test
 test-rest: venv
 	$(PY) -m pytest -q -n 2 --dist worksteal -m beyond_budget $(addprefix --ignore=,$(E2E_TESTS)) tests/

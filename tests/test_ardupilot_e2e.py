@@ -86,11 +86,10 @@ KNOWN_MISSES: dict[tuple[str, str], str] = {
 }
 
 
-# make test's share of the matrix (15 minutes on two cores): every world once, the layouts taking
-# turns, the unreachable world with the lidar; the other half is beyond_budget (make test-rest,
-# and .ci/run after make test)
-IN_BUDGET = {("lidar72", "u-trap"), ("lidar72", "rooms"), ("lidar72", "goal-enclosed"),
-             ("ardupilot8", "paper"), ("ardupilot8", "h-shape"), ("ardupilot8", "clutter")}
+# make test's share of the matrix (15 minutes on two cores): four worlds, two a layout, the
+# unreachable one with the lidar; the rest is beyond_budget (make test-rest, and .ci/run after
+# make test)
+IN_BUDGET = {("lidar72", "rooms"), ("lidar72", "goal-enclosed"), ("ardupilot8", "paper"), ("ardupilot8", "h-shape")}
 
 
 def _outcome_cases() -> list[object]:
@@ -126,7 +125,9 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
     figure = {"world": world, "sensors": sensors.stem, "exit": run.code,
               "contact_samples": run.collided_rows, "offline_outcome": offline.outcome,
               "offline_path_m": round(offline.path_length_m, 2), "path_m": run.stats.get("path_length_m"),
-              "time_s": run.stats.get("time_s"), "offline_time_s": round(offline.time_s, 1)}
+              "time_s": run.stats.get("time_s"), "offline_time_s": round(offline.time_s, 1),
+              "latency_ms_p50": run.stats.get("latency_ms_p50"), "latency_ms_p99": run.stats.get("latency_ms_p99"),
+              "speedup": run.speedup}
     if problems or truth != "reached" or not run.stats:
         record_figure("ardupilot", "genuine outcome", **figure)
     assert not problems, f"{'; '.join(problems)}\n{run.why()}"

@@ -31,7 +31,7 @@ CAR_TOML = ROOT / "configs" / "rover-car.toml"
 # The bundled car drives u-trap here (the turn round at the trap's end); slalom and u-trap are
 # driven by ArduPilot's own car below (its clutter run is a known miss). The bundled SITL is the
 # tool, ArduPilot's car the target, and make test has 15 minutes on 2 cores: the bundled car's run
-# is beyond that budget (make test-rest, and .ci/run after make test).
+# and ArduPilot's car on slalom are beyond that budget (make test-rest, and .ci/run after make test).
 CAR_WORLDS = (pytest.param("u-trap", marks=pytest.mark.beyond_budget),)
 # clutter on ArduPilot's car failed in 1 of 2 runs (the other reached it, 56.6 m). The failure
 # (ArduPilot 4.7 SITL at 9.3x, load 6): from 40.8 s sim
@@ -39,7 +39,7 @@ CAR_WORLDS = (pytest.param("u-trap", marks=pytest.mark.beyond_budget),)
 # while the service logged "stale ranges, stopped" / "stale pose, stopped" over and over and met
 # the obstacle only at the contact; it then ended unreachable after 5 stalls at (25.7, -0.9).
 # The bundled car reaches it. Why the stops did not slow the car is not yet found.
-GENUINE_WORLDS = ("slalom", "u-trap",
+GENUINE_WORLDS = (pytest.param("slalom", marks=pytest.mark.beyond_budget), "u-trap",
                   pytest.param("clutter", marks=known_miss(
                       "ArduPilot's car drove into clutter's first block through stale-data stops in 1 of 2 runs "
                       "(measured; cause not found; passed in 3 e2e runs on 2026-12-16; docs/ardupilot.md)")))

@@ -52,10 +52,14 @@ START_SENSITIVE: dict[tuple[str, str], Sensitive] = {
 
 
 def _worlds_for(sensors: str) -> list[object]:
+    """Every world. With the 8 sectors make test takes every other world (and every known miss
+    and start-sensitive case); the rest are beyond its budget (make test-rest, .ci/run)."""
     params: list[object] = []
-    for w in SUITE:
+    for j, w in enumerate(SUITE):
         miss = KNOWN_MISSES.get((w.name, sensors))
         marks = [pytest.mark.xfail(strict=True, reason=miss)] if miss else []
+        if sensors == "ardupilot8" and j % 2 and not miss and (w.name, sensors) not in START_SENSITIVE:
+            marks.append(pytest.mark.beyond_budget)
         params.append(pytest.param(w, id=w.name, marks=marks))
     return params
 
@@ -191,6 +195,7 @@ def test_property_iba_terminates_correctly_without_touching(world: World,
 
 
 @pytest.mark.slow
+@pytest.mark.beyond_budget   # 20-31 s of make test's unit layer; make test-rest and .ci/run run it
 @PROPERTY_SETTINGS
 @given(world=random_worlds())
 def test_property_bug1_and_bug2_length_bounds(world: World, lidar_config: RoverConfig) -> None:
