@@ -17,6 +17,9 @@ needs_ompl = pytest.mark.skipif(not ompl_available(), reason="the car extra (omp
 
 ROOT = Path(__file__).resolve().parent.parent
 CAR = load_rover_config(ROOT / "configs" / "rover-car.toml").vehicle
+# OMPL's limit is wall-clock: 2 s found no way round the wall once while CI's other worker held
+# a core (2026-12-17), so a search with nothing yet goes on for up to this much more
+UNTIL_FOUND_S = 60.0
 
 
 def world(tmp_path: Path, goal: tuple[float, float], wall: str = "") -> Path:
@@ -39,7 +42,7 @@ points = [[-8.0, -8.0], [8.0, -8.0], [8.0, 8.0], [-8.0, 8.0]]
 
 @needs_ompl
 def test_a_goal_behind_the_car_is_reached_by_reversing_not_by_a_loop(tmp_path: Path) -> None:
-    ref = car_reference(load_world(world(tmp_path, (-3.0, 0.0))), CAR, budget_s=2.0)
+    ref = car_reference(load_world(world(tmp_path, (-3.0, 0.0))), CAR, budget_s=2.0, until_found_s=UNTIL_FOUND_S)
     # straight back is 3 m less the goal tolerance; driving forward, the car must turn half a
     # circle of radius 0.9 m (2.8 m) and come back 3 m besides, more than 5 m in all
     assert ref.length_m is not None and 2.6 <= ref.length_m < 5.0
@@ -48,7 +51,7 @@ def test_a_goal_behind_the_car_is_reached_by_reversing_not_by_a_loop(tmp_path: P
 @needs_ompl
 def test_a_wall_in_the_way_makes_the_reference_longer_than_the_straight_line(tmp_path: Path) -> None:
     wall = "[[obstacles]]\nkind = \"polygon\"\npoints = [[2.0, -3.0], [2.5, -3.0], [2.5, 3.0], [2.0, 3.0]]\n"
-    ref = car_reference(load_world(world(tmp_path, (5.0, 0.0), wall)), CAR, budget_s=2.0)
+    ref = car_reference(load_world(world(tmp_path, (5.0, 0.0), wall)), CAR, budget_s=2.0, until_found_s=UNTIL_FOUND_S)
     # round the wall's end at 3 m with the car's half width: at least 2 * hypot(2.5, 3.2) - 0.3
     assert ref.length_m is not None and ref.length_m > 7.5
 

@@ -66,8 +66,10 @@ def _extent(world: World) -> tuple[float, float, float, float]:
 
 
 def car_reference(world: World, vehicle: VehicleLimits, budget_s: float = DEFAULT_BUDGET_S,
-                  goal_tolerance_m: float = 0.3, seed: int = 1) -> CarReference:
-    """The shortest Reeds-Shepp path RRT* finds within ``budget_s`` (CPU seconds of OMPL)."""
+                  goal_tolerance_m: float = 0.3, seed: int = 1, until_found_s: float = 0.0) -> CarReference:
+    """The shortest Reeds-Shepp path RRT* finds within ``budget_s`` (OMPL's own wall-clock
+    limit). With ``until_found_s``, a search that has no path yet goes on, a second at a time,
+    for up to that much more: what a test wants, on a machine whose load it does not control."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -116,8 +118,14 @@ def car_reference(world: World, vehicle: VehicleLimits, budget_s: float = DEFAUL
     planner.setProblemDefinition(pdef)
     planner.setup()
     status = planner.solve(budget_s)
-    exact = pdef.hasExactSolution() if hasattr(pdef, "hasExactSolution") else "Exact" in str(status)
-    length = float(pdef.getSolutionPath().length()) if exact else None
+
+    def exact() -> bool:
+        return bool(pdef.hasExactSolution()) if hasattr(pdef, "hasExactSolution") else "Exact" in str(status)
+
+    deadline = time.monotonic() + until_found_s
+    while not exact() and time.monotonic() < deadline:
+        status = planner.solve(1.0)   # RRT* goes on growing the same tree
+    length = float(pdef.getSolutionPath().length()) if exact() else None
     return CarReference(world.name, length, budget_s)
 
 
