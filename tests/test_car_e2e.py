@@ -20,14 +20,12 @@ from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from tests.ardupilot_process import GENUINE_COST_PER_X, drive, need_ardupilot
-from tests.conftest import LIDAR72, WORLDS
+from tests.conftest import CAR_TOML, LIDAR72, WORLDS
 from tests.known_misses import known_miss
 from tests.sitl_process import free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
 pytestmark = pytest.mark.slow
-ROOT = Path(__file__).resolve().parent.parent
-CAR_TOML = ROOT / "configs" / "rover-car.toml"
 # The bundled car drives u-trap here (the turn round at the trap's end); slalom and u-trap are
 # driven by ArduPilot's own car below (its clutter run is a known miss). The bundled SITL is the
 # tool, ArduPilot's car the target, and make test has 15 minutes on 2 cores: the bundled car's run

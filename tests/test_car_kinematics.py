@@ -17,9 +17,9 @@ from rover_iba.errors import ConfigError
 from rover_iba.geometry import Solids, box_clearance
 from rover_iba.kinematics import VehicleState, body_gap, step_vehicle
 from rover_iba.types import Pose2D
+from tests.conftest import CAR_TOML, ROVER_TOML
 
-ROOT = Path(__file__).resolve().parent.parent
-CAR = load_rover_config(ROOT / "configs" / "rover-car.toml").vehicle
+CAR = load_rover_config(CAR_TOML).vehicle
 
 
 def drive(speed: float, rate: float, seconds: float, limits=CAR, state: VehicleState | None = None) -> VehicleState:
@@ -37,7 +37,7 @@ def test_the_car_config_is_shaped_like_ardupilots_sitl_car() -> None:
 
 
 def test_the_skid_config_is_the_disc_as_before() -> None:
-    v = load_rover_config(ROOT / "configs" / "rover.toml").vehicle
+    v = load_rover_config(ROVER_TOML).vehicle
     assert not v.is_car and v.body is None and v.radius_m == 0.3 and not v.can_reverse
 
 

@@ -12,11 +12,11 @@ import pytest
 from rover_iba.bench.car_reference import car_reference, ompl_available, reference_markdown
 from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
+from tests.conftest import CAR_TOML, ROVER_TOML
 
 needs_ompl = pytest.mark.skipif(not ompl_available(), reason="the car extra (ompl) is not installed")
 
-ROOT = Path(__file__).resolve().parent.parent
-CAR = load_rover_config(ROOT / "configs" / "rover-car.toml").vehicle
+CAR = load_rover_config(CAR_TOML).vehicle
 # OMPL's limit is wall-clock: 2 s found no way round the wall once while CI's other worker held
 # a core (2026-12-17), so a search with nothing yet goes on for up to this much more
 UNTIL_FOUND_S = 60.0
@@ -58,7 +58,7 @@ def test_a_wall_in_the_way_makes_the_reference_longer_than_the_straight_line(tmp
 
 @needs_ompl
 def test_a_disc_rover_has_no_car_reference(tmp_path: Path) -> None:
-    disc = load_rover_config(ROOT / "configs" / "rover.toml").vehicle
+    disc = load_rover_config(ROVER_TOML).vehicle
     with pytest.raises(ValueError, match="needs a car"):
         car_reference(load_world(world(tmp_path, (3.0, 0.0))), disc, budget_s=0.1)
 

@@ -117,15 +117,14 @@ def car_reference(world: World, vehicle: VehicleLimits, budget_s: float = DEFAUL
     planner = og.RRTstar(si)
     planner.setProblemDefinition(pdef)
     planner.setup()
-    status = planner.solve(budget_s)
-
-    def exact() -> bool:
+    def exact(status: Any) -> bool:
         return bool(pdef.hasExactSolution()) if hasattr(pdef, "hasExactSolution") else "Exact" in str(status)
 
+    found = exact(planner.solve(budget_s))
     deadline = time.monotonic() + until_found_s
-    while not exact() and time.monotonic() < deadline:
-        status = planner.solve(1.0)   # RRT* goes on growing the same tree
-    length = float(pdef.getSolutionPath().length()) if exact() else None
+    while not found and time.monotonic() < deadline:
+        found = exact(planner.solve(1.0))   # RRT* goes on growing the same tree
+    length = float(pdef.getSolutionPath().length()) if found else None
     return CarReference(world.name, length, budget_s)
 
 

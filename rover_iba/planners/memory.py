@@ -149,13 +149,10 @@ class Route:
         clear = self.clear_lines(start, ends[1:])
         return ends[1 + int(np.flatnonzero(clear)[-1])] if clear.any() else path[1]
 
-    def clear_line(self, a: Point2D, b: Point2D) -> bool:
-        """No blocked cell on the straight segment a-b (sampled every half cell)."""
-        return bool(self.clear_lines(a, [b])[0])
-
     def clear_lines(self, a: Point2D, ends: list[Point2D]) -> npt.NDArray[np.bool_]:
-        """:meth:`clear_line` from ``a`` to each of ``ends``, in one pass: the samples are
-        numpy's linspace's own (i * step + start, the end exactly)."""
+        """Per end, no blocked cell on the straight segment from ``a`` to it, sampled every half
+        cell, all in one pass: the samples are numpy's linspace's own (i * step + start, the end
+        exactly)."""
         if not ends:
             return np.zeros(0, dtype=bool)
         bx = np.array([q.x_m for q in ends])
@@ -224,10 +221,9 @@ class ObstacleMemory:
                 np.floor((np.asarray(y) - self.y0) / self.cell_m).astype(np.int64))
 
     def _flat(self, x: FloatArray, y: FloatArray) -> npt.NDArray[np.int64]:
-        """The flat index (i * n + j) of each point's cell, for the points inside the square."""
+        """The flat index (i * n + j) of each point's cell, -1 for a point outside the square."""
         i, j = self.cells(x, y)
-        ok = (i >= 0) & (i < self.n) & (j >= 0) & (j < self.n)
-        return i[ok] * self.n + j[ok]
+        return np.where((i >= 0) & (i < self.n) & (j >= 0) & (j < self.n), i * self.n + j, -1)
 
     def cell(self, p: Point2D) -> tuple[int, int] | None:
         i = math.floor((p.x_m - self.x0) / self.cell_m)
@@ -279,9 +275,11 @@ class ObstacleMemory:
         grazes a wall on its way to a farther part of it passes within a cell of the wall's
         surface, and would otherwise wear away the wall it runs along."""
         score, walls, seen = self.score.reshape(-1), self.walls.reshape(-1), self.seen_t.reshape(-1)  # views
-        hit_cells = unique_ints(self._flat(hits_x, hits_y))
+        hit_flat = self._flat(hits_x, hits_y)
+        hit_cells = unique_ints(hit_flat[hit_flat >= 0])
         # duplicates are harmless below (each write of a cell writes the same value): no sort
         free_cells = self._flat(free_x, free_y)
+        free_cells = free_cells[free_cells >= 0]
         if len(hit_cells) and len(free_cells):
             near = (hit_cells[:, None] + self._ring[None, :]).ravel()
             near = near[(near >= 0) & (near < self._near.size)]
@@ -292,7 +290,7 @@ class ObstacleMemory:
             score[free_cells] = np.maximum(0, score[free_cells] - MISS).astype(np.int8)
             walls[free_cells] = np.maximum(0, walls[free_cells] - MISS).astype(np.int8)
         if direct:
-            cells = unique_ints(self._flat(hits_x[:direct], hits_y[:direct]))
+            cells = unique_ints(hit_flat[:direct][hit_flat[:direct] >= 0])
             walls[cells] = np.minimum(CAP, walls[cells] + gain).astype(np.int8)
         if not len(hit_cells):
             return
