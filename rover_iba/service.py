@@ -63,7 +63,8 @@ from rover_iba.orders import Orders
 from rover_iba.planners import make_planner
 from rover_iba.samples import SampleRing
 from rover_iba.sanity import PoseCheck, RangeGuard
-from rover_iba.types import Observation, PlanStatus, Point2D, VelocityCommand
+from rover_iba.squeeze_log import SqueezeLog
+from rover_iba.types import Observation, PlanStatus, Point2D, RangeScan, VelocityCommand
 from rover_iba.vanish import VanishGuard
 
 log = logging.getLogger("rover_iba.service")
@@ -164,6 +165,12 @@ class RunEnded(Exception):
         super().__init__(message)
         self.outcome = outcome
         self.message = message
+
+
+def nearest_m(scan: RangeScan) -> float | None:
+    """The scan's nearest return, or None if it has none."""
+    finite = scan.range_m[np.isfinite(scan.range_m)]
+    return float(finite.min()) if finite.size else None
 
 
 class Service:
@@ -548,6 +555,7 @@ class Service:
         last_t = now - dt
         last_pose = pose
         mode = ""
+        squeeze = SqueezeLog(self.config.planner.follow_margin_m, self.config.planner.min_margin_m)
         commanded_mps = 0.0
         held_s = 0.0   # time the gates stopped the rover: the planner's clock stands still
         try:
@@ -588,8 +596,13 @@ class Service:
                     planner.reset(pose, goal)
                     pipeline.planned()
                     mode = ""
+                    squeeze.reset()
                 scan = verdict.scan if verdict.scan is not None else tick.ranges.scan
                 cmd = planner.step(Observation(now - held_s, pose, scan))
+                # on the planner's clock (stopped while the gates hold the rover), the scan it saw
+                said = squeeze.update(now - held_s, cmd.squeezing, pose, nearest_m(scan) if cmd.squeezing else None)
+                if said is not None:
+                    log.info("%s", said)
                 if cmd.status is PlanStatus.RUNNING:
                     cmd = lifetime.bound(cmd, scan, max(tick.pose_age_s, now - tick.ranges.oldest_t_s))
                     runnable = ap.runnable(cmd)
@@ -696,11 +709,7 @@ class Service:
 
     def nearest_obstacle_m(self) -> float | None:
         snap = self.vehicle.range_snapshot(self.clock.now())
-        if snap is None:
-            return None
-        r = snap.scan.range_m
-        finite = r[np.isfinite(r)]
-        return float(finite.min()) if finite.size else None
+        return None if snap is None else nearest_m(snap.scan)
 
     async def finish(self, outcome: Outcome) -> None:
         """Zero velocity, and HOLD (PX4: AUTO.LOITER) unless the pilot chose a mode or the link is

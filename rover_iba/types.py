@@ -114,7 +114,8 @@ class VelocityCommand:
     """A unicycle command: forward speed and turn rate (clockwise positive, like NED yaw).
 
     ``mode`` is the planner's current behaviour (for logs, trajectories and STATUSTEXT);
-    ``status`` says whether the run goes on.
+    ``status`` says whether the run goes on; ``squeezing``: the follower is passing a gap too
+    narrow for its preferred margin, at the minimum one (the service logs where it starts and ends).
     """
 
     speed_mps: float
@@ -122,6 +123,7 @@ class VelocityCommand:
     status: PlanStatus = PlanStatus.RUNNING
     mode: str = ""
     note: str = field(default="", compare=False)
+    squeezing: bool = field(default=False, compare=False)
 
     @classmethod
     def stop(cls, status: PlanStatus, mode: str, note: str = "") -> VelocityCommand:

@@ -95,6 +95,11 @@ def test_every_world_and_algorithm_has_one_complete_run(results: dict[str, Any])
         assert r["reachable"] is True
         assert r["seed"] == 0 and r["noise_sigma_frac"] == 0.0 and r["dropout_prob"] == 0.0
         assert r["steps"] > 0
+    # the narrowest gap the body fits, per world and on each of its runs: the block's 5 m to the
+    # fence; an empty fence has none
+    gaps = {w["name"]: w["narrowest_gap_m"] for w in results["worlds"]}
+    assert gaps["single-block"] == pytest.approx(5.0) and gaps["empty"] is None
+    assert all(r["narrowest_gap_m"] == gaps[r["world"]] for r in runs)
     groups = results["summary"]["groups"]
     assert {(g["algorithm"], g["sensors"]) for g in groups} == {("iba", "lidar72"),
                                                               ("bug2", "lidar72")}

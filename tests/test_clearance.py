@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from rover_iba.bench.report import clearance_target_cell, gap_radius_m
 from rover_iba.bench.runner import run_episode
 from rover_iba.bench.suite import RunRecord, read_trajectory, summarise, write_runs_csv, write_trajectory
 from rover_iba.config import RoverConfig
@@ -90,6 +92,24 @@ def test_a_group_reports_its_worst_minimum_and_the_typical_run_s_percentiles() -
     assert g.clearance_min_m == pytest.approx(0.10)
     assert g.clearance_p5_m == pytest.approx(0.35)
     assert g.clearance_median_m == pytest.approx(1.00)
+
+
+def test_the_clearance_target_counts_only_worlds_whose_gaps_allow_it_and_names_each_short_one() -> None:
+    # radius 0.3: the target holds where the narrowest gap is at least 2 * (0.3 + 0.25) = 1.1 m
+    records = [replace(_record("wide", 0.30, 0.4, 1.0), narrowest_gap_m=3.0),
+               replace(_record("open", 0.20, 0.4, 1.0), narrowest_gap_m=None),   # no gap at all
+               replace(_record("tight", 0.10, 0.2, 1.0), narrowest_gap_m=1.0),   # not held to it
+               replace(_record("timed-out", 0.05, 0.2, 1.0), narrowest_gap_m=3.0, outcome="timeout"),
+               replace(_record("wide", 0.05, 0.2, 1.0), sensors="ardupilot8", narrowest_gap_m=3.0)]
+    assert clearance_target_cell(records, "lidar72", 0.3) == "1/3 (short: open 0.20, timed-out 0.05 (timeout))"
+    assert clearance_target_cell(records, "ardupilot8", 0.3) == "0/1 (short: wide 0.05)"
+    assert clearance_target_cell(records, "lidar72", None) == "n/a"
+    doc: dict[str, Any] = {"meta": {"vehicle": {"radius_m": 0.3}},
+                           "worlds": [{"name": "wide", "narrowest_gap_m": 3.0},
+                                      {"name": "open", "narrowest_gap_m": None}]}
+    assert gap_radius_m(doc) == 0.3
+    doc["worlds"].append({"name": "from-before-gaps"})
+    assert gap_radius_m(doc) is None
 
 
 def test_a_results_file_from_before_the_percentiles_still_loads() -> None:

@@ -9,7 +9,15 @@ import numpy as np
 
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.boundary import BoundaryFollower, RangeView, drive
+from rover_iba.planners.boundary import (
+    PASS_FROM_GOAL_M,
+    PASS_SLACK_M,
+    PASS_TURN_RAD,
+    BoundaryFollower,
+    RangeView,
+    drive,
+    wide_heading,
+)
 from rover_iba.planners.bug_core import NO_REVERSE_STANDSTILL_S, STALL_RADIUS_M, STANDSTILL_GIVE_UP_S
 from rover_iba.planners.distbug import DistBug
 from rover_iba.planners.iba import IntelligentBug
@@ -186,3 +194,59 @@ def test_a_car_that_cannot_reverse_nose_on_to_a_block_says_unreachable_within_it
         == NO_REVERSE_STANDSTILL_S
     assert IntelligentBug(PlannerParams.from_config(config.vehicle, config.planner)).standstill_s \
         == STANDSTILL_GIVE_UP_S
+
+
+def _view_from_origin(config: RoverConfig,
+                      *blocks: tuple[float, float, float, float]) -> tuple[RangeView, PlannerParams]:
+    """What the config's sensors see from the origin, facing +x, of these (x0, y0, x1, y1) blocks."""
+    world = World(name="t", start=Pose2D(0.0, 0.0, 0.0), goal=Point2D(10.0, 0.0), boundary=None,
+                  obstacles=tuple(PolygonObstacle(((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
+                                  for x0, y0, x1, y1 in blocks))
+    params = PlannerParams()
+    view = RangeView(params, hold=False)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    view.update(Observation(0.0, pose, RangeSimulator(config.sensors).scan(world.solids, pose)))
+    return view, params
+
+
+def test_a_line_that_grazes_a_corner_is_turned_to_pass_it_at_the_follow_margin(lidar_config: RoverConfig) -> None:
+    """A block's corner 0.6 m beside the line to the goal (a 0.3 m body passes it at 0.3 m): the
+    heading turns away, by no more than it takes to pass at the follow margin; within
+    PASS_FROM_GOAL_M of the goal (it may lie by the block) and with the corner beyond the length
+    asked about, the line stays."""
+    view, params = _view_from_origin(lidar_config, (2.0, 0.6, 4.0, 3.0))
+    heading = wide_heading(view, params, 0.0, 10.0, 10.0)
+    assert -PASS_TURN_RAD <= heading < 0.0, math.degrees(heading)
+    ahead = view.nx * math.cos(heading) + view.ny * math.sin(heading) > 0.0
+    beside = np.abs(-view.nx * math.sin(heading) + view.ny * math.cos(heading))[ahead & (view.ndist <= 3.0)]
+    assert beside.min() >= params.radius_m + params.follow_margin_m - PASS_SLACK_M, beside.min()
+    # one heading step less would not pass as wide: the turn is the least that does
+    less = heading + params.heading_step_rad
+    beside_less = np.abs(-view.nx * math.sin(less) + view.ny * math.cos(less))[
+        (view.nx * math.cos(less) + view.ny * math.sin(less) > 0.0) & (view.ndist <= 3.0)]
+    assert beside_less.min() < params.radius_m + params.follow_margin_m - PASS_SLACK_M
+    assert wide_heading(view, params, 0.0, 10.0, PASS_FROM_GOAL_M - 0.1) == 0.0
+    assert wide_heading(view, params, 0.0, 1.5, 10.0) == 0.0
+
+
+def test_a_wall_ahead_and_a_doorway_on_the_line_leave_the_heading_alone(lidar_config: RoverConfig) -> None:
+    """Not a pass: a wall across the line is the planner's to go round, and a 1.4 m doorway the
+    line runs through is the way (every heading that misses its middle runs nearer a jamb)."""
+    wall, params = _view_from_origin(lidar_config, (2.0, -3.0, 2.5, 3.0))
+    assert wide_heading(wall, params, 0.0, 10.0, 10.0) == 0.0
+    door, params = _view_from_origin(lidar_config, (2.0, -3.0, 2.5, -0.7), (2.0, 0.7, 2.5, 3.0))
+    assert wide_heading(door, params, 0.0, 10.0, 10.0) == 0.0
+
+
+def test_a_wall_s_end_is_a_lone_tip_unless_a_jamb_closer_than_the_follow_corridor_lies_past_it(
+        lidar_config: RoverConfig) -> None:
+    """Beside a wall's end at radius + follow margin (0.75 m), heading on past it: with nothing
+    beyond, or the next wall 2 m on, the follower rounds the end as a tip; with the next wall
+    1.4 m on (a door narrower than the 1.5 m follow corridor) it is a gap's mouth."""
+    follower = BoundaryFollower(PlannerParams())
+    alone, _ = _view_from_origin(lidar_config, (-3.0, 0.75, 0.0, 0.95))
+    assert follower._lone_tip(alone, 0.0)
+    wide, _ = _view_from_origin(lidar_config, (-3.0, 0.75, 0.0, 0.95), (2.0, 0.75, 5.0, 0.95))
+    assert follower._lone_tip(wide, 0.0)
+    door, _ = _view_from_origin(lidar_config, (-3.0, 0.75, 0.0, 0.95), (1.4, 0.75, 4.4, 0.95))
+    assert not follower._lone_tip(door, 0.0)

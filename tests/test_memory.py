@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import RangeView
 from rover_iba.planners.iba import narrow_hits, sensed_points
-from rover_iba.planners.memory import CAP, OCCUPIED, ObstacleMemory
+from rover_iba.planners.memory import CAP, CELL_M, OCCUPIED, ObstacleMemory
 from rover_iba.types import Observation, Point2D, Pose2D, RangeScan
 from rover_iba.world import World, world_from_dict
 
@@ -228,3 +229,31 @@ def test_only_returns_where_the_beam_is_narrow_lead_as_walls_for_a_proof() -> No
     hx, hy, *_, direct = sensed_points(view, obs, 0.6)
     assert direct == int(close.sum())
     assert np.all(np.hypot(hx[:direct], hy[:direct]) * math.tan(math.radians(2.5)) <= 0.11 + 1e-9)
+
+
+def test_a_shortcut_across_the_way_s_bend_keeps_the_way_s_own_berth_of_the_corner() -> None:
+    """Round a wall's end the way keeps (nearly) the follow margin; the waypoint the rover steers
+    at, the farthest one it sees straight, may cut across the bend but never nearer the wall's end
+    than the way itself passes it, within half a cell's diagonal. Without that rule (keep_m 0)
+    the same shortcuts shave it to the blocked margin's edge."""
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    ys = np.arange(-6.0, 2.0, 0.05)
+    for k in range(2):
+        m.sense(float(k), np.full(len(ys), 10.0), ys, np.zeros(0), np.zeros(0))
+    route = m.plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45)
+    assert route is not None and route.keep_m == pytest.approx(0.3 + 0.45)
+    path = route.path(Point2D(0, 0), max_cells=400)
+    wall_pts = np.column_stack((np.full(len(ys), 10.0), ys))
+
+    def nearest_m(a: Point2D, b: Point2D) -> float:
+        ab = np.array([b.x_m - a.x_m, b.y_m - a.y_m])
+        t = np.clip((wall_pts - [a.x_m, a.y_m]) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        return float(np.hypot(*(wall_pts - ([a.x_m, a.y_m] + t[:, None] * ab)).T).min())
+
+    bend = [s for s in path if 7.0 < s.x_m < 10.5]
+    own = min(nearest_m(s, s) for s in path if 7.0 < s.x_m < 12.5)
+    cut = min(nearest_m(s, route.waypoint(s, 2.0) or s) for s in bend)
+    assert cut >= own - CELL_M * math.sqrt(0.5), (cut, own)
+    route.keep_m = 0.0
+    shaved = min(nearest_m(s, route.waypoint(s, 2.0) or s) for s in bend)
+    assert shaved < own - CELL_M * math.sqrt(0.5), (shaved, own)

@@ -13,7 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rover_iba.bench.gaps import narrowest_gap_m
 from rover_iba.bench.optimal import is_reachable
+from rover_iba.bench.report import CLEARANCE_TARGET_M
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import RoverConfig
 from rover_iba.planners import PLANNER_NAMES
@@ -64,10 +66,22 @@ def _worlds_for(sensors: str) -> list[object]:
     return params
 
 
+# Issue 11's clearance target: at least CLEARANCE_TARGET_M from everything on every world whose
+# narrowest gap the body fits is 2 x (radius + that) wide. The worlds measured short of it, with
+# a floor a little under what was measured (this machine, 2026-12-24: rooms 0.162 m with the lidar,
+# at its 1.4-1.5 m doors, no wider than the follow corridor; 0.188 m with the 8 sectors, whose
+# spread returns the tip and pass rules leave alone: docs/planners.md "Corners at the follow margin").
+CLEARANCE_SHORT: dict[tuple[str, str], float] = {("rooms", "lidar72"): 0.15, ("rooms", "ardupilot8"): 0.15}
+
+
 def _check_iba(world: World, config: RoverConfig, sensors: str) -> None:
     result = run_episode(world, "iba", config, record=False)
     assert result.outcome != "collision", result.note
     assert result.min_clearance_m > 0.0
+    radius = config.vehicle.radius_m
+    if narrowest_gap_m(world, 2.0 * radius) >= 2.0 * (radius + CLEARANCE_TARGET_M):
+        floor = CLEARANCE_SHORT.get((world.name, sensors), CLEARANCE_TARGET_M)
+        assert result.min_clearance_m >= floor, (result.min_clearance_m, floor)
     expected = "unreachable" if world.reachable is False else "reached"
     sensitive = START_SENSITIVE.get((world.name, sensors))
     if sensitive is not None:

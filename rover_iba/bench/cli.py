@@ -395,6 +395,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     "reachable_from": "world file" if w.reachable is not None else "shortest path",
                     "straight_line_m": w.straight_line_m,
                     "optimal_length_m": collector.optimal[w.name].length_m,
+                    "narrowest_gap_m": collector.optimal[w.name].narrowest_gap_m,
                     "optimal_path": [list(p) for p in collector.optimal[w.name].points]}
                    for w in worlds],
         "runs": [r.to_json() for r in records],

@@ -287,19 +287,58 @@ def _iba_vs(records: Sequence[RunRecord], sensors: str) -> tuple[str, str]:
                      f" DistBug {mean_ratio('distbug', both)}")
 
 
+CLEARANCE_TARGET_M = 0.25   # issue 11: at least this, where every gap is 2 × (radius + it) wide
+
+
+def gap_radius_m(doc: Mapping[str, Any]) -> float | None:
+    """The rover radius a results file's gaps are for; None where its worlds have no gaps
+    (made before they were recorded), so its clearance target is "n/a", never guessed."""
+    worlds = doc.get("worlds", [])
+    if not worlds or any("narrowest_gap_m" not in w for w in worlds):
+        return None
+    radius = doc.get("meta", {}).get("vehicle", {}).get("radius_m")
+    return float(radius) if isinstance(radius, (int, float)) else None
+
+
+def clearance_target_cell(records: Sequence[RunRecord], sensors: str, radius_m: float | None) -> str:
+    """IBA's minimum clearance against the target on the worlds whose narrowest gap allows it
+    (``None`` there: no gap at all), with every world short of it named."""
+    if radius_m is None:
+        return "n/a"
+    need = 2.0 * (radius_m + CLEARANCE_TARGET_M)
+    iba = [r for r in records if r.sensors == sensors and r.variant == "iba" and r.outcome != "error"]
+    wide = [r for r in iba if r.narrowest_gap_m is None or r.narrowest_gap_m >= need]
+    short = sorted((r for r in wide if r.min_clearance_m is not None
+                    and r.min_clearance_m < CLEARANCE_TARGET_M), key=lambda r: r.world)
+
+    def said(r: RunRecord) -> str:   # a run that did not end as it should says how it ended
+        ok = r.outcome == ("reached" if r.reachable else "unreachable")
+        return f"{r.world} {r.min_clearance_m:.2f}" + ("" if ok else f" ({r.outcome})")
+
+    cell = f"{len(wide) - len(short)}/{len(wide)}"
+    return cell + (" (short: " + ", ".join(said(r) for r in short) + ")" if short else "")
+
+
 def targets_section(records: Sequence[RunRecord],
-                    extras: Sequence[tuple[str, Sequence[RunRecord]]]) -> list[str]:
-    """Issue 2's targets next to what these results show (computed, never typed in)."""
+                    extras: Sequence[tuple[str, Sequence[RunRecord]]],
+                    radius_m: Mapping[str, float | None] | None = None) -> list[str]:
+    """Issues 2's and 11's targets next to what these results show (computed, never typed in);
+    ``radius_m``: per title ("public suite" or an extra's), its gap_radius_m."""
     rows = []
     for title, recs in [("public suite", records), *extras]:
         for sensors in _in_order(r.sensors for r in recs):
             outcome, ratio = _iba_vs(recs, sensors)
-            rows.append([title, sensors, outcome, ratio])
+            cell = clearance_target_cell(recs, sensors, (radius_m or {}).get(title))
+            rows.append([title, sensors, outcome, ratio, cell])
     lines = ["## IBA against the targets", "",
              "Targets: 100 % reached and 0 collisions on reachable worlds, every unreachable one"
              " reported (never a timeout), with both layouts, also with 2 % noise and dropouts;"
-             " mean path ratio ≤ 1.25 and below DistBug's.", ""]
-    lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio (reached worlds)"], rows)
+             " mean path ratio ≤ 1.25 and below DistBug's; minimum clearance ≥"
+             f" {CLEARANCE_TARGET_M} m on every world whose narrowest gap the rover fits"
+             f" (rover_iba/bench/gaps.py) is ≥ 2 × (radius + {CLEARANCE_TARGET_M} m), over every"
+             " run however it ended.", ""]
+    lines += _table(["worlds", "sensors", "IBA outcomes", "mean path ratio (reached worlds)",
+                     f"min clearance ≥ {CLEARANCE_TARGET_M} m where gaps allow"], rows)
     paper = {(r.sensors, r.variant): r for r in records if r.world == PAPER_WORLD}
     for sensors in _in_order(r.sensors for r in records):
         times: dict[str, float] = {}
@@ -437,13 +476,17 @@ def benchmarks_page(doc: Mapping[str, Any], source: str,
               " Per run its minimum, 5th percentile and median; per algorithm the smallest"
               " minimum of any run, then the median over runs of each run's 5th percentile and"
               " of its median. Percentiles are sample values, not interpolated.",
+              "- **narrowest gap** (results.json, per world and run): the narrowest free-space"
+              " distance between two solids that the body fits through (≥ its width), from the map"
+              " (rover_iba/bench/gaps.py); none where none is found.",
               "- **p99 step**: the worst run's 99th percentile of one planner step, in"
               " milliseconds of this machine's wall clock. Runs made with as many processes as"
               " cores include the scheduler's preemptions (a few ms); the timing section, when"
               " present, is one process, meant for an otherwise idle machine; when other"
               " sessions share it, their load slows it too (the scale section, when present,"
               " gives the load average of its own runs).", ""]
-    lines += targets_section(records, [(t, records_of(d)) for t, d in extras])
+    radii = {"public suite": gap_radius_m(doc), **{t: gap_radius_m(d) for t, d in extras}}
+    lines += targets_section(records, [(t, records_of(d)) for t, d in extras], radii)
     lines += _paper_section(records, vehicle.get("max_speed_mps"), figures)
     lines += paper_comparison_section(records, vehicle.get("max_speed_mps"))
     lines += ["## All worlds", "", summary_markdown(records, groups, heading_level=3)]

@@ -87,6 +87,7 @@ class OptimalPath:
     world: str
     length_m: float | None                  # None: no collision-free path exists
     points: tuple[tuple[float, float], ...]  # (x_m, y_m) vertices, start to goal
+    narrowest_gap_m: float | None = None     # the narrowest gap the body fits (None: no gap)
 
 
 def execute_run(spec: RunSpec) -> RunOutput:
@@ -103,13 +104,16 @@ def execute_run(spec: RunSpec) -> RunOutput:
 
 def compute_optimal(world: World, radius_m: float) -> OptimalPath:
     """Worker entry point: the shortest-path reference for one world."""
+    from rover_iba.bench.gaps import narrowest_gap_m
     from rover_iba.bench.optimal import shortest_path  # heavy; only the workers need it
 
+    gap = narrowest_gap_m(world, 2.0 * radius_m)
+    gap_m = gap if math.isfinite(gap) else None
     found = shortest_path(world, radius_m)
     if found is None:
-        return OptimalPath(world.name, None, ())
+        return OptimalPath(world.name, None, (), gap_m)
     length, points = found
-    return OptimalPath(world.name, float(length), tuple((float(x), float(y)) for x, y in points))
+    return OptimalPath(world.name, float(length), tuple((float(x), float(y)) for x, y in points), gap_m)
 
 
 # ---------------------------------------------------------------------------- records
@@ -158,6 +162,7 @@ class RunRecord(_JsonRecord):
     clearance_p5_m: float | None = None
     clearance_median_m: float | None = None
     params: ParamPoint = field(default_factory=dict)
+    narrowest_gap_m: float | None = None   # the world's, for the rover's width (bench/gaps.py)
 
     @property
     def variant(self) -> str:
@@ -188,7 +193,7 @@ def make_record(spec: RunSpec, output: RunOutput, optimal: OptimalPath,
         planner_step_ms_p50=None, planner_step_ms_p99=None, trajectory_file=None,
         reachable=reachable, noise_sigma_frac=layout.noise_sigma_frac,
         dropout_prob=layout.dropout_prob, seed=spec.seed, wall_time_s=None, note=output.error,
-        path_ratio=None, params=dict(spec.params))
+        path_ratio=None, params=dict(spec.params), narrowest_gap_m=optimal.narrowest_gap_m)
     if res is None:
         return record
     return replace(record, outcome=res.outcome, path_length_m=res.path_length_m,

@@ -42,6 +42,9 @@ WIDE_SECTOR_RAD = math.radians(10.0)   # readings wider than this are carved
 CARVE_EDGE_RAD = math.radians(1.0)     # a free cone does not vouch for its own edges
 KNOWN_FROM_NEARBY_M = 0.5              # a remembered cone vouches for headings from this close
 WALL_POINT_MIN_M = 0.05                # the wall's last place gives no bearing from closer than this
+PASS_TURN_RAD = math.radians(30.0)     # wide_heading turns the way this far at most ...
+PASS_SLACK_M = 0.02                    # ... to the nearest heading this close to the widest berth
+PASS_FROM_GOAL_M = 1.5                 # ... and not this close to the goal
 
 
 class RangeView:
@@ -375,11 +378,40 @@ class BoundaryFollower:
             # sectors see the wall: their returns are spread over each sector's arc, so points
             # inside the margin are the spread, not the wall, and that follower already keeps
             # a median 0.5-0.9 m (docs/planners.md).
+            # Rounding a lone tip (a wall's end, a block's corner) the tight heading points at
+            # the tip, and a veer from it cut the corner (0.19-0.20 m from lidar72's tips on the
+            # public suite): there, at least square to the tip, plus the veer, so its distance
+            # stops shrinking (no further than the roomy heading). At a gap's mouth the veer
+            # still cuts in: the way on is into the gap, past its near jamb.
             self.squeezing = False
-            i_veer = i_tight + round(VEER_RAD / self.params.heading_step_rad)
+            step = self.params.heading_step_rad
+            i_square = round(0.5 * math.pi / step)
+            if i_tight < i_square and self._lone_tip(view, float(headings[i_square])):
+                i_veer = min(i_square + round(VEER_RAD / step), i_roomy)
+            else:
+                i_veer = i_tight + round(VEER_RAD / step)
             return float(wrap_angle(float(headings[i_veer + int(np.argmax(tight[i_veer:i_roomy + 1]))])))
         self.squeezing = squeeze
         return float(wrap_angle(float(headings[i_tight if squeeze else i_roomy])))
+
+    def _lone_tip(self, view: RangeView, heading_rad: float) -> bool:
+        """Nothing but the nearest point's own obstacle near where this heading leads: a step of
+        the follow corridor's half width (radius + follow margin) along it brings no point from
+        farther than the body's width off the nearest one (across a gap: the far jamb) as close
+        as that one. Seen from beside the tip at that half width w, a far jamb g beyond the tip
+        comes as close once g <= 2 w: a gap narrower than the follow corridor is a gap, to be
+        cut into as before (a 1.5 m door in rooms, on ArduPilot's SITL: with a 0.3 m step its
+        jamb counted as a lone tip, and the rover swung wide past the door in two runs of four).
+        False with nothing in view."""
+        if not len(view.nx):
+            return False
+        k = int(np.argmin(view.ndist))
+        ax, ay = float(view.nx[k]), float(view.ny[k])
+        step = self.params.radius_m + self.params.follow_margin_m
+        qx, qy = step * math.cos(heading_rad), step * math.sin(heading_rad)
+        to_q = np.hypot(view.nx - qx, view.ny - qy)
+        apart = np.hypot(view.nx - ax, view.ny - ay) > 2.0 * self.params.radius_m
+        return not bool(np.any(apart & (to_q <= to_q[k])))
 
     def _gap_ahead(self, view: RangeView, heading_rad: float, look_m: float, behind_m: float = 0.0) -> bool:
         """Something on the open side of this heading (away from the wall) inside the preferred
@@ -394,6 +426,48 @@ class BoundaryFollower:
         away = (-view.nx * s + view.ny * c) * self.side
         return bool(np.any((along > -behind_m) & (along < look_m + self.w_follow)
                            & (away > 0.0) & (away < self.w_follow)))
+
+
+def wide_heading(view: RangeView, params: PlannerParams, heading_rad: float, length_m: float,
+                 dist_to_goal_m: float) -> float:
+    """The heading nearest ``heading_rad`` (within PASS_TURN_RAD) that passes what is near at the
+    follow margin, or as near it as any of them does: driving at a goal or along a known way,
+    the straight line grazes whatever corner it passes at the goal corridor's margin (issue 11:
+    0.12-0.2 m off block corners in clutter). Each heading's score is the smallest distance from
+    its ray to a point ahead of the rover (along ``heading_rad``) and within ``length_m`` of it
+    (at most the near range; what lies beyond is for later), capped at radius + follow margin; the heading kept
+    is the nearest one scoring within PASS_SLACK_M of the best. Only a pass is widened: where
+    the line itself comes within the goal corridor's margin of something (a wall ahead) the
+    heading is the planner's to choose, and a doorway on the line stays the way (every heading
+    that misses it runs into its wall). Unchanged close to the goal (within PASS_FROM_GOAL_M: it may lie by a wall)."""
+    w = params.radius_m + params.follow_margin_m
+    if not len(view.nx) or dist_to_goal_m < PASS_FROM_GOAL_M:
+        return heading_rad
+    # the points within length_m of the rover, whichever way it turns (a window along each
+    # heading would favour the heading that turns a corner just out of it). Narrow beams only:
+    # a wide sector's points are spread over its arc (the follower's veer leaves them alone
+    # too); scored by the spread, an 8-sector rover passed circles' posts at 0.37 m, not 0.61.
+    near = (view.ndist <= min(length_m, params.near_range_m)) & ~view.nwide
+    # ... and ahead of the rover as it would go now: what is already beside or behind it is passed
+    near &= view.nx * math.cos(heading_rad) + view.ny * math.sin(heading_rad) > 0.0
+    if not np.any(near):
+        return heading_rad
+    px, py = view.nx[near], view.ny[near]
+    n = round(PASS_TURN_RAD / params.heading_step_rad)
+    k = np.arange(-n, n + 1, dtype=np.float64)
+    offsets = k[np.argsort(np.abs(k), kind="stable")] * params.heading_step_rad  # 0, -1, +1, -2, ...
+    h = heading_rad + offsets
+    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
+    along = px[None, :] * c + py[None, :] * s
+    cross = np.abs(-px[None, :] * s + py[None, :] * c)
+    # each point's distance from the heading's ray: a heading that turns a point to abeam or
+    # behind passes it where the rover is now, no farther
+    ray = np.where(along > 0.0, cross, np.hypot(px, py)[None, :])
+    score = np.minimum(ray.min(axis=1), w)
+    best = float(score.max())
+    if score[0] >= best - PASS_SLACK_M or score[0] < params.radius_m + params.goal_margin_m:
+        return heading_rad   # already the widest, or not a pass at all: a planner's decision
+    return float(heading_rad + offsets[int(np.argmax(score >= best - PASS_SLACK_M))])
 
 
 def drive(view: RangeView, params: PlannerParams, yaw_rad: float, heading_rad: float | None,

@@ -13,7 +13,7 @@ import math
 
 from rover_iba.errors import PlanningError
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.boundary import BoundaryFollower, LoopWatch, RangeView, drive
+from rover_iba.planners.boundary import BoundaryFollower, LoopWatch, RangeView, drive, wide_heading
 from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
 
 LEFT_TURN = -1   # obstacle kept on the robot's right: the classic "turn left" convention
@@ -59,6 +59,10 @@ class BugCore:
     """Shared state machine; subclasses decide where to turn and when to leave."""
 
     name = "bug"
+    # Drive at the goal along wide_heading (boundary.py): past a corner at the follow margin.
+    # Only iba: Bug2's leave rule needs the rover on the start-goal line, and the others are the
+    # baselines as their papers state them.
+    widen_passes = False
 
     def __init__(self, params: PlannerParams, follow_margin_m: float | None = None,
                  hold_readings: bool = True) -> None:
@@ -162,6 +166,8 @@ class BugCore:
         free = self.goal_free_m(d_goal)
         if free >= min(d_goal, self.params.meet_distance_m):
             heading = obs.pose.point.bearing_to(self.goal)
+            if self.widen_passes:
+                heading = wide_heading(self.view, self.params, heading, d_goal, d_goal)
             speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading, d_goal)
             return VelocityCommand(speed, rate, mode=Mode.MOTION_TO_GOAL.value)
         self.meet_obstacle(obs, d_goal)
@@ -267,7 +273,7 @@ class BugCore:
                             turn_sign=self._turn_sign)
         self._turn_target = heading if speed < 0.02 else None
         self._turn_sign = math.copysign(1.0, rate) if speed < 0.02 and rate != 0.0 else 0.0
-        return VelocityCommand(speed, rate, mode=self.mode.value)
+        return VelocityCommand(speed, rate, mode=self.mode.value, squeezing=self.follower.squeezing)
 
     # ------------------------------------------------------------------ hooks
     def confirm_steps(self) -> int:

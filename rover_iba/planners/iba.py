@@ -39,7 +39,7 @@ import numpy.typing as npt
 
 from rover_iba.geometry import point_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.boundary import LoopWatch, RangeView, drive
+from rover_iba.planners.boundary import LoopWatch, RangeView, drive, wide_heading
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
 from rover_iba.planners.memory import CELL_M, HIT_WIDE, OCCUPIED, UNREACHED, ObstacleMemory, Route
 from rover_iba.types import FloatArray, Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
@@ -108,6 +108,7 @@ class IntelligentBug(BugCore):
         super().__init__(params, params.min_margin_m + 0.1 if paper_rules else None,
                          hold_readings=not paper_rules)
         self.use_memory = memory and params.memory and not paper_rules
+        self.widen_passes = not paper_rules
         if paper_rules:
             self.name = "iba-paper"
             self.standstill_s = math.inf
@@ -371,7 +372,7 @@ class IntelligentBug(BugCore):
             return stalled
         if self.mode is not Mode.ROUTE:
             return None
-        heading = here.bearing_to(target)
+        heading = wide_heading(self.view, p, here.bearing_to(target), here.distance_to(target), d_goal)
         speed, rate = drive(self.view, p, obs.pose.yaw_rad, heading, d_goal, turn_sign=self._turn_sign)
         if self.view.car is None and speed < ROUTE_BLOCKED_MPS and abs(rate) < ROUTE_BLOCKED_RADPS:
             # the shortcut to the way's far point runs inside the margin drive() keeps (the way

@@ -49,6 +49,7 @@ CAP = 30                   # a wall seen from many scans outlasts as many grazin
 CELL_M = 0.2
 PLAN_MARGIN_M = 2.0        # around everything that matters, for the planning window
 UNREACHED = 1e8
+KEEP_FROM_M = 0.3          # a shortcut keeps the way's margin from this far on (see Route.waypoint)
 NEAR_START_M = 0.5         # a rover inside a margin starts its way from the nearest open cell this close
 _NEIGHBOURS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0)))
 
@@ -71,8 +72,11 @@ class Route:
     """The cost-to-goal field of one plan; read the way on from anywhere inside its window."""
 
     def __init__(self, memory: ObstacleMemory, window: Window, cost: FloatArray, blocked: npt.NDArray[np.bool_],
-                 version: int) -> None:
+                 version: int, gap: FloatArray | None = None, keep_m: float = 0.0) -> None:
         self.memory, self.window, self.cost, self.blocked, self.version = memory, window, cost, blocked, version
+        # each cell's distance to the nearest obstacle cell, and the gap a shortcut keeps where
+        # the way itself does (the preferred margin; see waypoint)
+        self.gap, self.keep_m = gap, keep_m
         self._down: npt.NDArray[np.int64] | None = None
 
     def cost_at(self, p: Point2D) -> float:
@@ -135,7 +139,10 @@ class Route:
 
     def waypoint(self, start: Point2D, lookahead_m: float) -> Point2D | None:
         """The farthest point of the way on, within ``lookahead_m`` along it, that the rover can
-        see straight from ``start`` through unblocked cells."""
+        see straight from ``start`` through unblocked cells, on a line that comes no closer to
+        an obstacle than the way does up to there (or than ``keep_m``, whichever is less): the
+        way bends round a corner at the preferred margin, and a shortcut across that bend may
+        not shave the corner to the minimum one (rooms, lidar72: 0.08 m from a door jamb)."""
         path = self.path(start, max_cells=int(lookahead_m / CELL_M * 1.5) + 2)
         if len(path) < 2:
             return None
@@ -146,11 +153,29 @@ class Route:
             if travelled > lookahead_m:
                 break
             ends.append(q)
-        clear = self.clear_lines(start, ends[1:])
+        keep = None
+        if self.gap is not None and self.keep_m > 0.0:
+            # the way's own closest approach up to each end, capped at keep_m, less half a cell's
+            # diagonal (the way runs through cell centres, a line anywhere in its cells)
+            along = np.minimum.accumulate(self._gap_at(ends))[1:]
+            keep = np.minimum(along, self.keep_m) - self.memory.cell_m * math.sqrt(0.5)
+        clear = self.clear_lines(start, ends[1:], keep)
         return ends[1 + int(np.flatnonzero(clear)[-1])] if clear.any() else path[1]
 
-    def clear_lines(self, a: Point2D, ends: list[Point2D]) -> npt.NDArray[np.bool_]:
-        """Per end, no blocked cell on the straight segment from ``a`` to it, sampled every half
+    def _gap_at(self, points: list[Point2D]) -> FloatArray:
+        assert self.gap is not None
+        xs = np.array([q.x_m for q in points])
+        ys = np.array([q.y_m for q in points])
+        i, j = self.memory.cells(xs, ys)
+        w = self.window
+        i, j = np.clip(i - w.i0, 0, w.shape[0] - 1), np.clip(j - w.j0, 0, w.shape[1] - 1)
+        result: FloatArray = self.gap[i, j]
+        return result
+
+    def clear_lines(self, a: Point2D, ends: list[Point2D], keep_m: FloatArray | None = None) -> npt.NDArray[np.bool_]:
+        """Per end, no blocked cell on the straight segment from ``a`` to it (and, given
+        ``keep_m``, no cell nearer an obstacle than that end's ``keep_m`` beyond the first
+        KEEP_FROM_M, where a rover inside the margin is still leaving it), sampled every half
         cell, all in one pass: the samples are numpy's linspace's own (i * step + start, the end
         exactly)."""
         if not ends:
@@ -170,6 +195,10 @@ class Route:
         inside = (i >= 0) & (i < w.shape[0]) & (j >= 0) & (j < w.shape[1])
         hit = np.zeros(len(xs), dtype=bool)
         hit[inside] = self.blocked[i[inside], j[inside]]
+        if keep_m is not None and self.gap is not None:
+            near = np.zeros(len(xs), dtype=bool)
+            near[inside] = self.gap[i[inside], j[inside]] < np.repeat(keep_m, n)[inside]
+            hit |= near & (step * np.repeat(np.hypot(bx - a.x_m, by - a.y_m) / (n - 1), n) >= KEEP_FROM_M)
         return ~np.logical_or.reduceat(hit, first)
 
 
@@ -405,7 +434,7 @@ class ObstacleMemory:
         graph = csr_matrix((weight, (a[ok], b[ok])), shape=(n, n))
         cost = dijkstra(graph, directed=False, indices=gi * w.shape[1] + gj)
         field = np.where(np.isfinite(cost), cost, UNREACHED).reshape(w.shape)
-        route = Route(self, w, field, blocked, self.version)
+        route = Route(self, w, field, blocked, self.version, dist, soft)
         return None if route.cost_at(here) == math.inf else route
 
     def walled_off(self, t_s: float, goal: Point2D, here: Point2D) -> bool:
