@@ -96,7 +96,7 @@ def test_every_world_and_algorithm_has_one_complete_run(results: dict[str, Any])
         assert r["seed"] == 0 and r["noise_sigma_frac"] == 0.0 and r["dropout_prob"] == 0.0
         assert r["steps"] > 0
     # the narrowest gap the body fits, per world and on each of its runs: the block's 5 m to the
-    # fence; an empty fence has none
+    # fence; a world with nothing in it has none
     gaps = {w["name"]: w["narrowest_gap_m"] for w in results["worlds"]}
     assert gaps["single-block"] == pytest.approx(5.0) and gaps["empty"] is None
     assert all(r["narrowest_gap_m"] == gaps[r["world"]] for r in runs)

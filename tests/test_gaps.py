@@ -66,3 +66,11 @@ def test_many_circles_are_measured_a_block_of_pairs_at_a_time() -> None:
     posts = [CircleObstacle(1.5 * (k % 10), 1.5 * (k // 10), 0.25) for k in range(100)]
     gap = narrowest_gap_m(_world(*posts), at_least_m=0.6)
     assert 1.0 * (1 - 0.003) <= gap <= 1.0
+
+
+def test_parallel_sides_are_joined_across_the_middle_of_their_overlap() -> None:
+    """A bare fence 10 m by 4 m: its long sides' closest points tie all along; joined at an end,
+    the join would run along a short side and the yard's width be lost."""
+    fence = _world(boundary=((0.0, 0.0), (10.0, 0.0), (10.0, 4.0), (0.0, 4.0)))
+    assert narrowest_gap_m(fence) == pytest.approx(4.0)
+    assert narrowest_gap_m(fence, at_least_m=5.0) == pytest.approx(10.0)

@@ -82,10 +82,14 @@ def _block_pairs(a: FloatArray, b: FloatArray, rows: range, at_least_m: float
     cands = ((pa, _closest_to_segment(pa, qa, qb)), (pb, _closest_to_segment(pb, qa, qb)),
              (_closest_to_segment(qa, pa, pb), qa), (_closest_to_segment(qb, pa, pb), qb))
     d = np.stack([np.hypot(*(u - v).T) for u, v in cands])
-    k = np.argmin(d, axis=0)
-    dist = d[k, np.arange(len(i))]
-    u = np.choose(k[:, None], [c[0] for c in cands])
-    v = np.choose(k[:, None], [c[1] for c in cands])
+    dist = d.min(axis=0)
+    # Parallel sides tie along their overlap: join them across its middle (the mean of the tied
+    # candidates), not at one end, where the join may run along a third side (a fence's, a
+    # dead-end corridor's) and the gap would be lost.
+    tied = (d <= dist + TOUCH_M)[:, :, None]
+    count = tied.sum(axis=0)
+    u = np.sum(np.stack([c[0] for c in cands]) * tied, axis=0) / count
+    v = np.sum(np.stack([c[1] for c in cands]) * tied, axis=0) / count
     crossing = ((_cross(pa, pb, qa) * _cross(pa, pb, qb) < 0.0)
                 & (_cross(qa, qb, pa) * _cross(qa, qb, pb) < 0.0))
     keep = (dist > TOUCH_M) & (dist >= at_least_m) & ~crossing
