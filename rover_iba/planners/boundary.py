@@ -453,6 +453,9 @@ def wide_heading(view: RangeView, params: PlannerParams, heading_rad: float, len
     if not np.any(near):
         return heading_rad
     px, py = view.nx[near], view.ny[near]
+    base = float(np.abs(-px * math.sin(heading_rad) + py * math.cos(heading_rad)).min())
+    if base < params.radius_m + params.goal_margin_m:
+        return heading_rad   # not a pass at all: a planner's decision
     n = round(PASS_TURN_RAD / params.heading_step_rad)
     k = np.arange(-n, n + 1, dtype=np.float64)
     offsets = k[np.argsort(np.abs(k), kind="stable")] * params.heading_step_rad  # 0, -1, +1, -2, ...
@@ -462,11 +465,11 @@ def wide_heading(view: RangeView, params: PlannerParams, heading_rad: float, len
     cross = np.abs(-px[None, :] * s + py[None, :] * c)
     # each point's distance from the heading's ray: a heading that turns a point to abeam or
     # behind passes it where the rover is now, no farther
-    ray = np.where(along > 0.0, cross, np.hypot(px, py)[None, :])
+    ray = np.where(along > 0.0, cross, view.ndist[near][None, :])
     score = np.minimum(ray.min(axis=1), w)
     best = float(score.max())
-    if score[0] >= best - PASS_SLACK_M or score[0] < params.radius_m + params.goal_margin_m:
-        return heading_rad   # already the widest, or not a pass at all: a planner's decision
+    if score[0] >= best - PASS_SLACK_M:
+        return heading_rad   # already the widest
     return float(heading_rad + offsets[int(np.argmax(score >= best - PASS_SLACK_M))])
 
 

@@ -72,7 +72,7 @@ class Route:
     """The cost-to-goal field of one plan; read the way on from anywhere inside its window."""
 
     def __init__(self, memory: ObstacleMemory, window: Window, cost: FloatArray, blocked: npt.NDArray[np.bool_],
-                 version: int, gap: FloatArray | None = None, keep_m: float = 0.0) -> None:
+                 version: int, gap: FloatArray, keep_m: float) -> None:
         self.memory, self.window, self.cost, self.blocked, self.version = memory, window, cost, blocked, version
         # each cell's distance to the nearest obstacle cell, and the gap a shortcut keeps where
         # the way itself does (the preferred margin; see waypoint)
@@ -153,24 +153,21 @@ class Route:
             if travelled > lookahead_m:
                 break
             ends.append(q)
-        keep = None
-        if self.gap is not None and self.keep_m > 0.0:
-            # the way's own closest approach up to each end, capped at keep_m, less half a cell's
-            # diagonal (the way runs through cell centres, a line anywhere in its cells)
-            along = np.minimum.accumulate(self._gap_at(ends))[1:]
-            keep = np.minimum(along, self.keep_m) - self.memory.cell_m * math.sqrt(0.5)
+        # the way's own closest approach up to each end, capped at keep_m, less half a cell's
+        # diagonal (the way runs through cell centres, a line anywhere in its cells)
+        i, j, _ = self._window_cells(np.array([q.x_m for q in ends]), np.array([q.y_m for q in ends]))
+        along = np.minimum.accumulate(self.gap[i, j])[1:]   # the way's cells lie in its window
+        keep = np.minimum(along, self.keep_m) - self.memory.cell_m * math.sqrt(0.5)
         clear = self.clear_lines(start, ends[1:], keep)
         return ends[1 + int(np.flatnonzero(clear)[-1])] if clear.any() else path[1]
 
-    def _gap_at(self, points: list[Point2D]) -> FloatArray:
-        assert self.gap is not None
-        xs = np.array([q.x_m for q in points])
-        ys = np.array([q.y_m for q in points])
+    def _window_cells(self, xs: FloatArray, ys: FloatArray
+                      ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+        """The window's (row, column) of each world point, and whether it lies in the window."""
         i, j = self.memory.cells(xs, ys)
         w = self.window
-        i, j = np.clip(i - w.i0, 0, w.shape[0] - 1), np.clip(j - w.j0, 0, w.shape[1] - 1)
-        result: FloatArray = self.gap[i, j]
-        return result
+        i, j = i - w.i0, j - w.j0
+        return i, j, (i >= 0) & (i < w.shape[0]) & (j >= 0) & (j < w.shape[1])
 
     def clear_lines(self, a: Point2D, ends: list[Point2D], keep_m: FloatArray | None = None) -> npt.NDArray[np.bool_]:
         """Per end, no blocked cell on the straight segment from ``a`` to it (and, given
@@ -189,16 +186,13 @@ class Route:
         ys = step * np.repeat((by - a.y_m) / (n - 1), n).astype(np.float64) + a.y_m
         last = first + n - 1
         xs[last], ys[last] = bx, by
-        i, j = self.memory.cells(xs, ys)
-        w = self.window
-        i, j = i - w.i0, j - w.j0
-        inside = (i >= 0) & (i < w.shape[0]) & (j >= 0) & (j < w.shape[1])
+        i, j, inside = self._window_cells(xs, ys)
         hit = np.zeros(len(xs), dtype=bool)
         hit[inside] = self.blocked[i[inside], j[inside]]
-        if keep_m is not None and self.gap is not None:
+        if keep_m is not None:
             near = np.zeros(len(xs), dtype=bool)
             near[inside] = self.gap[i[inside], j[inside]] < np.repeat(keep_m, n)[inside]
-            hit |= near & (step * np.repeat(np.hypot(bx - a.x_m, by - a.y_m) / (n - 1), n) >= KEEP_FROM_M)
+            hit |= near & (np.hypot(xs - a.x_m, ys - a.y_m) >= KEEP_FROM_M)
         return ~np.logical_or.reduceat(hit, first)
 
 
