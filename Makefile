@@ -188,6 +188,7 @@ bench-docs: venv
 	  $(if $(wildcard out/three-way/summary.md),--section out/three-way/summary.md) \
 	  --section docs/measured/fresh-worlds-memory.md \
 	  --section docs/measured/corner-clearance.md \
+	  --section docs/measured/fresh-worlds-sides.md \
 	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
 	  --section docs/measured/px4.md \
 	  --out docs/benchmarks.md --img docs/img

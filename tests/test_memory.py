@@ -11,8 +11,10 @@ from rover_iba.bench.runner import run_episode
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import RangeView
-from rover_iba.planners.iba import narrow_hits, sensed_points
+from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN
+from rover_iba.planners.iba import Ring, narrow_hits, sensed_points, side_of_route
 from rover_iba.planners.memory import CAP, CELL_M, OCCUPIED, ObstacleMemory
+from rover_iba.sensing import RangeSimulator
 from rover_iba.types import Observation, Point2D, Pose2D, RangeScan
 from rover_iba.world import World, world_from_dict
 
@@ -212,14 +214,16 @@ def test_only_returns_where_the_beam_is_narrow_lead_as_walls_for_a_proof() -> No
     direct returns lead the hits so that ``sense(direct=...)`` scores exactly them."""
     bearings = np.radians(np.arange(0.0, 360.0, 20.0))
     fov = np.where(np.arange(len(bearings)) % 2 == 0, math.radians(5.0), math.radians(10.0))
-    # a spiral wall, 1.0 to 2.7 m: no depth edge but at beam 0
+    # a spiral wall, 1.0 to 2.7 m, seen by beams 20 degrees apart: their cones do not meet, so no
+    # beam is another's neighbour (no depth edge even at beam 0 after 17's 2.7 m) and every return
+    # stays on its centre line
     ranges = 1.0 + 0.1 * np.arange(len(bearings), dtype=np.float64)
     scan = RangeScan.from_sequences(bearings, fov, ranges, np.full(len(bearings), 0.1), np.full(len(bearings), 12.0))
     obs = Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan)
     x, y, close = narrow_hits(obs)
-    r = np.hypot(x, y)
-    f = fov[1:]                                     # beam 0 is on the near side of the edge: dropped
-    assert len(r) == len(bearings) - 1
+    r, f = np.hypot(x, y), fov
+    assert len(r) == len(bearings)
+    assert np.allclose(np.remainder(np.arctan2(y, x), math.tau), bearings)
     assert all(c == (rr * math.tan(0.5 * ff) <= 0.11) for rr, ff, c in zip(r, f, close, strict=True))
     five, ten = f < math.radians(7.0), f > math.radians(7.0)
     assert close[five].any() and not close[five].all() and close[ten].any() and not close[ten].all()
@@ -229,6 +233,103 @@ def test_only_returns_where_the_beam_is_narrow_lead_as_walls_for_a_proof() -> No
     hx, hy, *_, direct = sensed_points(view, obs, 0.6)
     assert direct == int(close.sum())
     assert np.all(np.hypot(hx[:direct], hy[:direct]) * math.tan(math.radians(2.5)) <= 0.11 + 1e-9)
+
+
+def _scan_of(world: World, pose: Pose2D, config: RoverConfig) -> Observation:
+    return Observation(0.0, pose, RangeSimulator(config.sensors).scan(world.solids, pose))
+
+
+def test_a_wall_seen_at_a_grazing_angle_is_kept_and_no_return_lands_in_a_door(lidar_config: RoverConfig) -> None:
+    """Along a wall seen at a grazing angle every return is a step nearer than the next beam's:
+    each is on the near side of a depth edge. Such returns used to be dropped, which left the
+    wall's far part out of the memory (the known way then ran through it). Kept, each at its
+    cone's edge on the near side, they lie on the wall; and at a door's jamb that edge is the
+    jamb's side, so no return is ever placed in the door."""
+    half = 0.7
+    w = _world([_box(2.0, 2.2, -15.0, -half), _box(2.0, 2.2, half, 15.0)], goal=(20.0, 0.0))
+    for pose in (Pose2D(0.0, 3.0, 0.0), Pose2D(0.5, -2.0, 0.7), Pose2D(1.0, 0.0, 0.0)):
+        obs = _scan_of(w, pose, lidar_config)
+        x, y, _ = narrow_hits(obs)
+        on_wall = (x > 1.9) & (x < 2.3)
+        assert not np.any(on_wall & (np.abs(y) < half - 0.02)), (pose, y[on_wall & (np.abs(y) < half)])
+        # more than 6 m along the wall each beam hits it 0.5 m or more beyond its neighbour:
+        # (nearly) every return of a beam looking along the wall is there, on the wall's face
+        r = np.asarray(obs.scan.range_m)
+        along = np.isfinite(r) & (r > 6.0) & (np.abs(np.sin(np.asarray(obs.scan.bearing_rad) + pose.yaw_rad)) > 0.9)
+        far_along = on_wall & (np.abs(y - pose.y_m) > 6.0)
+        assert far_along.sum() >= 0.8 * np.count_nonzero(along), (pose, far_along.sum(), np.count_nonzero(along))
+        assert np.all(np.abs(x[far_along] - 2.0) < 0.05), x[far_along]
+
+
+def test_the_side_of_the_known_way_is_judged_from_the_bearing_given() -> None:
+    """The way round a wall's short (east, +y) end turns clockwise off the goal line, so from
+    the goal's bearing it says RIGHT_TURN (the follower's clockwise sweep); from a bearing east
+    of the way's (a jamb the follower will keep there) the same way is anticlockwise: LEFT_TURN."""
+    m = ObstacleMemory(Point2D(0, 0), Point2D(20, 0))
+    ys = np.arange(-6.0, 2.0, 0.05)
+    for k in range(2):
+        m.sense(float(k), np.full(len(ys), 5.0), ys, np.zeros(0), np.zeros(0))
+    route = m.plan(2.0, Point2D(20, 0), Point2D(0, 0), 0.3, 0.08, 0.45)
+    assert route is not None
+    way = Point2D(0, 0).bearing_to(route.waypoint(Point2D(0, 0), 3.0) or Point2D(0, 0))
+    assert 0.0 < way < math.radians(60.0)
+    assert side_of_route(route, Point2D(0, 0), 0.0) == RIGHT_TURN
+    assert side_of_route(route, Point2D(0, 0), way + math.radians(30.0)) == LEFT_TURN
+
+
+def test_an_edge_beam_goes_to_its_cone_s_edge_away_from_the_jump_and_proves_nothing() -> None:
+    """A contiguous ring of 5-degree beams: a wall 2 m off on one side and nothing on the other.
+    The beam beside the jump to "nothing" goes to its cone's edge on the wall's side; a beam seen
+    past a nearer post goes to its edge away from the post; neither counts toward a proof."""
+    bearings = np.radians(np.arange(0.0, 360.0, 5.0))
+    fov = np.full(len(bearings), math.radians(5.0))
+    ranges = np.full(len(bearings), np.inf)
+    ranges[:10] = 2.0 / np.cos(bearings[:10] - bearings[4])     # a flat wall facing beam 4
+    ranges[12], ranges[13] = 1.0, 2.2                             # a post (12), a surface past it (13)
+    ranges[14] = 2.25
+    scan = RangeScan.from_sequences(bearings, fov, ranges, np.full(len(bearings), 0.1), np.full(len(bearings), 12.0))
+    ring = Ring(Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan))
+    angle = np.remainder(np.arctan2(ring.y, ring.x), math.tau)
+    assert angle[9] == pytest.approx(bearings[9] - 0.5 * fov[9])    # beside the jump to nothing at 10
+    assert angle[13] == pytest.approx(bearings[13] + 0.5 * fov[13])  # past the post at 12
+    assert not ring.placed[12]                                        # far neighbours both sides
+    *_, close = narrow_hits(Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan), ring)
+    assert ring.shifted[9] and ring.shifted[13]
+    kept = np.flatnonzero(ring.placed)
+    assert not close[list(kept).index(9)] and not close[list(kept).index(13)]
+
+
+def test_a_door_seen_from_afar_past_its_near_jamb_keeps_its_returns_out(lidar_config: RoverConfig) -> None:
+    """`rooms`' door (x 9.0-10.5 in the wall y 11.85-12.15) seen from 8 m off along y = 20: a
+    beam past the near jamb hits the far jamb's end face. On its centre line (as before) its
+    point lay in the door; moved toward its nearer neighbour (the near jamb, another surface) as
+    on one oblique wall, it closed the door (rooms: round a room, 102.6 m for 53.3 m). It goes to
+    its cone's edge away from the near jamb: on the far one."""
+    w = world_from_dict({
+        "name": "door", "reachable": True, "start": {"x_m": 3.0, "y_m": 20.0, "yaw_deg": 0.0},
+        "goal": {"x_m": 27.0, "y_m": 20.0},
+        "boundary": {"points": [[0.0, 0.0], [30.0, 0.0], [30.0, 24.0], [0.0, 24.0]]},
+        "obstacles": [_box(0.0, 9.0, 11.85, 12.15), _box(10.5, 22.0, 11.85, 12.15), _box(14.85, 15.15, 12.15, 24.0)]})
+    for x in np.arange(3.0, 13.5, 0.1):
+        ring = Ring(_scan_of(w, Pose2D(float(x), 20.0, 0.0), lidar_config))
+        inside = ring.placed & (ring.x > 9.1) & (ring.x < 10.4) & (ring.y > 11.8) & (ring.y < 12.2)
+        assert not inside.any(), (x, ring.x[inside], ring.y[inside])
+
+
+def test_met_at_a_door_s_jamb_with_the_goal_past_the_other_the_rover_goes_through(
+        lidar_config: RoverConfig) -> None:
+    """The side the known way gives is judged from the wall the follower will keep (the nearest
+    point toward the goal), not from the goal line. A rover that met a door's near jamb with the
+    goal beyond the far one was told "clockwise of the goal line", which from that jamb is away
+    from the door: it went round the building (a fresh room world, 120 m for 18 m; here 81-92 m
+    in three of these six runs). The door (1.47 m) is narrower than the follow corridor (1.5 m)."""
+    half = 0.735
+    walls = [_box(4.5, 4.7, -15.0, -half), _box(4.5, 4.7, half, 15.0)]
+    for y0 in (2.0, 2.7, 3.5):
+        for goal in ((15.4, -7.6), (12.0, -6.0)):
+            r = run_episode(_world(walls, goal=goal, start=(0.0, y0)), "iba", lidar_config, record=False)
+            straight = math.hypot(4.6, y0) + math.hypot(goal[0] - 4.6, goal[1])
+            assert r.outcome == "reached" and r.path_length_m < 1.15 * straight, (y0, goal, r.path_length_m)
 
 
 def test_a_shortcut_across_the_way_s_bend_keeps_the_way_s_own_berth_of_the_corner() -> None:

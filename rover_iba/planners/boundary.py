@@ -42,6 +42,7 @@ WIDE_SECTOR_RAD = math.radians(10.0)   # readings wider than this are carved
 CARVE_EDGE_RAD = math.radians(1.0)     # a free cone does not vouch for its own edges
 KNOWN_FROM_NEARBY_M = 0.5              # a remembered cone vouches for headings from this close
 WALL_POINT_MIN_M = 0.05                # the wall's last place gives no bearing from closer than this
+WALL_TRACK_RAD = math.radians(100.0)   # the wall followed: the nearest point this close to its last bearing
 PASS_TURN_RAD = math.radians(30.0)     # wide_heading turns the way this far at most ...
 PASS_SLACK_M = 0.02                    # ... to the nearest heading this close to the widest berth
 PASS_FROM_GOAL_M = 1.5                 # ... and not this close to the goal
@@ -286,6 +287,18 @@ def corridor_free(px: FloatArray, py: FloatArray, headings: FloatArray, *half_wi
     return out
 
 
+def nearest_toward(view: RangeView, bearing_rad: float) -> int | None:
+    """The nearest point in view within WALL_TRACK_RAD of a bearing (its index in the view's
+    near points), or None: the wall a follower's sweep starts from, given the last wall bearing
+    (at a meet, the goal's)."""
+    if not len(view.nbearing):
+        return None
+    cand = np.abs(_wrap_array(view.nbearing - bearing_rad)) <= WALL_TRACK_RAD
+    if not np.any(cand):
+        return None
+    return int(np.argmin(np.where(cand, view.ndist, math.inf)))
+
+
 def _wrap_array(a: FloatArray) -> FloatArray:
     result: FloatArray = np.remainder(a + math.pi, math.tau) - math.pi
     return result
@@ -331,13 +344,10 @@ class BoundaryFollower:
                 if math.hypot(dx, dy) > WALL_POINT_MIN_M:
                     self.wall_bearing = math.atan2(dy, dx)
                 lost = (dx, dy) if not len(view.nbearing) else None
-            if len(view.nbearing):
-                rel = np.abs(_wrap_array(view.nbearing - self.wall_bearing))
-                cand = rel <= math.radians(100.0)
-                if np.any(cand):
-                    j = int(np.argmin(np.where(cand, view.ndist, math.inf)))
-                    self.wall_bearing = float(view.nbearing[j])
-                    self.wall_point = (view.x + float(view.nx[j]), view.y + float(view.ny[j]))
+            j = nearest_toward(view, self.wall_bearing)
+            if j is not None:
+                self.wall_bearing = float(view.nbearing[j])
+                self.wall_point = (view.x + float(view.nx[j]), view.y + float(view.ny[j]))
         headings: FloatArray = self.wall_bearing + self.side * self._k
         look = self.params.follow_lookahead_m
         roomy_m, tight_m = view.free_distance(headings, self.w_follow, self.w_min)

@@ -39,7 +39,7 @@ import numpy.typing as npt
 
 from rover_iba.geometry import point_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.boundary import LoopWatch, RangeView, drive, wide_heading
+from rover_iba.planners.boundary import LoopWatch, RangeView, drive, nearest_toward, wide_heading
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
 from rover_iba.planners.memory import CELL_M, HIT_WIDE, OCCUPIED, UNREACHED, ObstacleMemory, Route
 from rover_iba.types import FloatArray, Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
@@ -64,6 +64,9 @@ FREE_TOLERANCE_M = 0.15  # ...less this (a wide sector: its whole cone, less thi
 FREE_SPREAD_RAD = math.radians(4.0)
 FREE_FROM_M = 0.1
 EDGE_JUMP_M = 0.5        # a neighbour this much farther makes a beam an edge beam
+PAST_RECEDE_M = 0.2      # seen past an edge, a surface receding more than this stays on the edge's side
+RANGE_TIE_M = 1e-3       # neighbours' ranges level to this: a corner on their cones' shared edge
+NEIGHBOUR_SLACK_RAD = math.radians(1.0)   # two beams' cones meet if this close
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
@@ -182,7 +185,16 @@ class IntelligentBug(BugCore):
             # 8 sectors, at the inner wall): without it the plan still says which way round
             route = self.plan(obs) or self.plan(obs, relaxed=True)
             if route is not None:
-                side = side_of_route(route, obs.pose.point, self.goal)
+                # judged from where the follower's sweep starts: the nearest point toward the
+                # goal, not the goal line. Met at a door's jamb with the goal past the other
+                # jamb, the way through the door lies clockwise of the goal line but
+                # anticlockwise of the jamb the follower keeps: judged from the goal line the
+                # follower turned away from the door and went round the building (a fresh
+                # room world: 120 m where the door gives 18 m)
+                goal_rad = obs.pose.point.bearing_to(self.goal)
+                j = nearest_toward(self.view, goal_rad)
+                side = side_of_route(route, obs.pose.point,
+                                     goal_rad if j is None else float(self.view.nbearing[j]))
                 if side is not None:
                     return side
         return choose_side_by_edges(self, obs, LEFT_TURN)
@@ -418,73 +430,132 @@ class IntelligentBug(BugCore):
         return route.cost_at(start[0]) if start else math.inf
 
 
-def side_of_route(route: Route, here: Point2D, goal: Point2D) -> int | None:
-    """Which way round the known way goes: RIGHT_TURN when it turns clockwise off the goal line."""
+def side_of_route(route: Route, here: Point2D, from_rad: float) -> int | None:
+    """Which way round the known way goes: RIGHT_TURN when it turns clockwise off ``from_rad``,
+    the bearing the follower's sweep starts from (the wall it will follow)."""
     target = route.waypoint(here, 3.0)
     if target is None or target.distance_to(here) < 0.3:
         return None
-    off = wrap_angle(here.bearing_to(target) - here.bearing_to(goal))
+    off = wrap_angle(here.bearing_to(target) - from_rad)
     if abs(off) < math.radians(2.0):
         return None
     return RIGHT_TURN if off > 0 else LEFT_TURN
 
 
-def bridged_hits(obs: Observation, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
-    """Points along the segment between neighbouring narrow beams' returns that lie closer than
+class Ring:
+    """A scan's narrow beams in bearing order (clockwise), each return placed where its surface
+    is best known. A beam reports the nearest range in its cone along its centre line; one on the
+    near side of a depth edge (a neighbour EDGE_JUMP_M farther) straddles an obstacle's edge, and
+    its centre line puts the point up to half a beam beside the edge, into the door the rover
+    looks through. The surface continues on the side away from the far neighbour, so the point
+    goes to the cone's edge on that side at the same range: never into the gap, and on the wall's
+    face where a wall is seen at a grazing angle (each beam a step nearer than the next along it;
+    dropping those beams, as before, left such a wall's far part out of the memory and the known
+    way ran through it: a fresh room world, round the whole room, 6.8 times the shortest path).
+    Any beam nearer on one side than on the other goes to its cone's edge on that side the same
+    way (a centre-line point on an oblique wall lies in front of it: 0.2 m at 10 m).
+    A beam with a far neighbour on both sides (a post seen by one beam) could be anywhere in its
+    cone: ``placed`` is False there."""
+
+    def __init__(self, obs: Observation) -> None:
+        scan, pose = obs.scan, obs.pose
+        fov_all = np.asarray(scan.fov_rad)
+        narrow = fov_all <= math.radians(10.0)
+        bearing = np.asarray(scan.bearing_rad)[narrow]
+        order = np.argsort(np.remainder(bearing, math.tau), kind="stable")
+        bearing = bearing[order]
+        self.r = np.asarray(scan.range_m, dtype=np.float64)[narrow][order]
+        self.fov = fov_all[narrow][order]
+        # A neighbour is the next beam round only where the two cones meet (a ring's, not two
+        # rangefinders 30 degrees apart, nor the last beam of a partial ring and the first)
+        gap = np.remainder(bearing - np.roll(bearing, 1), math.tau)
+        meets_prev = (gap > 0.0) & (gap <= 0.5 * (self.fov + np.roll(self.fov, 1)) + NEIGHBOUR_SLACK_RAD)
+        meets_next = np.roll(meets_prev, -1)
+        known = ~np.isnan(self.r)
+        before = np.where(meets_prev & np.roll(known, 1), np.roll(self.r, 1), np.nan)   # NaN: no neighbour
+        after = np.where(meets_next & np.roll(known, -1), np.roll(self.r, -1), np.nan)
+        far = self.r
+        with np.errstate(invalid="ignore"):   # NaN and inf - inf compare False: no edge, no slope
+            to_prev, to_next = far + EDGE_JUMP_M < before, far + EDGE_JUMP_M < after    # the near side of an edge
+            past_prev, past_next = before + EDGE_JUMP_M < far, after + EDGE_JUMP_M < far  # the far side of one
+            d_prev, d_next = far - before, far - after         # > 0: that neighbour is nearer
+            smooth = (np.abs(d_prev) <= EDGE_JUMP_M) & (np.abs(d_next) <= EDGE_JUMP_M)
+            tie_prev, tie_next = np.abs(d_prev) < RANGE_TIE_M, np.abs(d_next) < RANGE_TIE_M
+            slope_prev = smooth & ((tie_prev & ~tie_next) | ((d_prev >= RANGE_TIE_M) & (d_next <= -RANGE_TIE_M)))
+            slope_next = smooth & ((tie_next & ~tie_prev) | ((d_next >= RANGE_TIE_M) & (d_prev <= -RANGE_TIE_M)))
+            # past a nearer object's edge, away from it unless the surface recedes the other way
+            hidden_prev = past_next & ~past_prev & ~(d_prev < -PAST_RECEDE_M)
+            hidden_next = past_prev & ~past_next & ~(d_next < -PAST_RECEDE_M)
+        self.ok = np.isfinite(self.r)
+        self.placed = self.ok & ~(to_prev & to_next)
+        edge = to_prev | to_next
+        past = past_prev | past_next
+        self.shifted = self.placed & (edge | past)   # beside an edge: the place is an estimate
+        # Toward the previous beam (clockwise order): a near-side edge beam away from its jump; a
+        # beam seen past a nearer object's edge away from that object (the visible part of its
+        # cone), unless the other neighbour is more than PAST_RECEDE_M farther (the surface
+        # behind recedes from the object: its nearest point is on the object's side); any other
+        # beam between its neighbours' ranges, both within EDGE_JUMP_M (one oblique surface: the
+        # nearest point in the cone is at its edge on the nearer side, the surface's foot lying
+        # outside the cone), or level with one neighbour to the last mm (a corner on the shared
+        # edge of the two cones). Past a door's near jamb the return is the far jamb's: moved
+        # toward the near one as on an oblique wall, the point closed the door (rooms: round a
+        # room, 102.6 m for 53.3 m).
+        toward_prev = np.where(edge, to_next, np.where(past, hidden_prev, slope_prev))
+        toward_next = np.where(edge, to_prev, np.where(past, hidden_next, slope_next))
+        side = np.where(toward_prev & ~toward_next, -0.5, np.where(toward_next & ~toward_prev, 0.5, 0.0))
+        b = bearing + pose.yaw_rad + side * self.fov
+        rr = np.where(self.ok, self.r, 0.0)
+        self.x, self.y = pose.x_m + rr * np.cos(b), pose.y_m + rr * np.sin(b)
+
+
+def _segments(ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray,
+              spacing_m: float) -> tuple[FloatArray, FloatArray]:
+    """Points every ``spacing_m`` or less strictly between each a and its b, in one pass."""
+    if not len(ax):
+        return np.zeros(0), np.zeros(0)
+    pieces = np.maximum(1, np.ceil(np.hypot(bx - ax, by - ay) / spacing_m).astype(np.int64))
+    inner = pieces - 1
+    seg = np.repeat(np.arange(len(ax)), inner)
+    t = (np.arange(int(inner.sum())) - np.repeat(np.cumsum(inner) - inner, inner) + 1) / pieces[seg]
+    return ax[seg] + (bx - ax)[seg] * t, ay[seg] + (by - ay)[seg] * t
+
+
+def bridged_hits(ring: Ring, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
+    """Points along the segment between neighbouring placed returns that lie closer than
     ``max_gap_m`` (the body's width: no way through there): a wall seen at a grazing angle is
     hit only every few decimetres, and the memory must not think it porous."""
-    scan, pose = obs.scan, obs.pose
-    r = np.asarray(scan.range_m, dtype=np.float64)
-    narrow = np.isfinite(r) & (np.asarray(scan.fov_rad) <= math.radians(10.0))
-    if narrow.sum() < 2:
+    if np.count_nonzero(ring.placed) < 2:
         return np.zeros(0), np.zeros(0)
-    b = np.asarray(scan.bearing_rad)[narrow] + pose.yaw_rad
-    order = np.argsort(np.remainder(b, math.tau))
-    x = (pose.x_m + r[narrow] * np.cos(b))[order]
-    y = (pose.y_m + r[narrow] * np.sin(b))[order]
+    x, y = ring.x[ring.placed], ring.y[ring.placed]
     nx, ny = np.roll(x, -1), np.roll(y, -1)
     gap = np.hypot(nx - x, ny - y)
     join = (gap < max_gap_m) & (gap > CELL_M * 0.5)
-    if not join.any():
-        return np.zeros(0), np.zeros(0)
-    t = np.linspace(0.0, 1.0, math.ceil(max_gap_m / (CELL_M * 0.5)) + 1)[1:-1]
-    sx = (x[join, None] + (nx - x)[join, None] * t[None, :]).ravel()
-    sy = (y[join, None] + (ny - y)[join, None] * t[None, :]).ravel()
-    return sx, sy
+    return _segments(x[join], y[join], nx[join], ny[join], CELL_M * 0.5)
 
 
-def narrow_hits(obs: Observation) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-    """This scan's narrow-beam returns, but for a beam on the near side of a depth edge: a beam
-    that straddles an obstacle's edge reports the edge's range at its centre line, half a beam
-    width beside the edge, so edge beams would narrow every door the rover looks through (the
-    beam's free neighbours and the edge's own surface beams show it anyway). The mask says which
-    returns are close enough that half the beam's width there is at most PROOF_BESIDE_M."""
-    scan, pose = obs.scan, obs.pose
-    r = np.asarray(scan.range_m, dtype=np.float64)
-    narrow = np.asarray(scan.fov_rad) <= math.radians(10.0)
-    far = np.where(np.isnan(r), 0.0, np.where(np.isfinite(r), r, np.inf))   # unknown neighbours: no edge
-    order = np.argsort(np.remainder(np.asarray(scan.bearing_rad), math.tau))
-    ro = far[order]
-    edge_o = (ro + EDGE_JUMP_M < np.roll(ro, 1)) | (ro + EDGE_JUMP_M < np.roll(ro, -1))
-    edge = np.empty_like(edge_o)
-    edge[order] = edge_o
-    keep = narrow & np.isfinite(r) & ~edge
-    b = np.asarray(scan.bearing_rad)[keep] + pose.yaw_rad
-    close = r[keep] * np.tan(0.5 * np.asarray(scan.fov_rad)[keep]) <= PROOF_BESIDE_M
-    return pose.x_m + r[keep] * np.cos(b), pose.y_m + r[keep] * np.sin(b), close
+def narrow_hits(obs: Observation, ring: Ring | None = None) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """This scan's placed narrow-beam returns (:class:`Ring`), and which are close enough that
+    half the beam's width there is at most PROOF_BESIDE_M: those alone may build a proof's walls
+    (a point moved to its cone's edge never does: its place is an estimate)."""
+    ring = ring if ring is not None else Ring(obs)
+    keep = ring.placed
+    close = (ring.r[keep] * np.tan(0.5 * ring.fov[keep]) <= PROOF_BESIDE_M) & ~ring.shifted[keep]
+    return ring.x[keep], ring.y[keep], close
 
 
 def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
         FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, int]:
-    """What this step adds to the memory (world frame): the obstacle points of narrow beams off
-    depth edges with the gaps narrower than the body between neighbouring returns bridged; those
+    """What this step adds to the memory (world frame): the obstacle points of narrow beams where
+    :class:`Ring` places them, with the gaps narrower than the body between neighbours bridged; those
     of wide sectors as the view has them (spread over the arc, carved by recent free cones); and
     points inside this scan's free cones. A narrow beam vouches for FREE_SHARE of its range (a ray
     meeting a wall at a shallow angle runs within a cell of it for its last stretch); a wide
     sector for its whole cone short of its return, which is what its reading means. The last
     value is how many of the obstacle points lead as direct returns (the bridges follow)."""
-    bx, by = bridged_hits(obs, max_gap_m)
-    nx, ny, close = narrow_hits(obs)
+    ring = Ring(obs)
+    bx, by = bridged_hits(ring, max_gap_m)
+    nx, ny, close = narrow_hits(obs, ring)
     # the returns close enough that a beam's width puts them at most PROOF_BESIDE_M beside the
     # surface it hit lead, so that they alone can count as walls for a proof (walled_off)
     nx, ny = np.concatenate((nx[close], nx[~close])), np.concatenate((ny[close], ny[~close]))
