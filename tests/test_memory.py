@@ -299,6 +299,23 @@ def test_an_edge_beam_goes_to_its_cone_s_edge_away_from_the_jump_and_proves_noth
     assert not close[list(kept).index(9)] and not close[list(kept).index(13)]
 
 
+@pytest.mark.parametrize(("five", "moved"), [
+    ((5.0, 1.0, 3.0, 3.5, 5.0), 0.0),             # past the post at 1, the surface recedes: centre line
+    ((5.0, 1.0, 3.0, 3.1, 5.0), 0.5),             # past the post at 1: away from it
+    ((2.0, 2.1, 2.2, 2.3, 2.4), -0.5),            # one oblique surface: toward the nearer side
+    ((2.0, 2.0, 2.3, 2.3, 2.6), 0.5),             # level with the next to the mm: toward it
+    ((2.0, math.nan, 2.2, 2.3, math.nan), 0.0),   # a dropout beside it is no slope
+])
+def test_the_middle_beam_of_five_is_placed_by_its_neighbours(five: tuple[float, ...], moved: float) -> None:
+    """Beam 2 of five 5-degree beams (bearings 0-20 degrees; the rest of the ring sees nothing,
+    beyond the ends' neighbours): where its return goes, in fractions of its cone off its centre."""
+    bearings = np.radians(np.arange(0.0, 25.0, 5.0))
+    fov = np.full(5, math.radians(5.0))
+    scan = RangeScan.from_sequences(bearings, fov, np.array(five), np.full(5, 0.1), np.full(5, 12.0))
+    ring = Ring(Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan))
+    assert math.atan2(ring.y[2], ring.x[2]) == pytest.approx(bearings[2] + moved * fov[2])
+
+
 def test_a_door_seen_from_afar_past_its_near_jamb_keeps_its_returns_out(lidar_config: RoverConfig) -> None:
     """`rooms`' door (x 9.0-10.5 in the wall y 11.85-12.15) seen from 8 m off along y = 20: a
     beam past the near jamb hits the far jamb's end face. On its centre line (as before) its

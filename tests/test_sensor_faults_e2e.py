@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import signal
+import subprocess
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -66,7 +67,10 @@ def _run_batch(tmp_path: Path,
             runs.append((name, svc, traj, stats, reach))
         for name, svc, traj, stats, reach in runs:
             if reach is not None:
-                code = svc.wait(150)
+                try:
+                    code = svc.wait(150)
+                except subprocess.TimeoutExpired:
+                    code = None   # still running after 150 s wall: the assertion below shows its log
             else:   # it should stop and stay stopped: give it STILL_S simulated seconds, then end it
                 deadline = time.monotonic() + 40
                 while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:

@@ -443,19 +443,19 @@ def side_of_route(route: Route, here: Point2D, from_rad: float) -> int | None:
 
 
 class Ring:
-    """A scan's narrow beams in bearing order (clockwise), each return placed where its surface
-    is best known. A beam reports the nearest range in its cone along its centre line; one on the
-    near side of a depth edge (a neighbour EDGE_JUMP_M farther) straddles an obstacle's edge, and
-    its centre line puts the point up to half a beam beside the edge, into the door the rover
-    looks through. The surface continues on the side away from the far neighbour, so the point
-    goes to the cone's edge on that side at the same range: never into the gap, and on the wall's
-    face where a wall is seen at a grazing angle (each beam a step nearer than the next along it;
-    dropping those beams, as before, left such a wall's far part out of the memory and the known
-    way ran through it: a fresh room world, round the whole room, 6.8 times the shortest path).
-    Any beam nearer on one side than on the other goes to its cone's edge on that side the same
-    way (a centre-line point on an oblique wall lies in front of it: 0.2 m at 10 m).
-    A beam with a far neighbour on both sides (a post seen by one beam) could be anywhere in its
-    cone: ``placed`` is False there."""
+    """A scan's narrow beams in bearing order (clockwise), each return placed where the nearest
+    surface in its cone is best known. A beam reports the nearest range in its cone, and a point
+    on its centre line at that range is off the surface wherever the surface is oblique (in
+    front of it), and half a beam into the door beside an obstacle's edge. The rules (the
+    comments in __init__; docs/planners.md "Where a return goes in the memory"): a beam on the
+    near side of a depth edge goes to its cone's edge away from the jump (such beams used to be
+    dropped, which left a wall seen at a grazing angle out of the memory and the known way ran
+    through it: a fresh room world, round the whole room, 145.4 m, 6.8 times the shortest path);
+    a beam seen past a nearer object's edge goes to its edge away from that object, or stays on
+    its centre line where the surface behind recedes; a beam on one oblique surface goes to its
+    edge on the nearer neighbour's side. A beam with a far neighbour on both sides (a post seen
+    by one beam) could be anywhere in its cone: ``placed`` is False there. ``shifted`` marks the
+    beams beside an edge, moved or not: their place is an estimate."""
 
     def __init__(self, obs: Observation) -> None:
         scan, pose = obs.scan, obs.pose
@@ -522,7 +522,7 @@ def _segments(ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray,
 
 
 def bridged_hits(ring: Ring, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
-    """Points along the segment between neighbouring placed returns that lie closer than
+    """Points along the segment between consecutive placed returns (in bearing order) that lie closer than
     ``max_gap_m`` (the body's width: no way through there): a wall seen at a grazing angle is
     hit only every few decimetres, and the memory must not think it porous."""
     if np.count_nonzero(ring.placed) < 2:
@@ -536,8 +536,8 @@ def bridged_hits(ring: Ring, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
 
 def narrow_hits(obs: Observation, ring: Ring | None = None) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """This scan's placed narrow-beam returns (:class:`Ring`), and which are close enough that
-    half the beam's width there is at most PROOF_BESIDE_M: those alone may build a proof's walls
-    (a point moved to its cone's edge never does: its place is an estimate)."""
+    half the beam's width there is at most PROOF_BESIDE_M and that are not beside an edge
+    (``Ring.shifted``): those alone may build a proof's walls."""
     ring = ring if ring is not None else Ring(obs)
     keep = ring.placed
     close = (ring.r[keep] * np.tan(0.5 * ring.fov[keep]) <= PROOF_BESIDE_M) & ~ring.shifted[keep]
