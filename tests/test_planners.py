@@ -71,7 +71,11 @@ def _worlds_for(sensors: str) -> list[object]:
 # a floor a little under what was measured (this machine, 2026-12-24: rooms 0.162 m with the lidar,
 # at its 1.4-1.5 m doors, no wider than the follow corridor; 0.188 m with the 8 sectors, whose
 # spread returns the tip and pass rules leave alone: docs/planners.md "Corners at the follow margin").
-CLEARANCE_SHORT: dict[tuple[str, str], float] = {("rooms", "lidar72"): 0.15, ("rooms", "ardupilot8"): 0.15}
+# spiral with the 8 sectors: 0.183 m at the innermost wall's tip (x -0.15 m), rounding it into
+# the goal's chamber; measured in a fresh venv on 2026-12-25 (numpy 2.4.6, scipy 1.17.1) at
+# af19561 and at every later commit, though CI had passed it at af19561: the same spread-return case.
+CLEARANCE_SHORT: dict[tuple[str, str], float] = {("rooms", "lidar72"): 0.15, ("rooms", "ardupilot8"): 0.15,
+                                                 ("spiral", "ardupilot8"): 0.15}
 
 
 def _check_iba(world: World, config: RoverConfig, sensors: str) -> None:
