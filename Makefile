@@ -189,6 +189,7 @@ bench-docs: venv
 	  --section docs/measured/fresh-worlds-memory.md \
 	  --section docs/measured/corner-clearance.md \
 	  --section docs/measured/fresh-worlds-sides.md \
+	  --section docs/measured/fresh-worlds-circuit-exit.md \
 	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
 	  --section docs/measured/px4.md \
 	  --out docs/benchmarks.md --img docs/img

@@ -69,6 +69,9 @@ RANGE_TIE_M = 1e-3       # neighbours' ranges level to this: a corner on their c
 NEIGHBOUR_SLACK_RAD = math.radians(1.0)   # two beams' cones meet if this close
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
+EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached this close...
+EXIT_PASSING_M = 1.0     # ...or where the rover, this close, starts to draw away from it
+EXIT_FREE_EXTRA_M = 0.3  # and leaves there if this much beyond the meet distance is free
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
 AWAY_FROM_WALL_RAD = math.radians(10.0)   # ...unless the goal lies farther off the other side
 
@@ -136,6 +139,8 @@ class IntelligentBug(BugCore):
         self.revisits.start(start.point)
         self._at = start.point
         self._left: tuple[int, float, float] | None = None   # side followed, travel and yaw at the last leave
+        self._exit: CircuitExit | None = None   # Bug1's leave point after a circuit that proved nothing
+        self._exits: list[Point2D] = []         # every such point tried, each once
 
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
@@ -204,6 +209,7 @@ class IntelligentBug(BugCore):
 
     def on_leave(self, here: Point2D, reason: str) -> None:
         self._left = (self.follower.side, self.travel_m, self._yaw)
+        self._exit = None
 
     def _goal_on_followed_side(self, obs: Observation) -> bool:
         """Could what blocks the way now be the followed wall's obstacle (its corner)? Yes while
@@ -223,6 +229,18 @@ class IntelligentBug(BugCore):
         return turn * side <= AWAY_FROM_WALL_RAD
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
+        if self._exit is not None:
+            if self._exit.arrived(obs.pose.point):
+                if self.goal_free_m(d_goal) >= min(d_goal, self.params.meet_distance_m + EXIT_FREE_EXTRA_M):
+                    return "at the circuit's point nearest the goal"   # until the leave is confirmed
+                self._exit = None
+                # something blocks the way toward the goal right there (a wall beside the island,
+                # closer than the meet distance): meet it, as Bug1 meets the next obstacle on its
+                # way; the follower's sweep starts from the goal's bearing, so from that obstacle
+                self.meet_obstacle(obs, d_goal)
+                return ""
+            if self.travel_m > self._exit.until_m:
+                self._exit = None
         if self.goal_visible(d_goal):
             if self.memory is not None and self.params.memory_leave and \
                     not self.memory_line_clear(obs.pose.point, self.goal, d_goal):
@@ -252,8 +270,24 @@ class IntelligentBug(BugCore):
             return self.finish(PlanStatus.UNREACHABLE, proof)
         # an island to get round, or a room with the goal in it: never a proof
         if self.memory is not None and self.params.memory_loop and self.take_route(obs, "circled an obstacle"):
+            self._exit = None
             return None
-        # no known way (or no memory): go round the other way from here, Bug2's classic escape
+        if self._exit is None:
+            # no known way: Bug1's rule. Go on round to the circuit's point nearest the goal (the
+            # shorter way) and leave there toward the goal whatever the progress guard says. An
+            # island circled with the goal beyond a wall behind it (a fresh room world: the leave
+            # guard saw no progress toward that wall from anywhere on the island) is left for the
+            # wall, whose room the follower can then prove closed, instead of circled for ever
+            exit_ = CircuitExit.of(self.loop, self.goal, self.travel_m)
+            if exit_ is not None and all(exit_.point.distance_to(q) > EXIT_PASSING_M for q in self._exits):
+                self._exit = exit_
+                self._exits.append(exit_.point)
+                side = self.follower.side * exit_.side
+                self.begin_follow(side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
+                return None
+        # circled again without leaving there (or no memory): go round the other way from here,
+        # Bug2's classic escape
+        self._exit = None
         self.begin_follow(-self.follower.side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
         return None
 
@@ -428,6 +462,35 @@ class IntelligentBug(BugCore):
         """The way's cost to the goal from the rover's cell (or the nearest open one)."""
         start = route.path(here, max_cells=0)
         return route.cost_at(start[0]) if start else math.inf
+
+
+class CircuitExit:
+    """Bug1's leave point on a circuit (Lumelsky & Stepanov): the circuit's breadcrumb nearest
+    the goal, the way round to it that is shorter (``side`` +1 on, -1 back), and the travel
+    after which it is given up (one more circuit's length: the follower may not pass it again)."""
+
+    def __init__(self, point: Point2D, side: int, until_m: float) -> None:
+        self.point, self.side, self.until_m = point, side, until_m
+        self._gap = math.inf
+        self.reached = False
+
+    @classmethod
+    def of(cls, loop: LoopWatch, goal: Point2D, travel_m: float) -> CircuitExit | None:
+        crumbs = loop.circuit_points()
+        if len(crumbs) < 2:
+            return None
+        k = int(np.argmin(np.hypot(crumbs[:, 0] - goal.x_m, crumbs[:, 1] - goal.y_m)))
+        ahead = (k + 1) / len(crumbs)   # the share of the circuit on to it, going on the same way
+        return cls(Point2D(float(crumbs[k, 0]), float(crumbs[k, 1])), 1 if ahead <= 0.5 else -1,
+                   travel_m + loop.circuit_m)
+
+    def arrived(self, here: Point2D) -> bool:
+        """At the point, or passing it (within EXIT_PASSING_M and drawing away); once true,
+        true from then on (a leave waits for its confirming scans)."""
+        gap = here.distance_to(self.point)
+        self.reached = self.reached or gap <= EXIT_ARRIVE_M or self._gap < gap < EXIT_PASSING_M
+        self._gap = gap
+        return self.reached
 
 
 def side_of_route(route: Route, here: Point2D, from_rad: float) -> int | None:
