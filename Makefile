@@ -185,6 +185,7 @@ bench-docs: venv
 	  --section docs/measured/car.md --section out/bench-car/reference.md \
 	  --section out/bench-sitl/sitl.md --section out/bench-scale/scale.md \
 	  $(if $(wildcard out/ardupilot-h2h/summary.md),--section out/ardupilot-h2h/summary.md) \
+	  --section docs/measured/ardupilot-h2h-fresh.md \
 	  $(if $(wildcard out/three-way/summary.md),--section out/three-way/summary.md) \
 	  --section docs/measured/fresh-worlds-memory.md \
 	  --section docs/measured/corner-clearance.md \

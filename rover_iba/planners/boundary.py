@@ -549,8 +549,12 @@ class LoopWatch:
 
     def circuit_points(self) -> FloatArray:
         """The breadcrumbs of the circuit that closed last (x, y rows), in order."""
+        return self.circuit_crumbs()[:, :2]
+
+    def circuit_crumbs(self) -> FloatArray:
+        """The same with the follower's travel at each (x, y, heading, travel rows)."""
         c = self._crumbs
-        return c[c[:, 3] >= self.circuit_start_m - 1e-9, :2] if len(c) else np.zeros((0, 2))
+        return c[c[:, 3] >= self.circuit_start_m - 1e-9] if len(c) else np.zeros((0, 4))
 
     def update(self, at: Point2D, yaw_rad: float, moved_m: float) -> bool:
         """True when this step closes a circuit (see the class docstring)."""

@@ -70,8 +70,11 @@ NEIGHBOUR_SLACK_RAD = math.radians(1.0)   # two beams' cones meet if this close
 MIN_CIRCUIT_AREA_M2 = 0.5
 CIRCUIT_SLACK_M = 1.0
 EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached this close...
-EXIT_PASSING_M = 1.0     # ...or where the rover, this close, starts to draw away from it
+EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
+EXIT_RECEDE_M = 0.05     # ...by this much beyond its closest approach
 EXIT_FREE_EXTRA_M = 0.3  # and leaves there if this much beyond the meet distance is free
+EXIT_TRIED_M = 1.0       # a point this close to one tried before is not tried again
+EXIT_REASON = "at the circuit's point nearest the goal"
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
 AWAY_FROM_WALL_RAD = math.radians(10.0)   # ...unless the goal lies farther off the other side
 
@@ -208,8 +211,13 @@ class IntelligentBug(BugCore):
         return 1 if self.paper_rules else self.params.leave_confirm_steps
 
     def on_leave(self, here: Point2D, reason: str) -> None:
-        self._left = (self.follower.side, self.travel_m, self._yaw)
+        # after Bug1's leave the next meet is another obstacle (the circuit's is behind): its
+        # side is chosen afresh, not kept as for a corner met again right after a leave
+        self._left = None if reason == EXIT_REASON else (self.follower.side, self.travel_m, self._yaw)
         self._exit = None
+
+    def on_follow_start(self, here: Point2D) -> None:
+        self._exit = None   # a new obstacle: a leave point on the last one's circuit is void
 
     def _goal_on_followed_side(self, obs: Observation) -> bool:
         """Could what blocks the way now be the followed wall's obstacle (its corner)? Yes while
@@ -231,14 +239,17 @@ class IntelligentBug(BugCore):
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self._exit is not None:
             if self._exit.arrived(obs.pose.point):
-                if self.goal_free_m(d_goal) >= min(d_goal, self.params.meet_distance_m + EXIT_FREE_EXTRA_M):
-                    return "at the circuit's point nearest the goal"   # until the leave is confirmed
-                self._exit = None
-                # something blocks the way toward the goal right there (a wall beside the island,
-                # closer than the meet distance): meet it, as Bug1 meets the next obstacle on its
-                # way; the follower's sweep starts from the goal's bearing, so from that obstacle
-                self.meet_obstacle(obs, d_goal)
-                return ""
+                free = self.goal_free_m(d_goal)
+                if free >= min(d_goal, self.params.meet_distance_m + EXIT_FREE_EXTRA_M):
+                    return EXIT_REASON   # until the leave is confirmed
+                if free < self.params.meet_distance_m:
+                    # something blocks the way toward the goal right there (a wall beside the
+                    # island, closer than the meet distance): meet it, as Bug1 meets the next
+                    # obstacle on its way; the follower's sweep starts from the goal's bearing,
+                    # so from that obstacle
+                    self._exit = None
+                    self.meet_obstacle(obs, d_goal)
+                return ""   # (in between: the next scans decide, until the travel runs out)
             if self.travel_m > self._exit.until_m:
                 self._exit = None
         if self.goal_visible(d_goal):
@@ -270,23 +281,23 @@ class IntelligentBug(BugCore):
             return self.finish(PlanStatus.UNREACHABLE, proof)
         # an island to get round, or a room with the goal in it: never a proof
         if self.memory is not None and self.params.memory_loop and self.take_route(obs, "circled an obstacle"):
-            self._exit = None
             return None
         if self._exit is None:
-            # no known way: Bug1's rule. Go on round to the circuit's point nearest the goal (the
-            # shorter way) and leave there toward the goal whatever the progress guard says. An
+            # no known way (or no memory: iba-nomem too): Bug1's rule. Go on round to the
+            # circuit's point nearest the goal (the shorter way) and leave there toward the goal
+            # whatever the progress guard and the memory's line check say. An
             # island circled with the goal beyond a wall behind it (a fresh room world: the leave
             # guard saw no progress toward that wall from anywhere on the island) is left for the
             # wall, whose room the follower can then prove closed, instead of circled for ever
-            exit_ = CircuitExit.of(self.loop, self.goal, self.travel_m)
-            if exit_ is not None and all(exit_.point.distance_to(q) > EXIT_PASSING_M for q in self._exits):
+            exit_ = CircuitExit.of(self.loop, obs.pose.point, self.goal, self.travel_m)
+            if exit_ is not None and all(exit_.point.distance_to(q) > EXIT_TRIED_M for q in self._exits):
                 self._exit = exit_
                 self._exits.append(exit_.point)
                 side = self.follower.side * exit_.side
                 self.begin_follow(side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
                 return None
-        # circled again without leaving there (or no memory): go round the other way from here,
-        # Bug2's classic escape
+        # circled again without leaving there, or that point was tried: go round the other way
+        # from here, Bug2's classic escape
         self._exit = None
         self.begin_follow(-self.follower.side, self.follower.wall_bearing, obs.pose.point, new_obstacle=False)
         return None
@@ -357,6 +368,7 @@ class IntelligentBug(BugCore):
         self.route = route
         self.mode = Mode.ROUTE
         self._left = None   # the memory decides from here: a meet after this way is no re-meet
+        self._exit = None   # and no leave point of a circuit before it holds after it
         self.revisits.start(obs.pose.point)
         return True
 
@@ -470,26 +482,35 @@ class CircuitExit:
     after which it is given up (one more circuit's length: the follower may not pass it again)."""
 
     def __init__(self, point: Point2D, side: int, until_m: float) -> None:
-        self.point, self.side, self.until_m = point, side, until_m
-        self._gap = math.inf
+        self.point: Point2D = point
+        self.side: int = side
+        self.until_m: float = until_m
+        self._closest_m = math.inf
         self.reached = False
 
     @classmethod
-    def of(cls, loop: LoopWatch, goal: Point2D, travel_m: float) -> CircuitExit | None:
-        crumbs = loop.circuit_points()
+    def of(cls, loop: LoopWatch, here: Point2D, goal: Point2D, travel_m: float) -> CircuitExit | None:
+        """From the circuit that just closed, ``here`` (a little short of its first crumb): the
+        crumb nearest the goal, and which way round is shorter to it by the follower's travel,
+        on (to the first crumb, then along the circuit) or back the way it came."""
+        crumbs = loop.circuit_crumbs()
         if len(crumbs) < 2:
             return None
         k = int(np.argmin(np.hypot(crumbs[:, 0] - goal.x_m, crumbs[:, 1] - goal.y_m)))
-        ahead = (k + 1) / len(crumbs)   # the share of the circuit on to it, going on the same way
-        return cls(Point2D(float(crumbs[k, 0]), float(crumbs[k, 1])), 1 if ahead <= 0.5 else -1,
+        along_m = float(crumbs[k, 3]) - loop.circuit_start_m
+        on_m = here.distance_to(Point2D(float(crumbs[0, 0]), float(crumbs[0, 1]))) + along_m
+        back_m = loop.circuit_m - along_m
+        return cls(Point2D(float(crumbs[k, 0]), float(crumbs[k, 1])), 1 if on_m <= back_m else -1,
                    travel_m + loop.circuit_m)
 
     def arrived(self, here: Point2D) -> bool:
-        """At the point, or passing it (within EXIT_PASSING_M and drawing away); once true,
-        true from then on (a leave waits for its confirming scans)."""
-        gap = here.distance_to(self.point)
-        self.reached = self.reached or gap <= EXIT_ARRIVE_M or self._gap < gap < EXIT_PASSING_M
-        self._gap = gap
+        """At the point, or past it (it came within EXIT_PASSING_M and is now EXIT_RECEDE_M
+        farther than its closest approach: a pose's jitter is not a pass); once true, true from
+        then on (a leave waits for its confirming scans)."""
+        gap_m = here.distance_to(self.point)
+        self._closest_m = min(self._closest_m, gap_m)
+        self.reached = self.reached or gap_m <= EXIT_ARRIVE_M or (
+            self._closest_m < EXIT_PASSING_M and gap_m > self._closest_m + EXIT_RECEDE_M)
         return self.reached
 
 
