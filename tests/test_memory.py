@@ -220,7 +220,7 @@ def test_only_returns_where_the_beam_is_narrow_lead_as_walls_for_a_proof() -> No
     ranges = 1.0 + 0.1 * np.arange(len(bearings), dtype=np.float64)
     scan = RangeScan.from_sequences(bearings, fov, ranges, np.full(len(bearings), 0.1), np.full(len(bearings), 12.0))
     obs = Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan)
-    x, y, close = narrow_hits(obs)
+    x, y, close = narrow_hits(Ring(obs))
     r, f = np.hypot(x, y), fov
     assert len(r) == len(bearings)
     assert np.allclose(np.remainder(np.arctan2(y, x), math.tau), bearings)
@@ -249,7 +249,7 @@ def test_a_wall_seen_at_a_grazing_angle_is_kept_and_no_return_lands_in_a_door(li
     w = _world([_box(2.0, 2.2, -15.0, -half), _box(2.0, 2.2, half, 15.0)], goal=(20.0, 0.0))
     for pose in (Pose2D(0.0, 3.0, 0.0), Pose2D(0.5, -2.0, 0.7), Pose2D(1.0, 0.0, 0.0)):
         obs = _scan_of(w, pose, lidar_config)
-        x, y, _ = narrow_hits(obs)
+        x, y, _ = narrow_hits(Ring(obs))
         on_wall = (x > 1.9) & (x < 2.3)
         assert not np.any(on_wall & (np.abs(y) < half - 0.02)), (pose, y[on_wall & (np.abs(y) < half)])
         # more than 6 m along the wall each beam hits it 0.5 m or more beyond its neighbour:
@@ -293,7 +293,7 @@ def test_an_edge_beam_goes_to_its_cone_s_edge_away_from_the_jump_and_proves_noth
     assert angle[9] == pytest.approx(bearings[9] - 0.5 * fov[9])    # beside the jump to nothing at 10
     assert angle[13] == pytest.approx(bearings[13] + 0.5 * fov[13])  # past the post at 12
     assert not ring.placed[12]                                        # far neighbours both sides
-    *_, close = narrow_hits(Observation(0.0, Pose2D(0.0, 0.0, 0.0), scan), ring)
+    *_, close = narrow_hits(ring)
     assert ring.shifted[9] and ring.shifted[13]
     kept = np.flatnonzero(ring.placed)
     assert not close[list(kept).index(9)] and not close[list(kept).index(13)]

@@ -236,22 +236,29 @@ class IntelligentBug(BugCore):
         turn = wrap_angle(obs.pose.point.bearing_to(self.goal) - yaw)
         return turn * side <= AWAY_FROM_WALL_RAD
 
+    def _exit_leave(self, exit_: CircuitExit, obs: Observation, d_goal: float) -> str | None:
+        """Bug1's leave once at its point: the reason (until the leave is confirmed), or ""
+        while the point holds the rover back; None before the point, when IBA's rules decide."""
+        if not exit_.arrived(obs.pose.point):
+            if self.travel_m > exit_.until_m:
+                self._exit = None
+            return None
+        free = self.goal_free_m(d_goal)
+        if free >= min(d_goal, self.params.meet_distance_m + EXIT_FREE_EXTRA_M):
+            return EXIT_REASON
+        if free < self.params.meet_distance_m:
+            # something blocks the way toward the goal right there (a wall beside the island,
+            # closer than the meet distance): meet it, as Bug1 meets the next obstacle on its
+            # way; the follower's sweep starts from the goal's bearing, so from that obstacle
+            self._exit = None
+            self.meet_obstacle(obs, d_goal)
+        return ""   # (in between: the next scans decide, until the travel runs out)
+
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self._exit is not None:
-            if self._exit.arrived(obs.pose.point):
-                free = self.goal_free_m(d_goal)
-                if free >= min(d_goal, self.params.meet_distance_m + EXIT_FREE_EXTRA_M):
-                    return EXIT_REASON   # until the leave is confirmed
-                if free < self.params.meet_distance_m:
-                    # something blocks the way toward the goal right there (a wall beside the
-                    # island, closer than the meet distance): meet it, as Bug1 meets the next
-                    # obstacle on its way; the follower's sweep starts from the goal's bearing,
-                    # so from that obstacle
-                    self._exit = None
-                    self.meet_obstacle(obs, d_goal)
-                return ""   # (in between: the next scans decide, until the travel runs out)
-            if self.travel_m > self._exit.until_m:
-                self._exit = None
+            reason = self._exit_leave(self._exit, obs, d_goal)
+            if reason is not None:
+                return reason
         if self.goal_visible(d_goal):
             if self.memory is not None and self.params.memory_leave and \
                     not self.memory_line_clear(obs.pose.point, self.goal, d_goal):
@@ -618,11 +625,10 @@ def bridged_hits(ring: Ring, max_gap_m: float) -> tuple[FloatArray, FloatArray]:
     return _segments(x[join], y[join], nx[join], ny[join], CELL_M * 0.5)
 
 
-def narrow_hits(obs: Observation, ring: Ring | None = None) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-    """This scan's placed narrow-beam returns (:class:`Ring`), and which are close enough that
+def narrow_hits(ring: Ring) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """A scan's placed narrow-beam returns (:class:`Ring`), and which are close enough that
     half the beam's width there is at most PROOF_BESIDE_M and that are not beside an edge
     (``Ring.shifted``): those alone may build a proof's walls."""
-    ring = ring if ring is not None else Ring(obs)
     keep = ring.placed
     close = (ring.r[keep] * np.tan(0.5 * ring.fov[keep]) <= PROOF_BESIDE_M) & ~ring.shifted[keep]
     return ring.x[keep], ring.y[keep], close
@@ -639,7 +645,7 @@ def sensed_points(view: RangeView, obs: Observation, max_gap_m: float) -> tuple[
     value is how many of the obstacle points lead as direct returns (the bridges follow)."""
     ring = Ring(obs)
     bx, by = bridged_hits(ring, max_gap_m)
-    nx, ny, close = narrow_hits(obs, ring)
+    nx, ny, close = narrow_hits(ring)
     # the returns close enough that a beam's width puts them at most PROOF_BESIDE_M beside the
     # surface it hit lead, so that they alone can count as walls for a proof (walled_off)
     nx, ny = np.concatenate((nx[close], nx[~close])), np.concatenate((ny[close], ny[~close]))
