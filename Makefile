@@ -191,6 +191,7 @@ bench-docs: venv
 	  --section docs/measured/corner-clearance.md \
 	  --section docs/measured/fresh-worlds-sides.md \
 	  --section docs/measured/fresh-worlds-circuit-exit.md \
+	  --section docs/measured/fresh-worlds-track-rule.md \
 	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
 	  --section docs/measured/px4.md \
 	  --out docs/benchmarks.md --img docs/img

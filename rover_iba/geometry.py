@@ -64,12 +64,19 @@ def polygon_is_simple(points: FloatArray) -> bool:
 
 def point_in_polygon(x: float, y: float, points: FloatArray) -> bool:
     """Even-odd rule; points on the boundary may go either way."""
-    xs, ys = points[:, 0], points[:, 1]
-    xn, yn = np.roll(xs, -1), np.roll(ys, -1)
+    return bool(points_in_polygon(np.array([x]), np.array([y]), points)[0])
+
+
+def points_in_polygon(px: FloatArray, py: FloatArray, points: FloatArray) -> npt.NDArray[np.bool_]:
+    """Even-odd rule for each point (px[i], py[i]); points on the boundary may go either way."""
+    xs, ys = points[:, 0][None, :], points[:, 1][None, :]
+    xn, yn = np.roll(points[:, 0], -1)[None, :], np.roll(points[:, 1], -1)[None, :]
+    x, y = np.asarray(px, dtype=np.float64)[:, None], np.asarray(py, dtype=np.float64)[:, None]
     crosses = (ys > y) != (yn > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_at = xs + (y - ys) * (xn - xs) / (yn - ys)
-    return bool(np.count_nonzero(crosses & (x < x_at)) % 2 == 1)
+    result: npt.NDArray[np.bool_] = np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
+    return result
 
 
 def point_segment_distance(px: FloatArray, py: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:

@@ -37,7 +37,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from rover_iba.geometry import point_in_polygon, polygon_signed_area
+from rover_iba.geometry import point_in_polygon, point_segment_distance, points_in_polygon, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import LoopWatch, RangeView, drive, nearest_toward, wide_heading
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
@@ -68,6 +68,9 @@ PAST_RECEDE_M = 0.2      # seen past an edge, a surface receding more than this 
 RANGE_TIE_M = 1e-3       # neighbours' ranges level to this: a corner on their cones' shared edge
 NEIGHBOUR_SLACK_RAD = math.radians(1.0)   # two beams' cones meet if this close
 MIN_CIRCUIT_AREA_M2 = 0.5
+TRACK_SPACING_M = 0.5    # the rover's own track, a point this often...
+TRACK_MAX = 20_000       # ...this many at most (10 km)
+TRACK_CROSSED_M = 1.5    # been this far on a circuit's wall side: it came through where the circuit passed by
 CIRCUIT_SLACK_M = 1.0
 EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached this close...
 EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
@@ -144,10 +147,15 @@ class IntelligentBug(BugCore):
         self._left: tuple[int, float, float] | None = None   # side followed, travel and yaw at the last leave
         self._exit: CircuitExit | None = None   # Bug1's leave point after a circuit that proved nothing
         self._exits: list[Point2D] = []         # every such point tried, each once
+        self._track: list[tuple[float, float]] = [(start.x_m, start.y_m)]   # where the rover has been
 
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
         self._t = obs.t_s
+        here = obs.pose.point
+        last = self._track[-1]
+        if len(self._track) < TRACK_MAX and math.hypot(here.x_m - last[0], here.y_m - last[1]) >= TRACK_SPACING_M:
+            self._track.append((here.x_m, here.y_m))
         if self.memory is not None:
             hx, hy, wx, wy, fx, fy, direct = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
             self.memory.sense(obs.t_s, hx, hy, fx, fy, direct=direct)
@@ -332,6 +340,8 @@ class IntelligentBug(BugCore):
         goal_in = point_in_polygon(self.goal.x_m, self.goal.y_m, loop)
         if island != goal_in:
             return None
+        if self.track_crossed(loop, island):
+            return None
         if self.memory is not None and self.params.memory_loop and self.plan(obs, relaxed=True) is not None:
             return None
         here = obs.pose.point
@@ -339,6 +349,20 @@ class IntelligentBug(BugCore):
             return (f"circled the obstacle met at ({self.hit_point.x_m:.1f}, {self.hit_point.y_m:.1f}): "
                     "it encloses the goal")
         return f"circled the inside of a boundary near ({here.x_m:.1f}, {here.y_m:.1f}): it encloses the rover"
+
+    def track_crossed(self, loop: FloatArray, island: bool) -> bool:
+        """The rover's own track has been well on the wall's side of this circuit: inside an
+        island's, outside a room's, farther from it than TRACK_CROSSED_M (more than a follower
+        keeps from a wall, with a corner cut). Then it came in, or out, through a way the circuit
+        passed by (a door that wide sectors at the follower's distance see as wall), and the
+        circuit proves nothing, however closed it looked."""
+        track = np.asarray(self._track, dtype=np.float64)
+        inside = points_in_polygon(track[:, 0], track[:, 1], loop)
+        wall_side = track[inside if island else ~inside]
+        if not len(wall_side):
+            return False
+        gap = point_segment_distance(wall_side[:, 0], wall_side[:, 1], loop, np.roll(loop, -1, axis=0)).min(axis=1)
+        return bool(np.any(gap > TRACK_CROSSED_M))
 
     def on_stall(self, obs: Observation) -> VelocityCommand | None:
         if self.memory is not None and self.params.memory_loop and self.stalls >= 2 and \
