@@ -8,14 +8,17 @@ keeps from a wall, is the evidence that it is not.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
 from rover_iba.geometry import point_in_polygon, points_in_polygon
+from rover_iba.planners import iba
 from rover_iba.planners.base import PlannerParams
-from rover_iba.planners.iba import TRACK_CROSSED_M, IntelligentBug
+from rover_iba.planners.bug_core import LEFT_TURN
+from rover_iba.planners.iba import TRACK_CROSSED_M, TRACK_SPACING_M, IntelligentBug
 from rover_iba.types import Observation, Point2D, Pose2D, RangeScan
 
 RADIUS_M = 5.0
@@ -60,6 +63,8 @@ def _room_side() -> int:
 
 def test_a_room_circuit_with_the_track_inside_is_a_proof_and_not_with_the_track_outside() -> None:
     side = _room_side()
+    # anticlockwise seen from above (north, west, south, east), the wall outside: on its right
+    assert side == LEFT_TURN
     goal = Point2D(20.0, 0.0)
     inside = [(0.0, 0.0), (2.0, 1.0), (RADIUS_M - 0.5, 0.0)]
     bug, obs = _circled(goal, side, inside)
@@ -84,6 +89,29 @@ def test_an_island_circuit_round_the_goal_is_void_once_the_track_was_inside_it(w
     assert proof is not None and "encloses the goal" in proof
     bug, obs = _circled(goal, island_side, [*outside, where])
     assert bug.circuit_proof(obs) is None
+
+
+@pytest.mark.parametrize("memory", [True, False], ids=["iba", "iba-nomem"])
+def test_the_track_is_recorded_while_it_drives_and_cleared_by_reset(memory: bool) -> None:
+    bug = IntelligentBug(PlannerParams(), memory=memory)
+    bug.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+    for k in range(1, 101):   # 10 m north in 0.1 m steps, through the planner's own step
+        bug.step(Observation(0.1 * k, Pose2D(0.1 * k, 0.0, 0.0), _scan()))
+    xs = [p[0] for p in bug._track]
+    assert 19 <= len(xs) <= 21
+    assert all(TRACK_SPACING_M - 1e-9 <= b - a < TRACK_SPACING_M + 0.1 + 1e-9 for a, b in itertools.pairwise(xs))
+    bug.reset(Pose2D(5.0, 5.0, 0.0), Point2D(50.0, 0.0))
+    assert bug._track == [(5.0, 5.0)]
+
+
+def test_a_full_track_keeps_the_whole_run_more_coarsely(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(iba, "TRACK_MAX", 8)
+    bug = IntelligentBug(PlannerParams(), memory=False)
+    bug.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+    for k in range(1, 41):
+        bug.record_track(Point2D(0.5 * k, 0.0))
+    assert len(bug._track) <= 8
+    assert bug._track[0] == (0.0, 0.0) and bug._track[-1] == (20.0, 0.0)
 
 
 def _crossings_inside(x: float, y: float, poly: list[tuple[float, float]]) -> bool:

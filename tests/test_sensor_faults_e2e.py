@@ -24,11 +24,12 @@ pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # on an idle machine; scaled when the batch starts (tests/timing.py)
 STILL_S = 12.0   # simulated seconds the rover is watched after "stale ranges, stopped"
 BRAKE_S = 2.0    # of which the first may still be braking
+STOPPED = "stale ranges, stopped"
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
 # 3 reported unreachable and stopped; None: it must stop and stay stopped)
 CASES: list[tuple[str, str, list[str], str | None, set[int] | None]] = [
-    ("lidar stops", "single-block", ["stop:since=arm,start=8"], "stale ranges, stopped", None),
+    ("lidar stops", "single-block", ["stop:since=arm,start=8"], STOPPED, None),
     ("front false free", "single-block", ["false_free:beams=355-5"], None, {0}),
     ("front false free after seeing the block", "single-block", ["false_free:since=arm,start=10,beams=340-20"],
      None, {0}),
@@ -73,21 +74,9 @@ def _run_batch(tmp_path: Path,
                     code = None   # still running after 150 s wall: the assertion below shows its log
             else:   # it should stop and stay stopped: give it STILL_S simulated seconds, then end it
                 deadline = time.monotonic() + 40
-                while "stale ranges, stopped" not in svc.log() and time.monotonic() < deadline:
+                while STOPPED not in svc.log() and time.monotonic() < deadline:
                     time.sleep(0.02)
-                # the SITL's clock, not the wall's (it may run slower than asked): the first flush
-                # after the message was seen, so no earlier than the moment the service said it
-                # (later by at most the flush interval, 0.5 s, and the polls)
-                flushed_s = _sim_time(traj)
-                deadline = time.monotonic() + 20
-                while _sim_time(traj) <= flushed_s and time.monotonic() < deadline:
-                    time.sleep(0.02)
-                said_s = _sim_time(traj)
-                deadline = time.monotonic() + 60
-                while _sim_time(traj) < said_s + STILL_S and time.monotonic() < deadline:
-                    time.sleep(0.1)
-                svc.proc.send_signal(signal.SIGTERM)
-                ended_s = _sim_time(traj)
+                said_s, ended_s = _watch_still(svc, traj)
                 code = svc.wait(10)
                 windows[name] = (said_s, ended_s)
             st = json.loads(stats.read_text()) if stats.exists() else {}
@@ -98,6 +87,31 @@ def _run_batch(tmp_path: Path,
         rows = [row for row in csv.DictReader(traj.open()) if None not in row.values()]
         out.append({**r, "rows": rows, "window": windows.get(str(r["case"]))})
     return out
+
+
+def _watch_still(svc: ServiceProcess, traj: Path) -> tuple[float, float]:
+    """Give the rover STILL_S simulated seconds from the service's last "stale ranges, stopped",
+    then end the service; the window watched, on the SITL's clock (it may run slower than asked).
+
+    The window starts at the first flush after the message was seen, so no earlier than the
+    moment the service said it (later by at most the flush interval, 0.5 s, and the polls). On a
+    loaded machine a late tick can make fresh ranges look stale for a moment before the fault
+    begins: the service stops, says so, and drives on once they are fresh (as it should), then
+    says it again when the lidar really stops. So the window starts again at each new saying."""
+    deadline = time.monotonic() + 60
+    while True:
+        said = svc.log().count(STOPPED)
+        flushed_s = _sim_time(traj)
+        while _sim_time(traj) <= flushed_s and time.monotonic() < deadline:
+            time.sleep(0.02)
+        said_s = _sim_time(traj)
+        while _sim_time(traj) < said_s + STILL_S and svc.log().count(STOPPED) == said \
+                and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if svc.log().count(STOPPED) == said or time.monotonic() >= deadline:
+            break
+    svc.proc.send_signal(signal.SIGTERM)
+    return said_s, _sim_time(traj)
 
 
 def _sim_time(traj: Path) -> float:

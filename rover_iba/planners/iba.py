@@ -71,6 +71,7 @@ MIN_CIRCUIT_AREA_M2 = 0.5
 TRACK_SPACING_M = 0.5    # the rover's own track, a point this often...
 TRACK_MAX = 20_000       # ...this many at most (10 km)
 TRACK_CROSSED_M = 1.5    # been this far on a circuit's wall side: it came through where the circuit passed by
+TRACK_CHUNK = 256        # track points checked against a circuit at a time
 CIRCUIT_SLACK_M = 1.0
 EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached this close...
 EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
@@ -152,10 +153,7 @@ class IntelligentBug(BugCore):
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
         self._t = obs.t_s
-        here = obs.pose.point
-        last = self._track[-1]
-        if len(self._track) < TRACK_MAX and math.hypot(here.x_m - last[0], here.y_m - last[1]) >= TRACK_SPACING_M:
-            self._track.append((here.x_m, here.y_m))
+        self.record_track(obs.pose.point)
         if self.memory is not None:
             hx, hy, wx, wy, fx, fy, direct = sensed_points(self.view, obs, 2.0 * self.params.radius_m)
             self.memory.sense(obs.t_s, hx, hy, fx, fy, direct=direct)
@@ -350,6 +348,16 @@ class IntelligentBug(BugCore):
                     "it encloses the goal")
         return f"circled the inside of a boundary near ({here.x_m:.1f}, {here.y_m:.1f}): it encloses the rover"
 
+    def record_track(self, here: Point2D) -> None:
+        """A point of the rover's own track every TRACK_SPACING_M; when TRACK_MAX are kept,
+        every other one goes (the whole run stays covered, more coarsely)."""
+        last = self._track[-1]
+        if math.hypot(here.x_m - last[0], here.y_m - last[1]) < TRACK_SPACING_M:
+            return
+        if len(self._track) >= TRACK_MAX:
+            self._track = self._track[::2]
+        self._track.append((here.x_m, here.y_m))
+
     def track_crossed(self, loop: FloatArray, island: bool) -> bool:
         """The rover's own track has been well on the wall's side of this circuit: inside an
         island's, outside a room's, farther from it than TRACK_CROSSED_M (more than a follower
@@ -357,12 +365,22 @@ class IntelligentBug(BugCore):
         passed by (a door that wide sectors at the follower's distance see as wall), and the
         circuit proves nothing, however closed it looked."""
         track = np.asarray(self._track, dtype=np.float64)
-        inside = points_in_polygon(track[:, 0], track[:, 1], loop)
-        wall_side = track[inside if island else ~inside]
-        if not len(wall_side):
-            return False
-        gap = point_segment_distance(wall_side[:, 0], wall_side[:, 1], loop, np.roll(loop, -1, axis=0)).min(axis=1)
-        return bool(np.any(gap > TRACK_CROSSED_M))
+        lo, hi = loop.min(axis=0) - TRACK_CROSSED_M, loop.max(axis=0) + TRACK_CROSSED_M
+        beyond = np.any((track < lo) | (track > hi), axis=1)   # surely outside, and that far
+        if not island and bool(np.any(beyond)):
+            return True
+        track = track[~beyond]
+        ends = np.roll(loop, -1, axis=0)
+        for k in range(0, len(track), TRACK_CHUNK):   # points x segments at a time: bounded memory
+            part = track[k:k + TRACK_CHUNK]
+            inside = points_in_polygon(part[:, 0], part[:, 1], loop)
+            wall_side = part[inside if island else ~inside]
+            if not len(wall_side):
+                continue
+            gap = point_segment_distance(wall_side[:, 0], wall_side[:, 1], loop, ends).min(axis=1)
+            if bool(np.any(gap > TRACK_CROSSED_M)):
+                return True
+        return False
 
     def on_stall(self, obs: Observation) -> VelocityCommand | None:
         if self.memory is not None and self.params.memory_loop and self.stalls >= 2 and \
