@@ -164,7 +164,7 @@ def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, case: i
             watched = [row for row in rows if said_s + BRAKE_S < float(row["t_s"]) <= ended_s]
             assert len(watched) > 0.9 * (ended_s - said_s - BRAKE_S) * 50, (name, len(watched))   # 50 Hz physics
             moving = [row["t_s"] for row in watched if abs(float(row["speed_mps"])) >= 0.01]
-            assert not moving, (name, said_s, moving[:5])
+            assert not moving, (name, said_s, moving[:5], log.count(STOPPED), log[-1500:])
         st: dict[str, object] = r["stats"]  # type: ignore[assignment]
         record_figure("reliability", "sensor fault", case=name, faults=faults, collisions=collisions,
                       outcome=st.get("outcome"), time_s=st.get("time_s"), guarded_beams=st.get("guarded_beams"),
