@@ -1,4 +1,5 @@
-"""What a closed circuit proves (`IntelligentBug.circuit_proof`): the rover's own track can void it.
+"""What a closed circuit proves (`IntelligentBug.circuit_proof`): the rover's own track can void
+it. Also the stall rule's verdict, tried once more per place.
 
 A follower that keeps its distance from walls (45-degree sectors hold it about 1.2 m off, where a
 1 m door spans less than a sector) goes round a room past the door it came in by: its circuit is
@@ -19,7 +20,7 @@ from rover_iba.planners import iba
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.bug_core import LEFT_TURN
 from rover_iba.planners.iba import TRACK_CROSSED_M, TRACK_SPACING_M, IntelligentBug
-from rover_iba.types import Observation, Point2D, Pose2D, RangeScan
+from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, RangeScan
 
 RADIUS_M = 5.0
 
@@ -136,3 +137,27 @@ def test_points_in_polygon_on_a_concave_polygon() -> None:
     many = points_in_polygon(pts[:, 0], pts[:, 1], arr)
     assert many.tolist() == [_crossings_inside(float(x), float(y), poly) for x, y in pts]
     assert 50 < int(many.sum()) < 350
+
+
+def test_a_place_stuck_at_is_tried_round_the_other_way_once_before_it_ends_the_run() -> None:
+    """Five stalls are the follower's history: the first time at a place, IBA turns round with
+    the stall count afresh; stuck again near there, the run ends as before. (Memory-less: with
+    the memory a known way, when there is one, comes first, as before.)"""
+    memory = False
+    bug = IntelligentBug(PlannerParams(), memory=memory)
+    bug.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+    bug.begin_follow(LEFT_TURN, 0.0, Point2D(0.0, 0.0))
+    bug.stalls = 5
+    cmd = bug.on_stuck(Observation(10.0, Pose2D(0.0, 0.0, 0.0), _scan()))
+    assert cmd.status is PlanStatus.RUNNING and cmd.speed_mps == 0.0
+    assert bug.follower.side == -LEFT_TURN and bug.stalls == 0
+    bug.stalls = 5
+    cmd = bug.on_stuck(Observation(40.0, Pose2D(1.0, 0.5, 0.0), _scan()))   # near the first place
+    assert cmd.status is PlanStatus.UNREACHABLE and "after 5 stalls" in cmd.note
+    # elsewhere, the same once more
+    bug2 = IntelligentBug(PlannerParams(), memory=memory)
+    bug2.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+    bug2.begin_follow(LEFT_TURN, 0.0, Point2D(0.0, 0.0))
+    for k, x in enumerate((0.0, 10.0, 20.0)):
+        bug2.stalls = 5
+        assert bug2.on_stuck(Observation(10.0 * k, Pose2D(x, 0.0, 0.0), _scan())).status is PlanStatus.RUNNING

@@ -77,6 +77,7 @@ EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached 
 EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
 EXIT_RECEDE_M = 0.05     # ...by this much beyond its closest approach
 EXIT_FREE_EXTRA_M = 0.3  # and leaves there if this much beyond the meet distance is free
+STUCK_TRIED_M = 2.0      # a place stuck at this close to one tried before ends the run
 EXIT_TRIED_M = 1.0       # a point this close to one tried before is not tried again
 EXIT_REASON = "at the circuit's point nearest the goal"
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
@@ -148,6 +149,7 @@ class IntelligentBug(BugCore):
         self._left: tuple[int, float, float] | None = None   # side followed, travel and yaw at the last leave
         self._exit: CircuitExit | None = None   # Bug1's leave point after a circuit that proved nothing
         self._exits: list[Point2D] = []         # every such point tried, each once
+        self._stuck_at: list[Point2D] = []      # where the stall rule would have ended the run
         self._track: list[tuple[float, float]] = [(start.x_m, start.y_m)]   # where the rover has been
 
     # ------------------------------------------------------------------ memory
@@ -391,6 +393,14 @@ class IntelligentBug(BugCore):
     def on_stuck(self, obs: Observation) -> VelocityCommand:
         if self.memory is not None and self.params.memory_loop and self.take_route(obs, "stuck following"):
             self.stalls = 0
+            return VelocityCommand(0.0, 0.0, mode=self.mode.value)
+        here = obs.pose.point
+        if not self.paper_rules and all(here.distance_to(q) > STUCK_TRIED_M for q in self._stuck_at):
+            # stalls are the follower's history, not the world's: a place stalled at is tried
+            # once more, round the other way with the stall count afresh, before it ends the run
+            self._stuck_at.append(here)
+            self.stalls = 0
+            self.begin_follow(-self.follower.side, self.follower.wall_bearing, here, new_obstacle=False)
             return VelocityCommand(0.0, 0.0, mode=self.mode.value)
         return super().on_stuck(obs)
 
