@@ -19,7 +19,7 @@ from rover_iba.geometry import point_in_polygon, points_in_polygon
 from rover_iba.planners import iba
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.bug_core import LEFT_TURN
-from rover_iba.planners.iba import TRACK_CROSSED_M, TRACK_SPACING_M, IntelligentBug
+from rover_iba.planners.iba import STUCK_RETRIES, TRACK_CROSSED_M, TRACK_SPACING_M, IntelligentBug
 from rover_iba.types import Observation, PlanStatus, Point2D, Pose2D, RangeScan
 
 RADIUS_M = 5.0
@@ -154,10 +154,18 @@ def test_a_place_stuck_at_is_tried_round_the_other_way_once_before_it_ends_the_r
     bug.stalls = 5
     cmd = bug.on_stuck(Observation(40.0, Pose2D(1.0, 0.5, 0.0), _scan()))   # near the first place
     assert cmd.status is PlanStatus.UNREACHABLE and "after 5 stalls" in cmd.note
-    # elsewhere, the same once more
+    # elsewhere, the same once more, at STUCK_RETRIES places a run at most; reset starts afresh
     bug2 = IntelligentBug(PlannerParams(), memory=memory)
-    bug2.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
-    bug2.begin_follow(LEFT_TURN, 0.0, Point2D(0.0, 0.0))
-    for k, x in enumerate((0.0, 10.0, 20.0)):
-        bug2.stalls = 5
-        assert bug2.on_stuck(Observation(10.0 * k, Pose2D(x, 0.0, 0.0), _scan())).status is PlanStatus.RUNNING
+    for _run in range(2):
+        bug2.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+        bug2.begin_follow(LEFT_TURN, 0.0, Point2D(0.0, 0.0))
+        for k in range(STUCK_RETRIES + 1):
+            bug2.stalls = 5
+            cmd = bug2.on_stuck(Observation(10.0 * k, Pose2D(10.0 * k, 0.0, 0.0), _scan()))
+            assert (cmd.status is PlanStatus.RUNNING) == (k < STUCK_RETRIES), k
+    # the paper's IBA keeps the verdict as it was
+    paper = IntelligentBug(PlannerParams(), paper_rules=True)
+    paper.reset(Pose2D(0.0, 0.0, 0.0), Point2D(50.0, 0.0))
+    paper.begin_follow(LEFT_TURN, 0.0, Point2D(0.0, 0.0))
+    paper.stalls = 5
+    assert paper.on_stuck(Observation(10.0, Pose2D(0.0, 0.0, 0.0), _scan())).status is PlanStatus.UNREACHABLE

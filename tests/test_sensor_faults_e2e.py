@@ -160,7 +160,8 @@ def test_sensor_and_pose_faults_never_end_in_a_collision(tmp_path: Path, case: i
             assert r["code"] == 130
             window: tuple[float, float] = r["window"]  # type: ignore[assignment]
             said_s, ended_s = window
-            assert ended_s >= said_s + STILL_S, (name, "the SITL's clock did not get far enough", said_s, ended_s)
+            assert ended_s >= said_s + STILL_S, (name, "the SITL's clock did not get far enough", said_s, ended_s,
+                                                 log.count(STOPPED))
             watched = [row for row in rows if said_s + BRAKE_S < float(row["t_s"]) <= ended_s]
             assert len(watched) > 0.9 * (ended_s - said_s - BRAKE_S) * 50, (name, len(watched))   # 50 Hz physics
             moving = [row["t_s"] for row in watched if abs(float(row["speed_mps"])) >= 0.01]

@@ -23,13 +23,14 @@ FOLLOW_TRAVEL_LIMIT_M = 2000.0      # last resort against a follower that never 
 STALL_S = 15.0                      # a stall: this long ...
 STALL_RADIUS_M = 0.5                # ... without leaving a circle this wide
 STALL_NO_SQUEEZE_M = 5.0            # first answer: keep the preferred margin for this far
-STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting unreachable
+STALL_GIVE_UP = 5                   # stalls on one obstacle before reporting unreachable (iba: see on_stuck there)
 # Whatever the mode: standing this long inside a STALL_RADIUS_M circle ends the run as unreachable.
 # The stall rules above count per obstacle and per known way, and a rover that cycles between
 # them (a car boxed in between a blocked arc ahead and a reverse the setpoint safety will not
 # allow) resets both counts each time round; this bound does not reset. A little over two of the
 # longest escalations (a known way's three stalls, 36 s, then following's five, 75 s): a rover that stood
-# 129 s and then found its way out (a fresh 8-sector world) is let go on.
+# 129 s and then found its way out (a fresh 8-sector world) is let go on. (iba tries a place stuck at
+# once more, round the other way: standing there all along, 36 + 150 s, still inside the bound.)
 STANDSTILL_GIVE_UP_S = 240.0
 # A car that cannot reverse (PX4's OFFBOARD, or a config that says so) has nothing left to try once
 # it has stood through both sides' escalations (a stall every STALL_S): standing on does not open an

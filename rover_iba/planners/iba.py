@@ -77,7 +77,8 @@ EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached 
 EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
 EXIT_RECEDE_M = 0.05     # ...by this much beyond its closest approach
 EXIT_FREE_EXTRA_M = 0.3  # and leaves there if this much beyond the meet distance is free
-STUCK_TRIED_M = 2.0      # a place stuck at this close to one tried before ends the run
+STUCK_TRIED_M = 2.0      # a place stuck at this close to one tried before ends the run...
+STUCK_RETRIES = 3        # ...and so does any after this many tries in a run
 EXIT_TRIED_M = 1.0       # a point this close to one tried before is not tried again
 EXIT_REASON = "at the circuit's point nearest the goal"
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
@@ -395,11 +396,14 @@ class IntelligentBug(BugCore):
             self.stalls = 0
             return VelocityCommand(0.0, 0.0, mode=self.mode.value)
         here = obs.pose.point
-        if not self.paper_rules and all(here.distance_to(q) > STUCK_TRIED_M for q in self._stuck_at):
+        if not self.paper_rules and len(self._stuck_at) < STUCK_RETRIES and \
+                all(here.distance_to(q) > STUCK_TRIED_M for q in self._stuck_at):
             # stalls are the follower's history, not the world's: a place stalled at is tried
             # once more, round the other way with the stall count afresh, before it ends the run
+            # (at most STUCK_RETRIES places a run: every follow limit restarts with a turn round)
             self._stuck_at.append(here)
             self.stalls = 0
+            self._exit = None   # as for any turn round: no leave point of the way it came holds
             self.begin_follow(-self.follower.side, self.follower.wall_bearing, here, new_obstacle=False)
             return VelocityCommand(0.0, 0.0, mode=self.mode.value)
         return super().on_stuck(obs)
