@@ -17,6 +17,7 @@ import numpy.typing as npt
 from rover_iba.types import FloatArray
 
 _EPS = 1e-12
+POINTS_AT_ONCE = 4096   # points_clearance: points x segments arrays this many points at a time
 
 
 def polygon_signed_area(points: FloatArray) -> float:
@@ -64,19 +65,12 @@ def polygon_is_simple(points: FloatArray) -> bool:
 
 def point_in_polygon(x: float, y: float, points: FloatArray) -> bool:
     """Even-odd rule; points on the boundary may go either way."""
-    return bool(points_in_polygon(np.array([x]), np.array([y]), points)[0])
-
-
-def points_in_polygon(px: FloatArray, py: FloatArray, points: FloatArray) -> npt.NDArray[np.bool_]:
-    """Even-odd rule for each point (px[i], py[i]); points on the boundary may go either way."""
-    xs, ys = points[:, 0][None, :], points[:, 1][None, :]
-    xn, yn = np.roll(points[:, 0], -1)[None, :], np.roll(points[:, 1], -1)[None, :]
-    x, y = np.asarray(px, dtype=np.float64)[:, None], np.asarray(py, dtype=np.float64)[:, None]
+    xs, ys = points[:, 0], points[:, 1]
+    xn, yn = np.roll(xs, -1), np.roll(ys, -1)
     crosses = (ys > y) != (yn > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_at = xs + (y - ys) * (xn - xs) / (yn - ys)
-    result: npt.NDArray[np.bool_] = np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
-    return result
+    return bool(np.count_nonzero(crosses & (x < x_at)) % 2 == 1)
 
 
 def point_segment_distance(px: FloatArray, py: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -298,3 +292,36 @@ def box_clearance(solids: Solids, x: float, y: float, yaw: float, front_m: float
             return min(-1e-9, dmin)
         best = min(best, dmin)
     return best
+
+
+def points_clearance(solids: Solids, xy: FloatArray) -> FloatArray:
+    """Signed clearance of many points at once (negative inside a solid), like
+    :meth:`Solids.clearance`; POINTS_AT_ONCE points at a time (points x segments arrays)."""
+    if len(xy) > POINTS_AT_ONCE:
+        return np.concatenate([points_clearance(solids, xy[k:k + POINTS_AT_ONCE])
+                               for k in range(0, len(xy), POINTS_AT_ONCE)])
+    n = len(xy)
+    px, py = xy[:, 0], xy[:, 1]
+    best = np.full(n, np.inf)
+    inside = np.zeros(n, dtype=bool)
+    if len(solids.seg_a):
+        a, b = solids.seg_a, solids.seg_b
+        best = point_segment_distance(px, py, a, b).min(axis=1)
+        ay, by = a[None, :, 1], b[None, :, 1]
+        crosses = (ay > py[:, None]) != (by > py[:, None])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = a[None, :, 0] + (py[:, None] - ay) * (b[None, :, 0] - a[None, :, 0]) / (by - ay)
+        hits = (crosses & (px[:, None] < x_at)).astype(np.int64)
+        starts = np.flatnonzero(np.r_[True, np.diff(solids.seg_poly) != 0])
+        odd = np.add.reduceat(hits, starts, axis=1) % 2 == 1
+        n_obstacle_rings = len(solids.polygons)
+        inside |= odd[:, :n_obstacle_rings].any(axis=1)
+        if solids.boundary is not None:
+            inside |= ~odd[:, n_obstacle_rings]
+    if len(solids.circle_r):
+        dc = np.hypot(px[:, None] - solids.circle_c[None, :, 0],
+                      py[:, None] - solids.circle_c[None, :, 1]) - solids.circle_r[None, :]
+        best = np.minimum(best, np.abs(dc).min(axis=1))
+        inside |= (dc < 0.0).any(axis=1)
+    result: FloatArray = np.where(inside, -best, best)
+    return result

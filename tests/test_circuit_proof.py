@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from rover_iba.geometry import point_in_polygon, points_in_polygon
+from rover_iba.geometry import Solids, point_in_polygon, points_clearance
 from rover_iba.planners import iba
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.bug_core import LEFT_TURN
@@ -124,17 +124,19 @@ def _crossings_inside(x: float, y: float, poly: list[tuple[float, float]]) -> bo
     return inside
 
 
-def test_points_in_polygon_on_a_concave_polygon() -> None:
+def test_inside_a_concave_polygon_by_one_point_and_by_many() -> None:
+    """The tests track_crossed rests on: points_clearance of the polygon as a solid is negative
+    exactly inside it (and point_in_polygon agrees)."""
     poly = [(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (2.0, 1.0), (0.0, 3.0)]   # a notch from above
     arr = np.array(poly)
+    solid = Solids([arr], [])
     known = {(1.0, 1.0): True, (3.0, 0.5): True, (2.0, 0.5): True, (2.0, 2.0): False,
              (2.0, 1.5): False, (5.0, 1.0): False, (-0.5, 0.5): False}
-    xs = np.array([p[0] for p in known])
-    ys = np.array([p[1] for p in known])
-    assert points_in_polygon(xs, ys, arr).tolist() == list(known.values())
+    xy = np.array(list(known))
+    assert (points_clearance(solid, xy) < 0.0).tolist() == list(known.values())
     assert [point_in_polygon(x, y, arr) for x, y in known] == list(known.values())
     pts = np.random.default_rng(3).uniform(-1.0, 5.0, size=(400, 2))
-    many = points_in_polygon(pts[:, 0], pts[:, 1], arr)
+    many = points_clearance(solid, pts) < 0.0
     assert many.tolist() == [_crossings_inside(float(x), float(y), poly) for x, y in pts]
     assert 50 < int(many.sum()) < 350
 

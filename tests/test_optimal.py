@@ -14,10 +14,10 @@ from rover_iba.bench.generate import generate_world
 from rover_iba.bench.optimal import (
     _solve,
     is_reachable,
-    points_clearance,
     segments_clearance,
     shortest_path,
 )
+from rover_iba.geometry import points_clearance
 from rover_iba.types import Point2D, Pose2D
 from rover_iba.world import CircleObstacle, PolygonObstacle, World, load_world
 

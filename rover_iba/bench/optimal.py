@@ -42,7 +42,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from rover_iba.geometry import Solids, point_segment_distance, polygon_signed_area
+from rover_iba.geometry import Solids, point_segment_distance, points_clearance, polygon_signed_area
 from rover_iba.types import FloatArray
 from rover_iba.world import World
 
@@ -129,35 +129,6 @@ def _build_nodes(world: World, radius_m: float) -> tuple[FloatArray, FloatArray,
     for (cx, cy), r in zip(solids.circle_c, solids.circle_r, strict=True):
         nodes.add_arc(float(cx), float(cy), float(r) + rho, 0.0, math.tau)
     return nodes.arrays()
-
-
-def points_clearance(solids: Solids, xy: FloatArray) -> FloatArray:
-    """Signed clearance of many points at once (negative inside a solid), like ``clearance``."""
-    n = len(xy)
-    px, py = xy[:, 0], xy[:, 1]
-    best = np.full(n, np.inf)
-    inside = np.zeros(n, dtype=bool)
-    if len(solids.seg_a):
-        a, b = solids.seg_a, solids.seg_b
-        best = point_segment_distance(px, py, a, b).min(axis=1)
-        ay, by = a[None, :, 1], b[None, :, 1]
-        crosses = (ay > py[:, None]) != (by > py[:, None])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_at = a[None, :, 0] + (py[:, None] - ay) * (b[None, :, 0] - a[None, :, 0]) / (by - ay)
-        hits = (crosses & (px[:, None] < x_at)).astype(np.int64)
-        starts = np.flatnonzero(np.r_[True, np.diff(solids.seg_poly) != 0])
-        odd = np.add.reduceat(hits, starts, axis=1) % 2 == 1
-        n_obstacle_rings = len(solids.polygons)
-        inside |= odd[:, :n_obstacle_rings].any(axis=1)
-        if solids.boundary is not None:
-            inside |= ~odd[:, n_obstacle_rings]
-    if len(solids.circle_r):
-        dc = np.hypot(px[:, None] - solids.circle_c[None, :, 0],
-                      py[:, None] - solids.circle_c[None, :, 1]) - solids.circle_r[None, :]
-        best = np.minimum(best, np.abs(dc).min(axis=1))
-        inside |= (dc < 0.0).any(axis=1)
-    result: FloatArray = np.where(inside, -best, best)
-    return result
 
 
 def segments_clearance(solids: Solids, p: FloatArray, q: FloatArray) -> FloatArray:

@@ -37,7 +37,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from rover_iba.geometry import point_in_polygon, point_segment_distance, points_in_polygon, polygon_signed_area
+from rover_iba.geometry import Solids, point_in_polygon, points_clearance, polygon_signed_area
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import LoopWatch, RangeView, drive, nearest_toward, wide_heading
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
@@ -71,7 +71,6 @@ MIN_CIRCUIT_AREA_M2 = 0.5
 TRACK_SPACING_M = 0.5    # the rover's own track, a point this often...
 TRACK_MAX = 20_000       # ...this many (10 km); then every other one goes (record_track)
 TRACK_CROSSED_M = 1.5    # been this far on a circuit's wall side: it came through where the circuit passed by
-TRACK_CHUNK = 256        # track points checked against a circuit at a time
 CIRCUIT_SLACK_M = 1.0
 EXIT_ARRIVE_M = 0.4      # a circuit's point nearest the goal counts as reached this close...
 EXIT_PASSING_M = 1.0     # ...or passed, once it came this close and then drew away...
@@ -367,23 +366,9 @@ class IntelligentBug(BugCore):
         keeps from a wall, with a corner cut). Then it came in, or out, through a way the circuit
         passed by (a door that wide sectors at the follower's distance see as wall), and the
         circuit proves nothing, however closed it looked."""
-        track = np.asarray(self._track, dtype=np.float64)
-        lo, hi = loop.min(axis=0) - TRACK_CROSSED_M, loop.max(axis=0) + TRACK_CROSSED_M
-        beyond = np.any((track < lo) | (track > hi), axis=1)   # surely outside, and that far
-        if not island and bool(np.any(beyond)):
-            return True
-        track = track[~beyond]
-        ends = np.roll(loop, -1, axis=0)
-        for k in range(0, len(track), TRACK_CHUNK):   # points x segments at a time: bounded memory
-            part = track[k:k + TRACK_CHUNK]
-            inside = points_in_polygon(part[:, 0], part[:, 1], loop)
-            wall_side = part[inside if island else ~inside]
-            if not len(wall_side):
-                continue
-            gap = point_segment_distance(wall_side[:, 0], wall_side[:, 1], loop, ends).min(axis=1)
-            if bool(np.any(gap > TRACK_CROSSED_M)):
-                return True
-        return False
+        # the circuit as a solid: an island's inside, or everything outside a room's
+        solid = Solids([loop], []) if island else Solids([], [], boundary=loop)
+        return bool(np.any(points_clearance(solid, np.asarray(self._track, dtype=np.float64)) < -TRACK_CROSSED_M))
 
     def on_stall(self, obs: Observation) -> VelocityCommand | None:
         if self.memory is not None and self.params.memory_loop and self.stalls >= 2 and \
@@ -392,9 +377,7 @@ class IntelligentBug(BugCore):
         return super().on_stall(obs)
 
     def on_stuck(self, obs: Observation) -> VelocityCommand:
-        if self.memory is not None and self.params.memory_loop and self.take_route(obs, "stuck following"):
-            self.stalls = 0
-            return VelocityCommand(0.0, 0.0, mode=self.mode.value)
+        # (no known way: on_stall asked the memory at this very stall, stalls >= 2, and got none)
         here = obs.pose.point
         if not self.paper_rules and len(self._stuck_at) < STUCK_RETRIES and \
                 all(here.distance_to(q) > STUCK_TRIED_M for q in self._stuck_at):
