@@ -24,7 +24,8 @@
 #                    Reeds-Shepp reference paths (OMPL, the car extra) -> out/bench-car/
 #   make bench-ardupilot  rover-iba, BendyRuler and simple avoidance on ArduPilot's SITL -> out/ardupilot-h2h/
 #   make bench-three-way  iba offline, on the bundled SITL and on ArduPilot's, world by world -> out/three-way/
-#   make bench-sensitivity  iba on every public world from six starts 1 mm or 0.5 mrad apart -> out/sensitivity/
+#   make bench-sensitivity  iba on every public world from six starts 1 mm or 0.5 mrad apart, and with
+#                           its yaw 1-2 deg off the truth -> out/sensitivity/
 #   make bench-docs  regenerate docs/benchmarks.md from all of the above (runs what is missing)
 #                    and the sections measured by hand in docs/measured/
 

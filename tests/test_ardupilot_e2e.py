@@ -111,8 +111,9 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
                                                                     world: str) -> None:
     """Six public worlds, per layout: ArduPilot's outcome is the offline one and the world's
     truth, nothing touched, the path within 15 % of offline, or of an offline run from a start
-    nudged by centimetres (said in a warning; see _nearest_offline_path). With the 8 sectors a
-    longer path, up to 1.5x offline, is reported as xfail: not met yet, and not hidden."""
+    nudged by centimetres or with a degree or two of heading error (said in a warning; see
+    _nearest_offline_path). With the 8 sectors a longer path, up to 1.5x offline, is reported as
+    xfail: not met yet, and not hidden."""
     run = drive(tmp_path, world, sensors)
     w = load_world(WORLDS / f"{world}.toml")
     offline = run_episode(w, "iba", load_rover_config(ROVER_TOML, sensors), record=False)
@@ -154,20 +155,27 @@ def test_the_service_gives_the_offline_outcome_on_genuine_ardupilot(tmp_path: Pa
 # EKF origin, its first metre of driving and its turn-rate tracking differ from the model by.
 NUDGED_AT_MOST = 1.2
 NUDGES = ((0.0, 0.05, 0.0), (0.0, -0.05, 0.0), (0.0, 0.0, 2.0), (0.0, 0.0, -2.0), (0.0, 0.1, 1.0), (0.0, -0.1, -1.0))
+# Heading errors (deg, believed minus true) for the yardstick: ArduPilot's SITL drove the first
+# 5 m of clutter 1.5-2.1 deg off the heading the service steered by its EKF yaw (4 runs,
+# 2026-12-25), and offline a 1-2 deg error sends the lidar rover round clutter's middle blocks
+# another way (55.9 m; 63.8 m at +1 deg, 60.9 m at +2 deg).
+HEADING_ERRORS_DEG = (2.0, -2.0, 1.0, -1.0)
 
 
 def _nearest_offline_path(w: World, config: RoverConfig, offline_m: float, genuine_m: float) -> float:
     """The offline path nearest the genuine one: the planner's own from the world's start, or,
-    if that is more than 15 % off, from starts nudged by a few centimetres or degrees. A reactive
-    planner's route round clutter can flip with such a nudge (clutter with a lidar: 56.7 m, or
-    64.6 m from 0.1 m and 1 degree off; docs/ardupilot.md): the genuine run is held to a route
-    the planner takes, not to one sample of it. Only reached runs count, and only those within
-    NUDGED_AT_MOST of the world's own offline path: the band never grows past 1.2 x 1.15."""
+    if that is more than 15 % off, from starts nudged by a few centimetres or degrees, or with the
+    pose's yaw a degree or two off the truth as an autopilot's estimate is. A reactive planner's
+    route round clutter can flip with such a nudge (docs/ardupilot.md): the genuine run is held
+    to a route the planner takes, not to one sample of it. Only reached runs count, and only those
+    within NUDGED_AT_MOST of the world's own offline path: the band never grows past 1.2 x 1.15."""
     best = offline_m
-    for dx, dy, dyaw in NUDGES:
+    trials = [(nudged(w, (dx, dy, math.radians(dyaw))), 0.0) for dx, dy, dyaw in NUDGES]
+    trials += [(w, math.radians(e)) for e in HEADING_ERRORS_DEG]
+    for world, heading_error_rad in trials:
         if abs(genuine_m - best) <= 0.15 * best:
             break
-        r = run_episode(nudged(w, (dx, dy, math.radians(dyaw))), "iba", config, record=False)
+        r = run_episode(world, "iba", config, record=False, heading_error_rad=heading_error_rad)
         if r.outcome == "reached" and r.path_length_m <= NUDGED_AT_MOST * offline_m and \
                 abs(r.path_length_m - genuine_m) < abs(best - genuine_m):
             best = r.path_length_m

@@ -1,10 +1,13 @@
-"""rover_iba.bench.sensitivity: the start-nudge table."""
+"""rover_iba.bench.sensitivity: the start-nudge and heading-error tables; run_episode's heading error."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from rover_iba.bench.sensitivity import NUDGES, Trial, main, nudged, table
+from rover_iba.bench.runner import run_episode
+from rover_iba.bench.sensitivity import HEADING_ERRORS_RAD, NUDGES, Trial, main, nudged, table
+from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 
 from .conftest import WORLDS
@@ -38,4 +41,27 @@ def test_the_command_runs_every_start_and_writes_the_table(tmp_path: Path) -> No
     configs = WORLDS.parent
     assert main(["--worlds", str(short), "--sensors", str(configs / "sensors" / "lidar72.toml"),
                  "--vehicle", str(configs / "rover.toml"), "--jobs", "1", "--markdown", str(out)]) == 0
-    assert f"| short | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in out.read_text()
+    text = out.read_text()
+    assert f"| short | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in text
+    heading = text[text.index("## Heading sensitivity"):]
+    n = len(HEADING_ERRORS_RAD)
+    assert f"| short | reached | {n}/{n} | reached {n} (" in heading
+
+
+def test_a_heading_error_turns_what_the_planner_believes_not_the_rover() -> None:
+    """The planner steers its believed heading at the goal, so the true track runs off to the side
+    the error says (believed minus true: +3 deg heads the rover 3 deg west of the goal, toward -y
+    in the world frame of x north, y east), and the position it is given, the truth, still brings
+    it to the goal."""
+    w = load_world(WORLDS / "empty.toml")
+    config = load_rover_config(WORLDS.parent / "rover.toml", WORLDS.parent / "sensors" / "lidar72.toml")
+    straight = run_episode(w, "iba", config)
+    off = run_episode(w, "iba", config, heading_error_rad=math.radians(3.0))
+    assert straight.outcome == off.outcome == "reached"
+    y_straight = [r.y_m for r in straight.trajectory]
+    y_off = [r.y_m for r in off.trajectory]
+    assert max(abs(y) for y in y_straight) < 0.01
+    # a 3 deg error, corrected only by aiming at the goal from where the rover is: it drifts
+    # sideways by decimetres over 30 m, to the side opposite the error's sign
+    assert min(y_off) < -0.1 and max(y_off) < 0.01
+    assert off.path_length_m > straight.path_length_m

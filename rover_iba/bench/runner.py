@@ -28,7 +28,7 @@ from rover_iba.gates.lifetime import LifetimeGate
 from rover_iba.kinematics import VehicleState, body_gap, car_body, step_vehicle
 from rover_iba.planners import make_planner
 from rover_iba.sensing import RangeSimulator
-from rover_iba.types import Observation, PlanStatus
+from rover_iba.types import Observation, PlanStatus, Pose2D, wrap_angle
 from rover_iba.vanish import VanishGuard
 from rover_iba.world import World
 
@@ -75,8 +75,13 @@ def default_time_limit_s(world: World, config: RoverConfig) -> float:
 
 def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0,
                 time_limit_s: float | None = None, record: bool = True,
-                params: Mapping[str, ParamValue] | None = None) -> EpisodeResult:
-    """One episode; ``params`` overrides planner parameters (a sweep point, rover_iba.bench.sweep)."""
+                params: Mapping[str, ParamValue] | None = None,
+                heading_error_rad: float = 0.0) -> EpisodeResult:
+    """One episode; ``params`` overrides planner parameters (a sweep point, rover_iba.bench.sweep).
+    ``heading_error_rad`` is a compass or EKF yaw error: the planner and the service's gates get
+    the pose with its yaw off by this much, while the sensors and the wheels keep the truth, as on
+    an autopilot (genuine ArduPilot's SITL drove its first 5 m 1.5-2.1 deg off the heading the
+    service steered, docs/ardupilot.md)."""
     limits = config.vehicle
     dt = 1.0 / config.planner.control_rate_hz
     limit_s = time_limit_s if time_limit_s is not None else default_time_limit_s(world, config)
@@ -106,9 +111,11 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     mode = ""
     while True:
         scan = sensors.scan(solids, state.pose, rng)
+        believed = state.pose if heading_error_rad == 0.0 else \
+            Pose2D(state.pose.x_m, state.pose.y_m, wrap_angle(state.pose.yaw_rad + heading_error_rad))
         if vanish is not None:
-            scan, _ = vanish.filter(state.pose, scan)
-        obs = Observation(t, state.pose, scan)
+            scan, _ = vanish.filter(believed, scan)
+        obs = Observation(t, believed, scan)
         t0 = time.perf_counter_ns()
         cmd = planner.step(obs)
         step_ns.append(time.perf_counter_ns() - t0)

@@ -1,5 +1,7 @@
 """Start sensitivity: one planner on each world from its start and from starts nudged by a
-millimetre or half a milliradian, to show which outcomes flip with noise far below any sensor's.
+millimetre or half a milliradian, to show which outcomes flip with noise far below any sensor's;
+and heading sensitivity: the same from its own start with the pose's yaw 1 or 2 degrees off the
+truth, as a compass or an EKF's estimate is on a real rover (and on ArduPilot's SITL).
 
 A reactive planner decides from thresholds, so a world can sit on a knife edge: a rover started
 1 mm to one side reaches the goal, 1 mm to the other it times out. Such a world's result also
@@ -13,6 +15,7 @@ which worlds those are and how often each outcome came up.
 from __future__ import annotations
 
 import argparse
+import math
 from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +32,9 @@ from rover_iba.world import World, load_world, load_worlds
 NUDGES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (-0.001, 0.0, 0.0), (0.0, 0.001, 0.0), (0.0, -0.001, 0.0),
     (0.0, 0.0, 0.0005))
+# heading errors, believed minus true (rad): the own start's run, then 1 and 2 degrees either way
+HEADING_ERRORS_RAD: tuple[float, ...] = (0.0, math.radians(1.0), math.radians(-1.0), math.radians(2.0),
+                                         math.radians(-2.0))
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,7 @@ class Trial:
     nudge: tuple[float, float, float]
     outcome: str
     path_length_m: float
+    heading_error_rad: float = 0.0
 
 
 def nudged(world: World, nudge: tuple[float, float, float]) -> World:
@@ -45,10 +52,10 @@ def nudged(world: World, nudge: tuple[float, float, float]) -> World:
 
 
 def run_trial(world: World, algorithm: str, vehicle: Path, sensors: Path,
-              nudge: tuple[float, float, float]) -> Trial:
+              nudge: tuple[float, float, float], heading_error_rad: float = 0.0) -> Trial:
     config = load_rover_config(vehicle, sensors)
-    r = run_episode(nudged(world, nudge), algorithm, config, record=False)
-    return Trial(world.name, nudge, r.outcome, r.path_length_m)
+    r = run_episode(nudged(world, nudge), algorithm, config, record=False, heading_error_rad=heading_error_rad)
+    return Trial(world.name, nudge, r.outcome, r.path_length_m, heading_error_rad)
 
 
 def truth(world: World) -> str:
@@ -83,11 +90,22 @@ def section(worlds: Sequence[World], algorithm: str, vehicle: Path, sensors: Seq
            f"turned by {NUDGES[-1][2] * 1000:.1f} mrad ({vehicle.name}; "
            "`python -m rover_iba.bench.sensitivity`, `make bench-sensitivity`). A world whose outcome "
            "flips here also flips with the last bits of floating point from one CPU to another.\n"]
+    heading = [f"## Heading sensitivity: {algorithm} with its yaw 1-2 degrees off\n",
+               f"Each world from its own start with the pose the planner is given turned by "
+               f"{', '.join(f'{math.degrees(e):+.0f}' for e in HEADING_ERRORS_RAD)} degrees from the "
+               "truth, while the sensors and the wheels keep the truth (`run_episode(heading_error_rad=...)`): "
+               "a compass or EKF yaw error. ArduPilot's SITL drove clutter's first 5 m 1.5-2.1 degrees off "
+               "the heading the service steered (docs/ardupilot.md). \"right\" counts the runs that gave "
+               "the world's truth; the path range shows a route that changes with the error.\n"]
+    zero = (0.0, 0.0, 0.0)
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         for layout in sensors:
             futures = [pool.submit(run_trial, w, algorithm, vehicle, layout, n) for w in worlds for n in NUDGES]
+            turned = [pool.submit(run_trial, w, algorithm, vehicle, layout, zero, e)
+                      for w in worlds for e in HEADING_ERRORS_RAD]
             out += [f"### {layout.stem}\n", table(worlds, [f.result() for f in futures])]
-    return "\n".join(out)
+            heading += [f"### {layout.stem}\n", table(worlds, [f.result() for f in turned])]
+    return "\n".join([*out, "\n", *heading])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
