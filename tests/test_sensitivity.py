@@ -44,7 +44,7 @@ def test_the_command_runs_every_start_and_writes_the_table(tmp_path: Path) -> No
     text = out.read_text()
     assert f"| short | reached | {len(NUDGES)}/{len(NUDGES)} | reached {len(NUDGES)} (" in text
     heading = text[text.index("## Heading sensitivity"):]
-    n = len(HEADING_ERRORS_RAD)
+    n = len(HEADING_ERRORS_RAD) + 1      # and the own start's run
     assert f"| short | reached | {n}/{n} | reached {n} (" in heading
 
 

@@ -6,10 +6,11 @@ The loop is the same one the service runs, minus MAVLink: sense (ray cast), plan
 ``timeout`` when the time limit passes first.
 
 Clearance is the gap between the body and the nearest solid (centre distance minus the rover's
-radius; for a car, its rectangle's gap), sampled once per control step at the pose the planner
-saw, so its distribution is weighted by time: a rover that waits beside a wall counts there for as long as it waits. The
-samples cost nothing extra to take: the kinematics measures the clearance of every pose it
-reaches (it has to, to detect contact), and the runner only keeps the last one of each step.
+radius; for a car, its rectangle's gap), sampled once per control step at the rover's true pose
+(the one the planner saw, unless a heading error is asked for), so its distribution is weighted
+by time: a rover that waits beside a wall counts there for as long as it waits. The samples cost
+nothing extra to take: the kinematics measures the clearance of every pose it reaches (it has
+to, to detect contact), and the runner only keeps the last one of each step.
 """
 
 from __future__ import annotations
@@ -73,15 +74,23 @@ def default_time_limit_s(world: World, config: RoverConfig) -> float:
     return max(300.0, 10.0 * world.straight_line_m / config.vehicle.max_speed_mps + 120.0)
 
 
+def believed_pose(true: Pose2D, heading_error_rad: float) -> Pose2D:
+    """The pose as the service would know it with a yaw error (the truth itself when there is none)."""
+    if heading_error_rad == 0.0:
+        return true
+    return Pose2D(true.x_m, true.y_m, wrap_angle(true.yaw_rad + heading_error_rad))
+
+
 def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0,
                 time_limit_s: float | None = None, record: bool = True,
                 params: Mapping[str, ParamValue] | None = None,
                 heading_error_rad: float = 0.0) -> EpisodeResult:
     """One episode; ``params`` overrides planner parameters (a sweep point, rover_iba.bench.sweep).
-    ``heading_error_rad`` is a compass or EKF yaw error: the planner and the service's gates get
-    the pose with its yaw off by this much, while the sensors and the wheels keep the truth, as on
-    an autopilot (genuine ArduPilot's SITL drove its first 5 m 1.5-2.1 deg off the heading the
-    service steered, docs/ardupilot.md)."""
+    ``heading_error_rad`` is a compass or EKF yaw error, believed minus true: the planner and the
+    service's gates get the pose (the start included) with its yaw turned by this much, while the
+    sensors and the wheels keep the truth, as on an autopilot. A planner that holds its believed
+    heading on the goal then drives ``-heading_error_rad`` off it (genuine ArduPilot's SITL drove
+    its first 5 m 1.5-2.1 deg off the heading the service steered, docs/ardupilot.md)."""
     limits = config.vehicle
     dt = 1.0 / config.planner.control_rate_hz
     limit_s = time_limit_s if time_limit_s is not None else default_time_limit_s(world, config)
@@ -89,7 +98,7 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     sensors = RangeSimulator(config.sensors)
     solids = world.solids
     planner = make_planner(algorithm, params=planner_params(config, params or {}))
-    planner.reset(world.start, world.goal)
+    planner.reset(believed_pose(world.start, heading_error_rad), world.goal)
     # the service's gates that shape what the planner sees and what it may command (rover_iba/gates/)
     vanish = VanishGuard() if config.service.hold_vanished else None
     lifetime = LifetimeGate(config.service.offline_lifetime_s, limits.radius_m, config.planner.min_margin_m,
@@ -111,8 +120,7 @@ def run_episode(world: World, algorithm: str, config: RoverConfig, seed: int = 0
     mode = ""
     while True:
         scan = sensors.scan(solids, state.pose, rng)
-        believed = state.pose if heading_error_rad == 0.0 else \
-            Pose2D(state.pose.x_m, state.pose.y_m, wrap_angle(state.pose.yaw_rad + heading_error_rad))
+        believed = believed_pose(state.pose, heading_error_rad)
         if vanish is not None:
             scan, _ = vanish.filter(believed, scan)
         obs = Observation(t, believed, scan)

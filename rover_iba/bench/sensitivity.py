@@ -16,11 +16,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import time
 from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from rover_iba.bench.runner import run_episode
 from rover_iba.config import load_rover_config
@@ -32,9 +36,9 @@ from rover_iba.world import World, load_world, load_worlds
 NUDGES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, 0.0), (0.001, 0.0, 0.0), (-0.001, 0.0, 0.0), (0.0, 0.001, 0.0), (0.0, -0.001, 0.0),
     (0.0, 0.0, 0.0005))
-# heading errors, believed minus true (rad): the own start's run, then 1 and 2 degrees either way
-HEADING_ERRORS_RAD: tuple[float, ...] = (0.0, math.radians(1.0), math.radians(-1.0), math.radians(2.0),
-                                         math.radians(-2.0))
+# heading errors, believed minus true (rad): 1 and 2 degrees either way (the table adds the own
+# start's run, NUDGES[0], from the start table)
+HEADING_ERRORS_RAD: tuple[float, ...] = tuple(math.radians(d) for d in (1.0, -1.0, 2.0, -2.0))
 
 
 @dataclass(frozen=True)
@@ -84,28 +88,32 @@ def table(worlds: Sequence[World], trials: Sequence[Trial]) -> str:
 
 def section(worlds: Sequence[World], algorithm: str, vehicle: Path, sensors: Sequence[Path],
             jobs: int) -> str:
-    """The docs/benchmarks.md section: a table per sensor layout."""
+    """The docs/benchmarks.md sections: start sensitivity, then heading sensitivity, each with a
+    table per sensor layout; the world's own start's run is in both."""
     out = [f"## Start sensitivity: {algorithm} from starts 1 mm apart\n",
            f"Each world from {len(NUDGES)} starts: its own, moved 1 mm north, south, east and west, and "
            f"turned by {NUDGES[-1][2] * 1000:.1f} mrad ({vehicle.name}; "
            "`python -m rover_iba.bench.sensitivity`, `make bench-sensitivity`). A world whose outcome "
            "flips here also flips with the last bits of floating point from one CPU to another.\n"]
     heading = [f"## Heading sensitivity: {algorithm} with its yaw 1-2 degrees off\n",
-               f"Each world from its own start with the pose the planner is given turned by "
+               f"Each world from its own start as it is and with the pose the planner is given turned by "
                f"{', '.join(f'{math.degrees(e):+.0f}' for e in HEADING_ERRORS_RAD)} degrees from the "
                "truth, while the sensors and the wheels keep the truth (`run_episode(heading_error_rad=...)`): "
                "a compass or EKF yaw error. ArduPilot's SITL drove clutter's first 5 m 1.5-2.1 degrees off "
                "the heading the service steered (docs/ardupilot.md). \"right\" counts the runs that gave "
                "the world's truth; the path range shows a route that changes with the error.\n"]
-    zero = (0.0, 0.0, 0.0)
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         for layout in sensors:
             futures = [pool.submit(run_trial, w, algorithm, vehicle, layout, n) for w in worlds for n in NUDGES]
-            turned = [pool.submit(run_trial, w, algorithm, vehicle, layout, zero, e)
+            turned = [pool.submit(run_trial, w, algorithm, vehicle, layout, NUDGES[0], e)
                       for w in worlds for e in HEADING_ERRORS_RAD]
-            out += [f"### {layout.stem}\n", table(worlds, [f.result() for f in futures])]
-            heading += [f"### {layout.stem}\n", table(worlds, [f.result() for f in turned])]
-    return "\n".join([*out, "\n", *heading])
+            started = [f.result() for f in futures]
+            own = [t for t in started if t.nudge == NUDGES[0]]
+            out += [f"### {layout.stem}\n", table(worlds, started)]
+            heading += [f"### {layout.stem}\n", table(worlds, own + [f.result() for f in turned])]
+    stamp = (f"Generated {time.strftime('%Y-%m-%d')} on this machine ({os.cpu_count()} CPUs, numpy "
+             f"{np.__version__}).\n")
+    return "\n".join([*out, stamp, *heading, stamp])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
