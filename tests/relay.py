@@ -25,7 +25,8 @@ from sitl.ports import free_udp_port
 @dataclass(frozen=True)
 class Passed:
     arrived_s: float     # kernel receive time at the relay (CLOCK_REALTIME)
-    forwarded_s: float   # when the relay sent it on
+    forwarded_s: float   # when the relay began to send it on (before the send call)...
+    delivered_s: float   # ...and when that call had returned: the frame was in the receiver's socket
     sitl_ms: int         # newest time_boot_ms seen from the autopilot by then
     source_port: int
     msg: Any
@@ -66,19 +67,24 @@ class Relay:
                     self.unstamped += 1
                 arrived = time.time() if stamp is None else stamp
                 # "forwarded" is stamped before the send: nothing the service sends after it has
-                # the frame can fall before the stamp, however long the send itself is held up
+                # the frame can fall before that stamp. "delivered" is stamped once the send has
+                # returned (a loopback datagram is in the receiver's socket by then): nothing the
+                # service sent before it had the frame can fall after it. Between the two, this
+                # thread may have waited for the GIL or the CPU: a window, measured, not assumed
                 if s is self.outer:
                     if self.autopilot_addr is None:
                         self._peer = addr
                     sent = time.time()
                     self.inner.sendto(data, ("127.0.0.1", self.service_port))
+                    done = time.time()
                     for m in self._rx_outer.feed(data, datagram=True):
                         self.sitl_ms = max(self.sitl_ms, int(getattr(m, "time_boot_ms", 0) or 0))
-                        self.from_outer.append(Passed(arrived, sent, self.sitl_ms, int(addr[1]), m))
+                        self.from_outer.append(Passed(arrived, sent, done, self.sitl_ms, int(addr[1]), m))
                 elif self._peer is not None:
                     sent = time.time()
                     self.outer.sendto(data, self._peer)
-                    self.from_service += [Passed(arrived, sent, self.sitl_ms, int(addr[1]), m)
+                    done = time.time()
+                    self.from_service += [Passed(arrived, sent, done, self.sitl_ms, int(addr[1]), m)
                                           for m in self._rx_svc.feed(data, datagram=True)]
 
     def first_from_autopilot(self, match: Callable[[Any], bool], after: Callable[[Any], bool] | None = None,
@@ -108,6 +114,6 @@ class Relay:
 
 # A tick may be under way when the mode change reaches the service, and a second one can be
 # due in the same turn of its event loop: more than this many setpoints after the frame reached
-# it means the service did not act on the frame it had (whatever the machine's load: a starved
-# service sends nothing while it waits to run).
+# it (after its "delivered" stamp) means the service did not act on the frame it had (whatever
+# the machine's load: a starved service sends nothing while it waits to run).
 SETPOINTS_IN_FLIGHT = 2

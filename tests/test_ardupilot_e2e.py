@@ -220,18 +220,23 @@ def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Pa
     manual = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0,
                                         after=lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15)
     assert manual is not None
-    # counted from the moment the MANUAL heartbeat was handed to the service, by the kernel's
-    # stamps: a load that delays the service delays its setpoints too, it cannot add any
-    late = relay.service_sent_after(manual.forwarded_s, "SET_POSITION_TARGET_LOCAL_NED")
+    # counted from the moment the MANUAL heartbeat was surely in the service's socket (the relay's
+    # send had returned), by the kernel's stamps: a load that delays the service delays its
+    # setpoints too, it cannot add any. The relay's own send can be held up under load (its thread
+    # shares the test's GIL): setpoints in that window are reported, not counted
+    window_s = manual.delivered_s - manual.forwarded_s
+    late = relay.service_sent_after(manual.delivered_s, "SET_POSITION_TARGET_LOCAL_NED")
+    during = relay.service_sent_after(manual.forwarded_s, "SET_POSITION_TARGET_LOCAL_NED")
     modes = [p for p in relay.service_sent_after(manual.forwarded_s, "COMMAND_LONG")
              if p.msg.command == M.MAV_CMD_DO_SET_MODE]
     assert relay.unstamped == 0, "the kernel gave no receive stamps"
+    offsets = [round(p.arrived_s - manual.forwarded_s, 4) for p in during]
     assert len(late) <= SETPOINTS_IN_FLIGHT, \
-        f"{len(late)} setpoints after MANUAL reached the service, " \
-        f"the last {late[-1].arrived_s - manual.forwarded_s:.2f} s after\n{svc.log()[-1500:]}"
+        f"{len(late)} setpoints after MANUAL reached the service (arrivals from the relay's send, s: " \
+        f"{offsets}; its send took {window_s:.4f} s)\n{svc.log()[-1500:]}"
     assert not modes, "the service asked for a mode after the pilot took the rover"
-    print(f"setpoints after MANUAL reached the service: {len(late)}",
-          [round(p.arrived_s - manual.forwarded_s, 4) for p in late])
+    print(f"setpoints after MANUAL reached the service: {len(late)}; from the relay's send on: {offsets}; "
+          f"the send took {window_s:.4f} s")
 
 
 def test_mission_latlon_goal_and_signing_on_genuine_ardupilot(tmp_path: Path) -> None:

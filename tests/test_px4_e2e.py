@@ -169,24 +169,27 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
     # PX4 forwards the ground station's own HEARTBEATs on this link (-f): the autopilot's only
-    heartbeats = [(p_.forwarded_s, p_.msg) for p_ in relay.from_outer if p_.source_port == px4.px4_service_port
+    heartbeats = [(p_.forwarded_s, p_.msg, p_.delivered_s) for p_ in relay.from_outer
+                  if p_.source_port == px4.px4_service_port
                   and p_.msg.get_type() == "HEARTBEAT"
                   and (p_.msg.get_srcSystem(), p_.msg.get_srcComponent()) == (px4.system_id, 1)]
-    offboard = [t for t, m in heartbeats if m.custom_mode == p.OFFBOARD]
+    offboard = [t for t, m, _ in heartbeats if m.custom_mode == p.OFFBOARD]
     assert offboard, "PX4 never reported OFFBOARD"
-    left = next(t for t, m in heartbeats if t > offboard[0] and m.custom_mode != p.OFFBOARD)
+    left, delivered = next((t, d) for t, m, d in heartbeats if t > offboard[0] and m.custom_mode != p.OFFBOARD)
     seq = [(round(t - asked, 2), p.mode_name(m.custom_mode), m.get_srcSystem(), m.get_srcComponent(), m.type)
-           for t, m in heartbeats]
+           for t, m, _ in heartbeats]
     assert left >= asked - 0.1, seq
     setpoints = [p_.arrived_s for p_ in relay.from_service if p_.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert setpoints and setpoints[0] < left
-    # counted from the moment PX4's non-OFFBOARD heartbeat was handed to the service, by the
-    # kernel's stamps: a load that delays the service delays its setpoints too, it cannot add any
-    late = [t for t in setpoints if t > left]
+    # counted from the moment PX4's non-OFFBOARD heartbeat was surely in the service's socket (the
+    # relay's send had returned), by the kernel's stamps: a load that delays the service delays
+    # its setpoints too, it cannot add any; those during the relay's own send are reported
+    late = [t for t in setpoints if t > delivered]
     modes = [p_ for p_ in relay.service_sent_after(left, "COMMAND_LONG") if p_.msg.command == 176]
     assert relay.unstamped == 0, "the kernel gave no receive stamps"
     assert len(late) <= SETPOINTS_IN_FLIGHT, \
-        f"{len(late)} setpoints after PX4 left OFFBOARD, the last {late[-1] - left:.2f} s after"
+        f"{len(late)} setpoints after PX4 left OFFBOARD (arrivals from the relay's send, s: " \
+        f"{[round(t - left, 4) for t in setpoints if t > left]}; its send took {delivered - left:.4f} s)"
     assert not modes, "the service asked for a mode after the pilot took the rover"
     before = [t for t in setpoints if t <= left]
     print(f"PX4 left OFFBOARD {left - asked:.2f} s after the HOLD was asked; last setpoint {before[-1] - left:+.3f} s; "
