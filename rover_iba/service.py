@@ -9,7 +9,9 @@ and, only when asked (``--arm``), arm.
 
 The loop runs at the planner's control rate. Each tick is released by the first range message
 after three quarters of the period (or at one and a quarter periods if none comes), so the
-setpoint follows the data that causes it within a few milliseconds. Safety lives here, not in
+setpoint follows the data that causes it within a few milliseconds, and it first applies every
+frame the link holds (``Vehicle.drain``): a tick released late would otherwise run ahead of the
+event loop's reader and judge frames two turns old. Safety lives here, not in
 the planners: stale pose or ranges give zero-velocity setpoints; a silent autopilot is a lost
 link (nothing but stops is sent, and only fresh data resumes); a mode other than the drive
 mode means the pilot has taken over and the service stops commanding at once and never switches
@@ -561,6 +563,7 @@ class Service:
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
+                v.drain()                                 # every frame in hand, before it is judged
                 self.end_stop_stream()                    # from here on the loop streams its own
                 now = self.clock.now()
                 late_s, last_t = now - last_t, now

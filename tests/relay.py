@@ -1,7 +1,8 @@
 """A UDP relay between a genuine autopilot and the service that records what passed and when.
 
 Times are the kernel's receive stamps (SO_TIMESTAMPNS, CLOCK_REALTIME), not the moment this
-thread got round to reading, and a frame forwarded to the service is stamped when it was sent.
+thread got round to reading, and a frame forwarded to the service is stamped just before its
+send and once the send has returned.
 On a loaded machine the test process (and this thread, which shares its GIL) can fall seconds
 behind; with the kernel's stamps the order "autopilot frame reached the service, then the
 service sent X" still holds, whatever the scheduler did to the relay.
@@ -112,8 +113,11 @@ class Relay:
         self.inner.close()
 
 
-# A tick may be under way when the mode change reaches the service, and a second one can be
-# due in the same turn of its event loop: more than this many setpoints after the frame reached
-# it (after its "delivered" stamp) means the service did not act on the frame it had (whatever
-# the machine's load: a starved service sends nothing while it waits to run).
+# The service's tick applies every frame its link holds before it judges (Vehicle.drain), so
+# after a frame is in its socket one setpoint can follow: the tick under way, which had drained
+# before the frame came. One more is allowed for a loopback datagram the kernel hands over a
+# moment after the relay's send returned. More means the service judged without a frame it had:
+# before drain, a tick released late ran ahead of the loop's reader and acted on frames two turns
+# old (3 setpoints after ArduPilot's MANUAL in a CI run; tests/test_service_unit.py). A starved
+# service sends nothing while it waits to run: load alone adds none.
 SETPOINTS_IN_FLIGHT = 2

@@ -220,10 +220,10 @@ def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Pa
     manual = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0,
                                         after=lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15)
     assert manual is not None
-    # counted from the moment the MANUAL heartbeat was surely in the service's socket (the relay's
-    # send had returned), by the kernel's stamps: a load that delays the service delays its
-    # setpoints too, it cannot add any. The relay's own send can be held up under load (its thread
-    # shares the test's GIL): setpoints in that window are reported, not counted
+    # counted from the moment the MANUAL heartbeat was in the service's socket (the relay's send
+    # had returned), by the kernel's stamps (tests/relay.py SETPOINTS_IN_FLIGHT). The relay's own
+    # send can be held up under load (its thread shares the test's GIL): setpoints in that window
+    # are reported, not counted
     window_s = manual.delivered_s - manual.forwarded_s
     late = relay.service_sent_after(manual.delivered_s, "SET_POSITION_TARGET_LOCAL_NED")
     during = relay.service_sent_after(manual.forwarded_s, "SET_POSITION_TARGET_LOCAL_NED")

@@ -181,9 +181,9 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
     assert left >= asked - 0.1, seq
     setpoints = [p_.arrived_s for p_ in relay.from_service if p_.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert setpoints and setpoints[0] < left
-    # counted from the moment PX4's non-OFFBOARD heartbeat was surely in the service's socket (the
-    # relay's send had returned), by the kernel's stamps: a load that delays the service delays
-    # its setpoints too, it cannot add any; those during the relay's own send are reported
+    # counted from the moment PX4's non-OFFBOARD heartbeat was in the service's socket (the relay's
+    # send had returned), by the kernel's stamps (tests/relay.py SETPOINTS_IN_FLIGHT); those
+    # during the relay's own send are reported
     late = [t for t in setpoints if t > delivered]
     modes = [p_ for p_ in relay.service_sent_after(left, "COMMAND_LONG") if p_.msg.command == 176]
     assert relay.unstamped == 0, "the kernel gave no receive stamps"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from typing import Any
 
 import pytest
@@ -256,6 +257,54 @@ def test_a_stream_rate_reset_by_a_ground_station_is_asked_for_again() -> None:
         service.stop.set()
         await run
         assert asked >= 1 and again > asked
+        await service.vehicle.close()
+        task.cancel()
+    asyncio.run(go())
+
+
+def test_a_pilots_mode_is_acted_on_at_the_next_tick_even_when_every_tick_runs_late(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A planner step longer than 1.25 control periods (a loaded companion) releases every tick
+    at once, ahead of the loop's reader at each turn. The tick must still judge every frame the
+    link holds: before Vehicle.drain it acted on frames two turns old, and on ArduPilot's SITL at
+    x10 sent three setpoints after the pilot's MANUAL had reached it (a fresh-clone CI run)."""
+    import rover_iba.service as service_module
+
+    real = service_module.make_planner
+
+    def slow_planner(*args: Any, **kwargs: Any) -> Any:
+        planner = real(*args, **kwargs)
+        step = planner.step
+
+        def late_step(obs: Any) -> Any:
+            time.sleep(0.15)    # the loop blocked: 1.5 periods at 10 Hz
+            return step(obs)
+        planner.step = late_step
+        return planner
+
+    monkeypatch.setattr(service_module, "make_planner", slow_planner)
+
+    async def go() -> None:
+        service, ap, task = await _start()
+        sent: list[bytes] = []
+        wire = service.vehicle.transport
+        send = wire.send
+
+        def recorded(data: bytes) -> None:
+            sent.append(data)
+            send(data)
+        monkeypatch.setattr(wire, "send", recorded)
+        run = asyncio.create_task(service.run(GoalSpec(north_m=50.0, east_m=0.0)))
+        while not [s for s in ap.setpoints if s[1].vx > 0.05]:
+            await asyncio.sleep(0.05)
+        ap.mode = d.RoverMode.MANUAL
+        ap.send(M.MAVLink_heartbeat_message(10, 3, 1 | 128, int(ap.mode), 4, 3))   # in the service's link now
+        handed = len(sent)
+        assert await asyncio.wait_for(run, 10.0) == Outcome.PILOT_OVERRIDE
+        codec = FrameCodec(1, 1)
+        late = [m for data in sent[handed:] for m in codec.feed(data)
+                if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert not late, f"{len(late)} setpoints after the MANUAL heartbeat was in the service's link"
         await service.vehicle.close()
         task.cancel()
     asyncio.run(go())

@@ -270,3 +270,33 @@ def test_a_slow_lookup_is_waited_for_not_asked_again(monkeypatch: pytest.MonkeyP
         assert tries == ["slow.local"] and t.peer == ("127.0.0.1", 14550)
         t.close()
     asyncio.run(go())
+
+
+def test_drain_takes_in_what_the_socket_holds_without_the_loop_turning(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Vehicle.drain, which the control tick calls first, reads the socket itself (a backlog of
+    more than one read: UDP_BATCH made 16 here, as the kernel's default buffer holds only a few
+    hundred datagrams) and applies every frame in order: the last heartbeat's mode is the
+    vehicle's when it returns, though the event loop never ran its reader in between."""
+    monkeypatch.setattr(transport, "UDP_BATCH", 16)
+
+    async def go() -> None:
+        port = free_udp_port()
+        v = Vehicle(UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect")), Clock())
+        await v.start()
+        tx = _sender()
+        codec = FrameCodec(1, 1)
+        try:
+            count = 16 * 3 + 5
+            for k in range(count - 1):          # a backlog of poses, then the pilot's MANUAL
+                tx.sendto(codec.encode(M.MAVLink_local_position_ned_message(k, float(k), 0, 0, 0, 0, 0)),
+                          ("127.0.0.1", port))
+            tx.sendto(codec.encode(M.MAVLink_heartbeat_message(10, 3, 1 | 128, 0, 4, 3)), ("127.0.0.1", port))
+            time.sleep(0.05)                     # all in the socket; the loop has not turned
+            assert v.mode is None
+            assert v.drain() == count
+            assert v.mode == 0 and v.target == (1, 1)
+            assert v.drain() == 0                # nothing left, and nothing taken twice
+        finally:
+            tx.close()
+            await v.close()
+    asyncio.run(go())

@@ -47,6 +47,15 @@ class Transport(Protocol):
 
     async def recv(self) -> bytes: ...
 
+    def recv_nowait(self) -> bytes | None:
+        """A chunk already received (``arrival_s`` set as by recv), or None if there is none;
+        LinkError once the link has closed and nothing is left."""
+
+    def poll(self) -> None:
+        """Take in, now, what the OS already holds for this link (a UDP socket's datagrams, a
+        serial port's bytes), as the loop's reader callback would at its next turn; nothing
+        for a link read by a task of its own (TCP) or fed directly (memory)."""
+
     def pending(self) -> int:
         """Chunks already received and not yet returned by recv()."""
 
@@ -88,11 +97,24 @@ class _Queued:
     async def recv(self) -> bytes:
         if self._closed and self._rx.empty():
             raise LinkError(f"{self.name}: closed")
-        data, self.arrival_s = await self._rx.get()
+        return self._taken(await self._rx.get())
+
+    def recv_nowait(self) -> bytes | None:
+        if self._rx.empty():
+            if self._closed:
+                raise LinkError(f"{self.name}: closed")
+            return None
+        return self._taken(self._rx.get_nowait())
+
+    def _taken(self, item: tuple[bytes, float | None]) -> bytes:
+        data, self.arrival_s = item
         if data == _CLOSED:
             self._rx.put_nowait((_CLOSED, None))
             raise LinkError(f"{self.name}: closed")
         return data
+
+    def poll(self) -> None:
+        return None
 
 
 def _lookup(loop: asyncio.AbstractEventLoop, host: str, port: int) -> asyncio.Future[Any]:
@@ -146,6 +168,15 @@ class UdpTransport(_Queued):
         data = await super().recv()
         self.last_source = self._sources.popleft() if self._sources else None
         return data
+
+    def recv_nowait(self) -> bytes | None:
+        data = super().recv_nowait()
+        if data is not None:
+            self.last_source = self._sources.popleft() if self._sources else None
+        return data
+
+    def poll(self) -> None:
+        self._readable()
 
     def confirm_source(self) -> None:
         if self.endpoint.kind is LinkKind.UDP_LISTEN and self.last_source is not None:
@@ -294,6 +325,10 @@ class SerialTransport(_Queued):
             raise LinkError(f"{self.name}: cannot open: {exc}") from exc
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self._port.fileno(), self._readable)
+
+    def poll(self) -> None:
+        if self._port is not None:
+            self._readable()
 
     def _readable(self) -> None:
         try:

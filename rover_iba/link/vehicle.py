@@ -37,6 +37,7 @@ from rover_iba.range_picture import RangePicture, RangeSnapshot
 from rover_iba.types import Pose2D, VelocityCommand
 
 log = logging.getLogger("rover_iba.vehicle")
+DRAIN_POLLS = 8   # reads of the OS's buffer per drain at most (8 x 256 datagrams for UDP)
 M = mavlink
 POSE_HISTORY = 128   # poses remembered for pose_near (position and attitude updates)
 POSE_NEAR_S = 0.25   # how far from a remembered pose pose_near still answers
@@ -124,17 +125,44 @@ class Vehicle:
     async def _read(self) -> None:
         try:
             while True:
-                data = await self.transport.recv()
-                arrival = self.transport.arrival_s   # UDP: the kernel's stamp, never after the read
-                now = self.clock.now() if arrival is None else self.clock.at(arrival)
-                from_autopilot = False
-                for msg in self.codec.feed(data, datagram=self.transport.datagram):
-                    from_autopilot |= self._dispatch(msg, now)
-                if from_autopilot:
-                    self.transport.confirm_source()
+                self._take(await self.transport.recv())
         except LinkError as exc:
+            self._closed_by(exc)
+
+    def drain(self) -> int:
+        """Apply, now, everything the link already holds (the OS's buffer included); the count
+        of chunks. The control tick calls this first: a tick released late (a loaded machine)
+        runs before the loop's reader at each turn, and without it acted on frames two turns
+        old, a pilot's MANUAL included (three setpoints after it on ArduPilot's SITL at x10)."""
+        taken = 0
+        if self.closed:
+            return taken
+        try:
+            for _ in range(DRAIN_POLLS):   # a backlog longer than one read (UDP_BATCH) too
+                before = taken
+                self.transport.poll()
+                while (data := self.transport.recv_nowait()) is not None:
+                    self._take(data)
+                    taken += 1
+                if taken == before:
+                    break
+        except LinkError as exc:
+            self._closed_by(exc)
+        return taken
+
+    def _take(self, data: bytes) -> None:
+        arrival = self.transport.arrival_s   # UDP: the kernel's stamp, never after the read
+        now = self.clock.now() if arrival is None else self.clock.at(arrival)
+        from_autopilot = False
+        for msg in self.codec.feed(data, datagram=self.transport.datagram):
+            from_autopilot |= self._dispatch(msg, now)
+        if from_autopilot:
+            self.transport.confirm_source()
+
+    def _closed_by(self, exc: LinkError) -> None:
+        if not self.closed:
             log.warning("link closed: %s", exc)
-            self.closed = True
+        self.closed = True
 
     async def _heartbeat(self) -> None:
         while True:
