@@ -10,8 +10,9 @@ and, only when asked (``--arm``), arm.
 The loop runs at the planner's control rate. Each tick is released by the first range message
 after three quarters of the period (or at one and a quarter periods if none comes), so the
 setpoint follows the data that causes it within a few milliseconds, and it first applies every
-frame the link holds (``Vehicle.drain``): a tick released late would otherwise run ahead of the
-event loop's reader and judge frames two turns old. Safety lives here, not in
+frame the link holds (``Vehicle.drain``, which reads the socket or port there and then): a tick
+released late would otherwise run ahead of the event loop's reader and judge frames two turns
+old. Safety lives here, not in
 the planners: stale pose or ranges give zero-velocity setpoints; a silent autopilot is a lost
 link (nothing but stops is sent, and only fresh data resumes); a mode other than the drive
 mode means the pilot has taken over and the service stops commanding at once and never switches
@@ -563,6 +564,7 @@ class Service:
         try:
             while True:
                 released_by_range = await self._next_tick(last_t, dt)
+                released_perf = v.range_arrived_perf      # the range that released it, before the drain's
                 v.drain()                                 # every frame in hand, before it is judged
                 self.end_stop_stream()                    # from here on the loop streams its own
                 now = self.clock.now()
@@ -613,8 +615,8 @@ class Service:
                         self.stats.unrunnable += 1
                         cmd = runnable
                     v.send_setpoint(ap.wire(drivable, cmd))   # e.g. ArduPilot's car: the rate it needs
-                    if released_by_range and v.range_arrived_perf is not None:
-                        self.stats.latency_ms.append((time.perf_counter() - v.range_arrived_perf) * 1000.0)
+                    if released_by_range and released_perf is not None:
+                        self.stats.latency_ms.append((time.perf_counter() - released_perf) * 1000.0)
                 else:
                     v.send_setpoint(STOP)
                 commanded_mps = cmd.speed_mps if cmd.status is PlanStatus.RUNNING else 0.0

@@ -197,6 +197,7 @@ class Serving:
         self.svc.goal_id, self.svc.goal_point = goal.id, goal.point
         t_drive = self.svc.clock.now()
         try:
+            self.svc.vehicle.drain()                     # the mode as it is now, not a turn or two ago
             if not self._parked(self.svc.vehicle.mode):  # the pilot took it between accept and engage
                 raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode "
                                f"{self.svc.mode_name(self.svc.vehicle.mode)}) before the goal started")
@@ -249,6 +250,7 @@ class Serving:
         """The ``hold`` command: zero velocity and HOLD, unless a pilot has the rover by now."""
         self.svc.orders.hold_requested = False
         v = self.svc.vehicle
+        v.drain()
         if v.closed:
             return
         if not self._parked(v.mode):

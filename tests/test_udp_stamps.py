@@ -281,20 +281,28 @@ def test_drain_takes_in_what_the_socket_holds_without_the_loop_turning(monkeypat
 
     async def go() -> None:
         port = free_udp_port()
-        v = Vehicle(UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect")), Clock())
+        link = UdpTransport(parse_endpoint(f"udpin:127.0.0.1:{port}", "--connect"))
+        v = Vehicle(link, Clock())
         await v.start()
         tx = _sender()
         codec = FrameCodec(1, 1)
         try:
-            count = 16 * 3 + 5
-            for k in range(count - 1):          # a backlog of poses, then the pilot's MANUAL
-                tx.sendto(codec.encode(M.MAVLink_local_position_ned_message(k, float(k), 0, 0, 0, 0, 0)),
-                          ("127.0.0.1", port))
-            tx.sendto(codec.encode(M.MAVLink_heartbeat_message(10, 3, 1 | 128, 0, 4, 3)), ("127.0.0.1", port))
+            poses = 16 * 3 + 3
+            frames = [M.MAVLink_heartbeat_message(10, 3, 1 | 128, 15, 4, 3)]    # GUIDED, then poses
+            frames += [M.MAVLink_local_position_ned_message(k, float(k), 0, 0, 0, 0, 0) for k in range(poses)]
+            frames += [M.MAVLink_attitude_message(0, 0, 0, 0.0, 0, 0, 0),
+                       M.MAVLink_heartbeat_message(10, 3, 1 | 128, 0, 4, 3)]    # and the pilot's MANUAL
+            for msg in frames:
+                tx.sendto(codec.encode(msg), ("127.0.0.1", port))
             time.sleep(0.05)                     # all in the socket; the loop has not turned
             assert v.mode is None
-            assert v.drain() == count
+            assert v.drain() == len(frames)
+            # in order: the last pose is the newest one, the last heartbeat's mode is the mode
+            pose, _age = v.pose(v.clock.now())
+            assert pose is not None and pose.x_m == float(poses - 1)
             assert v.mode == 0 and v.target == (1, 1)
+            # each datagram's sender went with it: the link answers the autopilot's address
+            assert link.peer == ("127.0.0.1", tx.getsockname()[1])
             assert v.drain() == 0                # nothing left, and nothing taken twice
         finally:
             tx.close()

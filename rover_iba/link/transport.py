@@ -2,10 +2,11 @@
 
 Every transport has the same small surface: ``await open()``, ``send(bytes)`` (never blocks:
 if the OS buffer is full the frame is dropped and counted), ``await recv()`` (raises
-:class:`LinkError` once the link is closed) and ``close()``. :class:`MemoryTransport` is the
-in-memory twin used by tests.
+:class:`LinkError` once the link is closed), ``recv_nowait()`` (what is already received, or
+None), ``poll()`` (take in what the OS holds now: UDP, TCP and serial) and ``close()``.
+:class:`MemoryTransport` is the in-memory twin used by tests.
 
-After each ``recv()``, ``arrival_s`` says when that chunk reached this machine (time.monotonic
+After each ``recv()`` or ``recv_nowait()``, ``arrival_s`` says when that chunk reached this machine (time.monotonic
 seconds): for UDP the kernel's receive stamp (the read time where the kernel gives none), so a
 service that fell behind (a starved CPU, a pause) sees how old its data really is instead of
 taking a queued datagram for news; None for streams (TCP, serial), dated when they are read.
@@ -30,6 +31,8 @@ from rover_iba.link.stamps import stamped_recv, stamped_socket
 
 _CLOSED = b""
 UDP_BATCH = 256   # datagrams read per readable event at most (the loop's other work runs between)
+TCP_READS = 16    # reads of up to 64 KiB per readable event at most (TCP)
+TCP_BUFFER = 1 << 20   # bytes waiting for the kernel at most (TCP); a frame beyond is dropped
 RESOLVE_WAIT_S = 30.0   # udpout: how long a host name may take to resolve at start-up
 RESOLVE_TRY_S = 5.0     # how long a lookup is waited for before the wait is logged
 log = logging.getLogger(__name__)
@@ -271,39 +274,98 @@ class UdpTransport(_Queued):
 
 
 class TcpTransport(_Queued):
+    """A TCP client on a non-blocking socket of its own, read by the loop's reader callback (and
+    by ``poll``, so the control tick takes in what the kernel holds, as for UDP). What the kernel
+    will not take at once waits, in order, in a write buffer of at most TCP_BUFFER bytes; a frame
+    that would overflow it is dropped whole and counted, so the stream never carries half a frame."""
+
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__(str(endpoint))
         self.endpoint = endpoint
-        self._writer: asyncio.StreamWriter | None = None
-        self._reader_task: asyncio.Task[None] | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._out = bytearray()
 
     async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
         try:
-            reader, self._writer = await asyncio.open_connection(self.endpoint.host, self.endpoint.port)
+            infos = await self._loop.getaddrinfo(self.endpoint.host, self.endpoint.port, type=socket.SOCK_STREAM)
+            family, kind, proto, _name, addr = sorted(infos, key=lambda info: info[0] != socket.AF_INET)[0]
+            sock = socket.socket(family, kind, proto)
+            sock.setblocking(False)
+            try:
+                await self._loop.sock_connect(sock, addr)
+            except BaseException:
+                sock.close()
+                raise
         except OSError as exc:
             raise LinkError(f"{self.name}: cannot connect: {exc.strerror or exc}") from exc
-        self._reader_task = asyncio.create_task(self._pump(reader), name=f"tcp-read {self.name}")
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = sock
+        self._loop.add_reader(sock.fileno(), self._readable)
 
-    async def _pump(self, reader: asyncio.StreamReader) -> None:
-        try:
-            while data := await reader.read(65536):
-                self._deliver(data)
-        except OSError:
-            pass
-        self._end()
+    def poll(self) -> None:
+        self._readable()
+
+    def _readable(self) -> None:
+        for _ in range(TCP_READS):
+            if self._sock is None or self._closed:
+                return
+            try:
+                data = self._sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.close()
+                return
+            if not data:           # the far end closed
+                self.close()
+                return
+            self._deliver(data)
 
     def send(self, data: bytes) -> None:
-        w = self._writer
-        if w is None or w.is_closing() or w.transport.get_write_buffer_size() > 1 << 20:
+        if self._sock is None or self._closed or len(self._out) + len(data) > TCP_BUFFER:
             self.dropped_sends += 1
             return
-        w.write(data)
+        if self._out:              # behind earlier bytes: keep the order
+            self._out += data
+            return
+        try:
+            sent = self._sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:
+            self.dropped_sends += 1
+            self.close()
+            return
+        if sent < len(data):
+            self._out += data[sent:]
+            assert self._loop is not None
+            self._loop.add_writer(self._sock.fileno(), self._writable)
+
+    def _writable(self) -> None:
+        if self._sock is None:
+            return
+        try:
+            sent = self._sock.send(self._out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self.close()
+            return
+        del self._out[:sent]
+        if not self._out and self._loop is not None:
+            self._loop.remove_writer(self._sock.fileno())
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-        if self._reader_task is not None:
-            self._reader_task.cancel()
+        if self._sock is not None:
+            if self._loop is not None:
+                with contextlib.suppress(Exception):
+                    self._loop.remove_reader(self._sock.fileno())
+                with contextlib.suppress(Exception):
+                    self._loop.remove_writer(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
         self._end()
 
 

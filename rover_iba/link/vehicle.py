@@ -1,8 +1,9 @@
 """The autopilot as the companion sees it: one reader that dispatches every message, plus commands.
 
 :class:`Vehicle` owns a transport. Its reader task parses every frame (sans-IO
-:class:`FrameCodec`) and updates the latest state; nothing is ever waited for with a blocking
-``recv_match`` that would drop other messages. It finds the autopilot by its HEARTBEAT (an
+:class:`FrameCodec`) and updates the latest state, and :meth:`Vehicle.drain` does the same at
+once for everything the link holds (the control tick calls it first); nothing is ever waited
+for with a blocking ``recv_match`` that would drop other messages. It finds the autopilot by its HEARTBEAT (an
 autopilot type other than MAV_AUTOPILOT_INVALID, so ground stations and other companions are
 ignored) and from then on takes vehicle state only from that system: pose and mode from the
 autopilot component, range messages from any component of the same system (a lidar bridge).
@@ -130,10 +131,11 @@ class Vehicle:
             self._closed_by(exc)
 
     def drain(self) -> int:
-        """Apply, now, everything the link already holds (the OS's buffer included); the count
-        of chunks. The control tick calls this first: a tick released late (a loaded machine)
-        runs before the loop's reader at each turn, and without it acted on frames two turns
-        old, a pilot's MANUAL included (three setpoints after it on ArduPilot's SITL at x10)."""
+        """Apply, now, everything the link already holds (the socket's or serial port's buffer
+        included); the count of chunks. The control tick calls this first: a tick released late
+        (a loaded machine) runs before the loop's reader at each turn, and without this it acted
+        on frames two turns old, a pilot's MANUAL included (three setpoints after it on
+        ArduPilot's SITL at x10)."""
         taken = 0
         if self.closed:
             return taken
