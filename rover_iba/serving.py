@@ -198,6 +198,8 @@ class Serving:
         t_drive = self.svc.clock.now()
         try:
             self.svc.vehicle.drain()                     # the mode as it is now, not a turn or two ago
+            if self.svc.vehicle.closed:
+                raise RunEnded(Outcome.LINK_LOST, "link closed before the goal started")
             if not self._parked(self.svc.vehicle.mode):  # the pilot took it between accept and engage
                 raise RunEnded(Outcome.PILOT_OVERRIDE, f"pilot took control (mode "
                                f"{self.svc.mode_name(self.svc.vehicle.mode)}) before the goal started")

@@ -1,7 +1,8 @@
 """Byte transports for the MAVLink link, driven by the asyncio loop.
 
 Every transport has the same small surface: ``await open()``, ``send(bytes)`` (never blocks:
-if the OS buffer is full the frame is dropped and counted), ``await recv()`` (raises
+if the OS buffer is full the frame is dropped and counted; TCP first queues up to 1 MiB in
+order), ``await recv()`` (raises
 :class:`LinkError` once the link is closed), ``recv_nowait()`` (what is already received, or
 None), ``poll()`` (take in what the OS holds now: UDP, TCP and serial) and ``close()``.
 :class:`MemoryTransport` is the in-memory twin used by tests.
@@ -56,8 +57,8 @@ class Transport(Protocol):
 
     def poll(self) -> None:
         """Take in, now, what the OS already holds for this link (a UDP socket's datagrams, a
-        serial port's bytes), as the loop's reader callback would at its next turn; nothing
-        for a link read by a task of its own (TCP) or fed directly (memory)."""
+        TCP socket's or serial port's bytes), as the loop's reader callback would at its next
+        turn; nothing for a link fed directly (memory)."""
 
     def pending(self) -> int:
         """Chunks already received and not yet returned by recv()."""
@@ -290,19 +291,30 @@ class TcpTransport(_Queued):
         self._loop = asyncio.get_running_loop()
         try:
             infos = await self._loop.getaddrinfo(self.endpoint.host, self.endpoint.port, type=socket.SOCK_STREAM)
-            family, kind, proto, _name, addr = sorted(infos, key=lambda info: info[0] != socket.AF_INET)[0]
+        except (OSError, UnicodeError) as exc:
+            raise LinkError(f"{self.name}: cannot resolve {self.endpoint.host}: {exc}") from exc
+        why: OSError | None = None
+        # every address the name gives, IPv4 first, as asyncio's open_connection did
+        for family, kind, proto, _name, addr in sorted(infos, key=lambda info: info[0] != socket.AF_INET):
             sock = socket.socket(family, kind, proto)
-            sock.setblocking(False)
             try:
+                sock.setblocking(False)
                 await self._loop.sock_connect(sock, addr)
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError as exc:
+                sock.close()
+                why = exc
+                continue
             except BaseException:
                 sock.close()
                 raise
-        except OSError as exc:
-            raise LinkError(f"{self.name}: cannot connect: {exc.strerror or exc}") from exc
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock = sock
-        self._loop.add_reader(sock.fileno(), self._readable)
+            if self._closed:          # closed while connecting
+                sock.close()
+                return
+            self._sock = sock
+            self._loop.add_reader(sock.fileno(), self._readable)
+            return
+        raise LinkError(f"{self.name}: cannot connect: {(why.strerror or why) if why else 'no address'}")
 
     def poll(self) -> None:
         self._readable()
@@ -364,6 +376,12 @@ class TcpTransport(_Queued):
                     self._loop.remove_reader(self._sock.fileno())
                 with contextlib.suppress(Exception):
                     self._loop.remove_writer(self._sock.fileno())
+            if self._out:             # what the kernel takes now goes; the rest is counted
+                with contextlib.suppress(OSError):
+                    del self._out[:self._sock.send(self._out)]
+                if self._out:
+                    self.dropped_sends += 1
+                    self._out.clear()
             self._sock.close()
             self._sock = None
         self._end()
