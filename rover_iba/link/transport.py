@@ -2,17 +2,18 @@
 
 Every transport has the same small surface: ``await open()``, ``send(bytes)`` (never blocks:
 if the OS buffer is full the frame is dropped and counted; TCP first queues up to 1 MiB in
-order), ``await recv()`` (raises
-:class:`LinkError` once the link is closed), ``recv_nowait()`` (what is already received, or
-None), ``poll()`` (take in what the OS holds now: UDP, TCP and serial) and ``close()``.
-:class:`MemoryTransport` is the in-memory twin used by tests.
+order), ``await recv()`` (raises :class:`LinkError` once the link is closed),
+``recv_nowait()`` (what is already received, or None), ``poll()`` (take in what the OS holds
+now: UDP, TCP and serial) and ``close()``. :class:`MemoryTransport` is the in-memory twin used
+by tests.
 
-After each ``recv()`` or ``recv_nowait()``, ``arrival_s`` says when that chunk reached this machine (time.monotonic
-seconds): for UDP the kernel's receive stamp (the read time where the kernel gives none), so a
-service that fell behind (a starved CPU, a pause) sees how old its data really is instead of
-taking a queued datagram for news; None for streams (TCP, serial), dated when they are read.
-A readable UDP socket is read until it is empty (up to ``UDP_BATCH`` datagrams), so a backlog
-is taken in at once, not one datagram per loop turn between control ticks.
+After each ``recv()`` or ``recv_nowait()``, ``arrival_s`` says when that chunk reached this
+machine (time.monotonic seconds): for UDP the kernel's receive stamp (the read time where the
+kernel gives none), so a service that fell behind (a starved CPU, a pause) sees how old its data
+really is instead of taking a queued datagram for news; None for streams (TCP, serial), dated
+when they are read. A readable UDP socket is read until it is empty (up to ``UDP_BATCH``
+datagrams), so a backlog is taken in at once, not one datagram per loop turn between control
+ticks.
 """
 
 from __future__ import annotations
