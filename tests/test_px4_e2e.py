@@ -54,6 +54,17 @@ NOMINAL = 3.0   # PX4_SIM_SPEED_FACTOR and the service's clock; 2.7x achieved at
 speedup = measured_once(NOMINAL)
 
 
+SIH_SENSORS_LOST = "Preflight Fail: No valid data from"
+
+
+def _sih_lost_its_sensors(px4: Px4Process) -> str | None:
+    """PX4's own line when its simulated barometer or compass stopped (SIH starved of CPU, seen
+    in a fresh-clone CI run, 2026-12-25: "No valid data from Baro 0 / Compass 0", a failsafe,
+    ALTCTL): the run then says nothing about the service. None if PX4 said no such thing."""
+    lines = [line.strip() for line in px4.log().splitlines() if SIH_SENSORS_LOST in line]
+    return lines[0] if lines else None
+
+
 def _start(tmp_path: Path, world: str, vehicle: Path | None = None) -> Px4Process:
     """PX4 at ``world``'s start with the world attached; ``vehicle``: the body the sensors carry."""
     assert BUILD is not None
@@ -275,6 +286,13 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
                 raise AssertionError("PX4 did not take AUTO.LOITER from the ground station")
             try:
                 asyncio.run(serve_one_goal(broker, 8.0, 3.0, hand_over, "AUTO.LOITER"))
+            except AssertionError:
+                own = _sih_lost_its_sensors(px4)
+                if own is not None and "pilot took control" in svc.log():
+                    # PX4 left OFFBOARD by its own failsafe and the service stopped, as it must
+                    pytest.xfail(f"PX4's SIH lost its own simulated sensors ({own}) and failed safe "
+                                 "out of OFFBOARD: the simulator under load, not the service (docs/px4.md)")
+                raise
             finally:
                 svc.stop()
         finally:
