@@ -12,12 +12,12 @@ after three quarters of the period (or at one and a quarter periods if none come
 setpoint follows the data that causes it within a few milliseconds, and it first applies every
 frame the link holds (``Vehicle.drain``, which reads the socket or port there and then): a tick
 released late would otherwise run ahead of the event loop's reader and judge frames two turns
-old. Safety lives here, not in
-the planners: stale pose or ranges give zero-velocity setpoints; a silent autopilot is a lost
-link (nothing but stops is sent, and only fresh data resumes); a mode other than the drive
-mode means the pilot has taken over and the service stops commanding at once and never switches
-back; a signal sends zero velocity and HOLD (PX4: AUTO.LOITER). Nothing in the loop depends on
-the autopilot but through its :class:`~rover_iba.autopilot.Autopilot`. Events go to the log and,
+old. Safety lives here, not in the planners: stale pose or ranges give zero-velocity
+setpoints; a silent autopilot is a lost link (nothing but stops is sent, and only fresh data
+resumes); a mode other than the drive mode means the pilot has taken over and the service
+stops commanding at once and never switches back; a signal sends zero velocity and HOLD (PX4:
+AUTO.LOITER). Nothing in the loop depends on the autopilot but through its
+:class:`~rover_iba.autopilot.Autopilot`. Events go to the log and,
 as STATUSTEXT, to the ground station.
 """
 

@@ -169,15 +169,9 @@ class UdpTransport(_Queued):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_arrival_s = -math.inf
 
-    async def recv(self) -> bytes:
-        data = await super().recv()
+    def _taken(self, item: tuple[bytes, float | None]) -> bytes:
+        data = super()._taken(item)   # the end of the link raises before a sender is taken
         self.last_source = self._sources.popleft() if self._sources else None
-        return data
-
-    def recv_nowait(self) -> bytes | None:
-        data = super().recv_nowait()
-        if data is not None:
-            self.last_source = self._sources.popleft() if self._sources else None
         return data
 
     def poll(self) -> None:

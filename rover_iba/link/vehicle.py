@@ -3,9 +3,9 @@
 :class:`Vehicle` owns a transport. Its reader task parses every frame (sans-IO
 :class:`FrameCodec`) and updates the latest state, and :meth:`Vehicle.drain` does the same at
 once for everything the link holds (the control tick calls it first); nothing is ever waited
-for with a blocking ``recv_match`` that would drop other messages. It finds the autopilot by its HEARTBEAT (an
-autopilot type other than MAV_AUTOPILOT_INVALID, so ground stations and other companions are
-ignored) and from then on takes vehicle state only from that system: pose and mode from the
+for with a blocking ``recv_match`` that would drop other messages. It finds the autopilot by its
+HEARTBEAT (an autopilot type other than MAV_AUTOPILOT_INVALID, so ground stations and other
+companions are ignored) and from then on takes vehicle state only from that system: pose and mode from the
 autopilot component, range messages from any component of the same system (a lidar bridge).
 Its own HEARTBEAT goes out at 1 Hz as MAV_TYPE_ONBOARD_CONTROLLER, component 191.
 
