@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
+import math
 import os
 import time
 from contextlib import aclosing
@@ -80,6 +81,19 @@ def _ground_station(px4: Px4Process) -> Any:
 
     os.environ.setdefault("MAVLINK20", "1")
     return mavutil.mavlink_connection(f"udpin:127.0.0.1:{px4.gcs_port}", source_system=255, source_component=190)
+
+
+WATCH_S = 15.0    # how long (PX4's clock) the rover is watched after the kill
+BRAKED_S = 10.0   # below 0.1 m/s within this long after PX4 leaves OFFBOARD
+ROLLED_M = 3.0    # at most this far travelled in the watch after leaving OFFBOARD
+
+
+def _position_at_10_hz(gcs: Any, px4: Px4Process) -> None:
+    """LOCAL_POSITION_NED every 100 ms of PX4's clock on the ground-station link (PX4's default
+    there is 1 Hz), asked once PX4 has been heard (a ``udpin`` link sends nowhere before)."""
+    assert gcs.wait_heartbeat(timeout=30.0) is not None, "no HEARTBEAT from PX4 on its ground-station link"
+    gcs.mav.command_long_send(px4.system_id, 1, p.M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                              p.M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000, 0, 0, 0, 0, 0)
 
 
 PX4_WORLDS = {   # world -> what was measured with the car config (configs/rover-car.toml, x3; docs/px4.md)
@@ -217,18 +231,24 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
         try:
-            speed = 0.0
+            speed, clock_ms = 0.0, 0
+            _position_at_10_hz(gcs, px4)
             deadline = time.monotonic() + 60.0
             while speed < 0.3 and time.monotonic() < deadline:   # OFFBOARD, armed and moving
                 m = gcs.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
                 if m is not None and m.get_type() == "LOCAL_POSITION_NED":
-                    speed = (m.vx ** 2 + m.vy ** 2) ** 0.5
+                    speed, clock_ms = (m.vx ** 2 + m.vy ** 2) ** 0.5, m.time_boot_ms
             assert speed >= 0.3, svc.log()[-3000:]
+            for _ in range(100_000):                   # what PX4 sent before the kill
+                m = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=False)
+                if m is None:
+                    break
+                clock_ms = m.time_boot_ms
             os.kill(svc.proc.pid, 9)
-            killed = time.monotonic()
-            left = stopped = None
-            texts = []
-            while time.monotonic() < killed + 20.0 and stopped is None:
+            killed_ms, left, texts = clock_ms, None, []
+            track: list[tuple[float, float, float, float]] = []     # PX4's clock (s from the kill), n, e, speed
+            deadline = time.monotonic() + 90.0
+            while time.monotonic() < deadline and (not track or track[-1][0] < WATCH_S):
                 m = gcs.recv_match(blocking=True, timeout=0.5)
                 if m is None:
                     continue
@@ -237,20 +257,34 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
                     texts.append(m.text)
                 elif kind == "HEARTBEAT" and m.get_srcSystem() == px4.system_id and m.get_srcComponent() == 1:
                     if left is None and m.custom_mode != p.OFFBOARD:
-                        left = (time.monotonic() - killed, p.mode_name(m.custom_mode))
-                elif kind == "LOCAL_POSITION_NED" and left is not None and (m.vx ** 2 + m.vy ** 2) ** 0.5 < 0.1:
-                    stopped = time.monotonic() - killed
+                        left = ((clock_ms - killed_ms) / 1000.0, p.mode_name(m.custom_mode))
+                elif kind == "LOCAL_POSITION_NED":
+                    clock_ms = m.time_boot_ms
+                    track.append(((clock_ms - killed_ms) / 1000.0, m.x, m.y, (m.vx ** 2 + m.vy ** 2) ** 0.5))
         finally:
             svc.stop()
     finally:
         gcs.close()
         px4.stop()
+    # Every time here is on PX4's own clock (LOCAL_POSITION_NED.time_boot_ms, simulated seconds)
+    # from the last position PX4 sent before the kill: neither SIH running below its nominal
+    # speed-up on a loaded machine nor this reader falling behind PX4's stream moves it. (A
+    # wall-clock bound failed beside two CPU hogs, 2026-12-25: at rest 10.1 s wall after POSCTL.)
     assert left is not None, texts
-    # COM_OF_LOSS_T (1 s simulated) and PX4's 1 Hz HEARTBEAT, with room for a loaded machine
-    assert left[0] < 5.0 and left[1] != "OFFBOARD", (left, texts)
-    assert stopped is not None and stopped < left[0] + 5.0, (left, stopped, texts)
-    print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.2f} s later (wall, x{speedup():g}), below 0.1 m/s "
-          f"{stopped:.2f} s later; {[t for t in texts if 'ailsafe' in t]}")
+    # COM_OF_LOSS_T (1 s) and PX4's 1 Hz HEARTBEAT, with a second to spare
+    assert left[0] < 3.0 and left[1] != "OFFBOARD", (left, texts)
+    after = [row for row in track if row[0] >= left[0]]
+    assert after and after[-1][0] >= WATCH_S - 1.0, f"PX4's clock reached {track[-1][0] if track else 0:.1f} s"
+    stopped = next((t for t, _, _, v in after if v < 0.1), None)
+    rolled_m = sum(math.dist(a[1:3], b[1:3]) for a, b in itertools.pairwise(after))
+    # PX4's Position mode after the failsafe brakes, and then SIH's rover may drift at 0.1-0.3 m/s
+    # for seconds. Measured here, 2026-12-25, 6 runs (3 beside two CPU hogs): below 0.1 m/s
+    # 0.0-5.3 s after the switch, 0.90-1.24 m rolled in the 13-14 s after it.
+    assert stopped is not None and stopped < left[0] + BRAKED_S, (left, stopped, texts)
+    assert rolled_m < ROLLED_M, (left, rolled_m)
+    print(f"killed at {speed:.2f} m/s: PX4 in {left[1]} {left[0]:.1f} s later (PX4's clock), below 0.1 m/s "
+          f"{stopped:.1f} s after the kill, {rolled_m:.2f} m rolled in the {WATCH_S - left[0]:.1f} s after the "
+          f"switch; {[t for t in texts if 'ailsafe' in t]}")
 
 
 def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
