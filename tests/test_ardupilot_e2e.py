@@ -196,6 +196,12 @@ def _nearest_offline_path(w: World, config: RoverConfig, offline_m: float, genui
     return best
 
 
+def _autopilots_beat(m: Any) -> bool:
+    """ArduPilot's own HEARTBEAT (1/1): it forwards every other one (the service's, a ground
+    station's) to its other links, and theirs say custom_mode 0 too."""
+    return bool(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1)
+
+
 def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Path) -> None:
     w = load_world(WORLDS / "long-wall.toml")
     with genuine(tmp_path, "long-wall", LIDAR72) as ap:
@@ -204,21 +210,21 @@ def test_a_pilot_taking_manual_ends_the_run_and_no_setpoint_follows(tmp_path: Pa
         svc = start_service(tmp_path, f"udp:127.0.0.1:{relay.service_port}", "--goal", ekf_goal(w), "--arm",
                             speedup=ap.speedup)
         try:
-            assert gcs.pump(120, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15
+            assert gcs.pump(120, lambda m: _autopilots_beat(m) and m.custom_mode == 15
                             and m.base_mode & 128), "never GUIDED and armed"
             gcs.pump(0.5)                         # a few simulated seconds of driving
             gcs.conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 0, 0, 0, 0, 0, 0)
-            assert gcs.pump(10, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0)
+            assert gcs.pump(10, lambda m: _autopilots_beat(m) and m.custom_mode == 0)
             assert svc.wait(30) == 5, svc.log()[-2000:]
             gcs.pump(0.5)
-            assert gcs.latest["HEARTBEAT"].custom_mode == 0     # never switched back
+            assert gcs.pump(5, lambda m: _autopilots_beat(m) and m.custom_mode == 0)   # never switched back
         finally:
             svc.stop()
             relay.close()
             gcs.close()
     assert "pilot took control" in svc.log()
-    manual = relay.first_from_autopilot(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 0,
-                                        after=lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 15)
+    manual = relay.first_from_autopilot(lambda m: _autopilots_beat(m) and m.custom_mode == 0,
+                                        after=lambda m: _autopilots_beat(m) and m.custom_mode == 15)
     assert manual is not None
     # counted from the moment the MANUAL heartbeat was in the service's socket (the relay's send
     # had returned), by the kernel's stamps (tests/relay.py SETPOINTS_IN_FLIGHT). The relay's own

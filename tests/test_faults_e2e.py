@@ -131,12 +131,18 @@ def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp
         else:
             start = None
     zero_s = best[1] - best[0]
-    assert 2.2 <= zero_s <= 3.6, best   # 3 s blackout, noticed within stale_s (0.5 s) + a tick
+    # the blackout on the SITL's clock: the stamps of the first and last frames it dropped (the
+    # proxy schedules it on its own clock, wall time x the asked speed-up, which a SITL starved
+    # of CPU does not keep). Noticed within stale_s (0.5 s) and a tick; resumed on fresh data.
+    dropped = counts["to_service"]
+    blackout_s = (dropped["blackout_last_ms"] - dropped["blackout_first_ms"]) / 1000.0
+    assert blackout_s > 2.0, dropped
+    assert blackout_s - 0.8 <= zero_s <= blackout_s + 0.6, (best, blackout_s)
     moving_after = [t for t, vx in points if t > best[1] and abs(vx) > 1e-6]
     assert moving_after, "never drove on after the blackout"
     assert all(r["collided"] == 0 for r in trajectory(traj))
-    record_figure("reliability", "blackout to the service", blackout_s=3.0, zero_setpoints_s=round(zero_s, 2),
-                  resumed_after_s=round(moving_after[0] - best[1], 2))
+    record_figure("reliability", "blackout to the service", blackout_s=round(blackout_s, 2),
+                  zero_setpoints_s=round(zero_s, 2), resumed_after_s=round(moving_after[0] - best[1], 2))
 
 
 GUIDED_TIMEOUT_S = 3.0        # Rover/mode_guided.cpp: fixed, no parameter (Rover has no GUID_TIMEOUT)

@@ -172,7 +172,9 @@ async def _drive_through_the_page(broker: Broker, url: str, tmp_path: Path) -> N
             await _wait("both rovers drawn", lambda: page.evaluate(
                 "Object.keys(window.fleetMap.drawn).length === 2"), 30.0)
             achieved = _measured_speedup(op, "rover1")
-            assert achieved > 1.0, f"the SITL ran at {achieved:.2f}x of the {speedup():g}x asked: machine too busy"
+            # a loaded machine may run the SITL slower than asked, even slower than real time: the
+            # windows below scale with what it achieved; a clock that stood still is a failure
+            assert achieved > 0.0, f"the rover's state clock did not advance ({speedup():g}x asked)"
             sim = 1.0 / achieved   # wall seconds per simulated second, as measured
 
             # 1. where each rover is drawn matches its MQTT state, within one update (state_rate_hz 4)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import signal
 import time
 from pathlib import Path
@@ -17,6 +18,7 @@ from rover_iba.config import load_rover_config
 from rover_iba.world import load_world
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
 from tests.figures import record_figure
+from tests.relay import SETPOINTS_IN_FLIGHT
 from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_service
 from tests.timing import speedup_for
 
@@ -145,8 +147,9 @@ def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> 
             pilot.pump(1.0)  # let it drive for a few simulated seconds
             assert pilot.command(M.MAV_CMD_DO_SET_MODE, 1, 0) == M.MAV_RESULT_ACCEPTED
             assert svc.wait(10) == 5, svc.log()[-2000:]
+            # the autopilot's own HEARTBEAT (1/1): the service's own, forwarded, says 0 too
             pilot.pump(1.0)
-            assert pilot.latest["HEARTBEAT"].custom_mode == 0
+            assert pilot.wait_for("HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1).custom_mode == 0
         finally:
             svc.stop()
             pilot.close()
@@ -157,11 +160,24 @@ def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> 
                      and any(p.get_type() == "HEARTBEAT" and p.custom_mode == 15 and p._timestamp < m._timestamp
                              for p in log))
     companion = frames_from(tlog, 191)
+    # counted, not timed: a window in simulated time is a few ms of wall time at this speed-up,
+    # and a setpoint the service sent before the HEARTBEAT reached it can be logged after it
     late_setpoints = [m for m in companion if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                      and m._timestamp > manual_at + 0.25]  # one 5 Hz HEARTBEAT period
+                      and m._timestamp > manual_at]
     mode_commands = [m for m in companion if m.get_type() == "COMMAND_LONG" and m.command == 176
                      and m._timestamp > manual_at]
-    assert not late_setpoints and not mode_commands
+    assert len(late_setpoints) <= SETPOINTS_IN_FLIGHT and not mode_commands, \
+        [round(m._timestamp - manual_at, 3) for m in late_setpoints]
+
+
+def _gave_up_on_its_own_clock(log: str) -> None:
+    """The service's exit line gives the link's age on its own clock: link_timeout_s (1 s) and
+    then exit_after_s (3 s), judged at 10 Hz ticks, a late one by the age at the tick before
+    (gates/link.py). Its clock, not the wall's: a starved machine stretches wall time, and the
+    process's exit after it, but not this figure."""
+    found = re.search(r"no message from the autopilot for ([0-9.]+) s", log)
+    assert found is not None, log[-2000:]
+    assert 4.0 <= float(found.group(1)) <= 6.0, found.group(0)
 
 
 def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:
@@ -175,9 +191,8 @@ def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:
                 time.sleep(0.1)
             time.sleep(1.0)
             sitl.stop(signal.SIGKILL)
-            t0 = time.monotonic()
             assert svc.wait(10) == 4, svc.log()[-2000:]
-            assert time.monotonic() - t0 < 4.0  # (1 s + 3 s) simulated at x2, plus slack
+            _gave_up_on_its_own_clock(svc.log())
         finally:
             svc.stop()
         assert "link to the autopilot lost" in svc.log()
@@ -288,9 +303,8 @@ def test_a_cut_link_ends_in_exit_4_and_the_autopilots_3_s_timeout_stops_the_rove
                     time.sleep(0.1)
                 time.sleep(2.0)  # 4 simulated seconds of driving
                 relay.cut()
-                t_cut = time.monotonic()
                 assert svc.wait(10) == 4, svc.log()[-2000:]
-                assert time.monotonic() - t_cut < 3.0  # (1 s + 3 s) simulated at x2, plus slack
+                _gave_up_on_its_own_clock(svc.log())
                 time.sleep(1.5)   # the 3 s timeout and the braking, at x2, all inside the run
             finally:
                 svc.stop()

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from tests.sitl_process import Client, free_udp_port, run_sitl
+from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl
 
 M = mavutil.mavlink
 pytestmark = pytest.mark.slow
@@ -30,8 +30,22 @@ def wait_ready(c: Client) -> None:
     c.wait_for("EKF_STATUS_REPORT", 30, lambda m: m.flags & 16)
 
 
+GUIDED_TIMEOUT_S = 3.0   # Rover/mode_guided.cpp: a fixed 3 s, no parameter
+
+
+def _sim_s(tlog: Path, component: int, kind: str) -> list[tuple[float, Any]]:
+    """(simulated time, frame) of every ``kind`` a component sent, by the tlog's stamps (the
+    SITL stamps its tlog in simulated time, anchored here on its SYSTEM_TIME)."""
+    clock = next(m for m in frames_from(tlog, 1) if m.get_type() == "SYSTEM_TIME")
+    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
+    return [(m._timestamp - t0, m) for m in frames_from(tlog, component) if m.get_type() == kind]
+
+
 def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
-    with run_sitl(tmp_path, speedup=10) as sitl:
+    """Every bound on the SITL's own clock (its LOCAL_POSITION_NED stamps, its tlog), so a
+    loaded machine that runs it below x10, or holds this reader up, moves none of them."""
+    tlog = tmp_path / "run.tlog"
+    with run_sitl(tmp_path, "--tlog", str(tlog), speedup=10) as sitl:
         c = Client("tcp:" + sitl.tcp)
         wait_ready(c)
         beat = c.latest["HEARTBEAT"]
@@ -41,8 +55,9 @@ def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
         assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 50_000) == M.MAV_RESULT_ACCEPTED
         c.wait_for("HEARTBEAT", 5, lambda m: m.custom_mode == 15 and m.base_mode & 128)
         p0 = c.wait_for("LOCAL_POSITION_NED")
-        end = time.monotonic() + 1.0  # 10 simulated seconds of 0.4 m/s east at ~50 Hz
-        while time.monotonic() < end:
+        deadline = time.monotonic() + 60.0
+        while c.latest["LOCAL_POSITION_NED"].time_boot_ms - p0.time_boot_ms < 10_000:   # 10 simulated s east
+            assert time.monotonic() < deadline, "the SITL's clock did not run 10 s in 60 s of wall time"
             c.conn.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DC7,
                                                           0, 0, 0, 0.0, 0.4, 0, 0, 0, 0, 0, 0)
             c.pump(0.02)
@@ -51,11 +66,13 @@ def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
         assert last.vy == pytest.approx(0.4, abs=0.05)
         text = c.wait_for("STATUSTEXT", 10, lambda m: "target not received" in m.text)
         assert text.text == "target not received last 3secs, stopping"
-        stopped = c.latest["LOCAL_POSITION_NED"]
-        assert 2800 <= stopped.time_boot_ms - last.time_boot_ms <= 3300  # Rover's fixed 3 s after the last setpoint
-        c.pump(0.2)
-        assert abs(c.latest["LOCAL_POSITION_NED"].vy) < 0.01
+        at_rest = c.wait_for("LOCAL_POSITION_NED", 10, lambda m: abs(m.vy) < 0.01)
         c.close()
+    last_setpoint_s = _sim_s(tlog, 190, "SET_POSITION_TARGET_LOCAL_NED")[-1][0]
+    stop_text_s = next(t for t, m in _sim_s(tlog, 1, "STATUSTEXT") if "target not received" in m.text)
+    assert GUIDED_TIMEOUT_S < stop_text_s - last_setpoint_s <= GUIDED_TIMEOUT_S + 0.1
+    # braking from 0.4 m/s at the vehicle's 1 m/s^2, seen at the 20 Hz asked (the tlog's stream is 1 Hz)
+    assert 0.0 <= at_rest.time_boot_ms / 1000.0 - stop_text_s <= 0.4 / 1.0 + 0.1
 
 
 def test_mission_uploaded_by_one_client_is_read_back_by_another(tmp_path: Path) -> None:

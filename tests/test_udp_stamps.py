@@ -38,8 +38,8 @@ def test_a_datagram_is_stamped_when_it_arrived_not_when_it_was_read() -> None:
     tx = _sender()
     try:
         time.sleep(SETTLE_S)
+        sent = time.monotonic()           # before the send: the datagram cannot arrive earlier
         tx.sendto(b"x", rx.getsockname())
-        sent = time.monotonic()
         time.sleep(BLOCKED_S)             # the reader is busy elsewhere
         data, _addr, arrival = stamped_recv(rx)
         read = time.monotonic()

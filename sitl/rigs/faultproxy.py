@@ -26,6 +26,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -89,12 +90,14 @@ class FaultModel:
     faults: LinkFaults
     rng: random.Random = field(default_factory=lambda: random.Random(1))
     counts: Counter[str] = field(default_factory=Counter)
+    _parser: Any = field(default=None, repr=False)
 
     def decide(self, data: bytes, t_s: float) -> list[tuple[float, bytes]]:
         f, r = self.faults, self.rng
         self.counts["in"] += 1
         if any(a <= t_s < b for a, b in f.blackouts):
             self.counts["blackout"] += 1
+            self._stamp_blackout(data)
             return []
         if r.random() < f.loss:
             self.counts["lost"] += 1
@@ -115,6 +118,27 @@ class FaultModel:
             self.counts["duplicated"] += 1
         self.counts["out"] += len(out)
         return out
+
+
+    def _stamp_blackout(self, data: bytes) -> None:
+        """The sender's own clock over what a blackout dropped: the least and greatest
+        ``time_boot_ms`` in its frames (``blackout_first_ms``, ``blackout_last_ms``), so a test can
+        measure the blackout in the autopilot's time, which a loaded machine does not stretch
+        the way it stretches the proxy's wall-clock schedule."""
+        if self._parser is None:
+            from pymavlink.dialects.v20 import ardupilotmega
+            self._parser = ardupilotmega.MAVLink(None)
+            self._parser.robust_parsing = True
+        try:
+            frames = self._parser.parse_buffer(data) or []
+        except Exception:   # a frame it cannot read stamps nothing
+            return
+        for m in frames:
+            ms = getattr(m, "time_boot_ms", None)
+            if isinstance(ms, int):
+                first = self.counts.get("blackout_first_ms")
+                self.counts["blackout_first_ms"] = ms if first is None else min(first, ms)
+                self.counts["blackout_last_ms"] = max(self.counts.get("blackout_last_ms", ms), ms)
 
 
 class _Side(asyncio.DatagramProtocol):
