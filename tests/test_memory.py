@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rover_iba.bench.runner import run_episode
+from rover_iba.bench.runner import EpisodeResult, run_episode
 from rover_iba.config import RoverConfig
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import RangeView
@@ -375,3 +375,22 @@ def test_a_shortcut_across_the_way_s_bend_keeps_the_way_s_own_berth_of_the_corne
     route.keep_m = 0.0
     shaved = min(nearest_m(s, route.waypoint(s, 2.0) or s) for s in bend)
     assert shaved < own - CELL_M * math.sqrt(0.5), (shaved, own)
+
+
+def test_a_pocket_seen_from_afar_is_driven_round_not_into(lidar_config: RoverConfig) -> None:
+    """memory_lookahead_m (off by default): the lidar puts the back of a U open toward the rover
+    in the memory from 12 m off; with the look-ahead the known way round a leg is taken once the
+    line to the goal is blocked within 8 m, instead of at the meet deep inside the pocket."""
+    w = _world([_box(9.0, 17.4, 3.5, 3.9), _box(9.0, 17.4, -3.9, -3.5), _box(17.0, 17.4, -3.5, 3.5)],
+               goal=(28.0, 1.0))
+
+    def deepest_m(r: EpisodeResult) -> float:
+        return max(t.x_m for t in r.trajectory if abs(t.y_m) < 3.5 and t.x_m < 17.0)
+
+    ahead = run_episode(w, "iba", lidar_config, params={"memory_lookahead_m": 8.0})
+    at_meet = run_episode(w, "iba", lidar_config)
+    assert ahead.outcome == at_meet.outcome == "reached", (ahead.note, at_meet.note)
+    assert deepest_m(at_meet) > 15.0, deepest_m(at_meet)
+    assert deepest_m(ahead) < 11.0, deepest_m(ahead)   # the mouth is at 9 m
+    assert ahead.path_length_m < at_meet.path_length_m - 5.0, (ahead.path_length_m, at_meet.path_length_m)
+    assert ahead.min_clearance_m > 0.0

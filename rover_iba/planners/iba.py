@@ -134,6 +134,7 @@ class IntelligentBug(BugCore):
         p = self.params
         self.memory = ObstacleMemory(start.point, goal, max_age_s=p.memory_age_s) if self.use_memory else None
         self.route: Route | None = None
+        self._looked_at = -1   # the memory's version when the line ahead was last checked
         self.route_stalls = 0
         self._route_best = (math.inf, 0.0)
         self._route_stall_at: tuple[Point2D, int] | None = None
@@ -391,7 +392,29 @@ class IntelligentBug(BugCore):
             return VelocityCommand(0.0, 0.0, mode=self.mode.value)
         return super().on_stuck(obs)
 
-    def take_route(self, obs: Observation, why: str) -> bool:
+    def motion_to_goal(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
+        if self._blocked_ahead(obs, d_goal):
+            routed = self.route_step(obs, d_goal, 0.0)
+            if routed is not None or self.mode is not Mode.MOTION_TO_GOAL:
+                return routed
+        return super().motion_to_goal(obs, d_goal)
+
+    def _blocked_ahead(self, obs: Observation, d_goal: float) -> bool:
+        """Driving at the goal with the memory showing the line to it blocked within
+        ``memory_lookahead_m``: take the known way round now, not at the meet (True if taken)."""
+        look = self.params.memory_lookahead_m
+        if look <= 0.0 or self.memory is None or self.memory.version == self._looked_at:
+            return False
+        self._looked_at = self.memory.version
+        if self.goal_free_m(d_goal) < min(d_goal, self.params.meet_distance_m):
+            return False   # met: the Bug rules decide
+        here = obs.pose.point
+        if self.memory_line_clear(here, self.goal, min(d_goal, look)):
+            return False
+        route = self.plan(obs)
+        return route is not None and self.take_route(obs, "the way to the goal is blocked ahead", route)
+
+    def take_route(self, obs: Observation, why: str, planned: Route | None = None) -> bool:
         """Follow the shortest known way from now on; False if the memory knows of none. No way
         for the body is no proof (the memory's detail, a door narrowed by the beam width of its
         edges' returns, is not the world's); then memory_proof is asked, whose verdict ends the
@@ -399,7 +422,7 @@ class IntelligentBug(BugCore):
 
         Two tries: with the body's minimum margin, then with the body alone (a narrow door is
         worth a look from close by, where the scan is sharper; the follower decides there)."""
-        route = self.plan(obs)
+        route = planned or self.plan(obs)
         if route is None:
             route = self.plan(obs, relaxed=True)
         if route is None:
