@@ -66,6 +66,13 @@ def _sih_lost_its_sensors(px4: Px4Process) -> str | None:
     return lines[0] if lines else None
 
 
+def _xfail_if_sih_lost_its_sensors(px4: Px4Process) -> None:
+    own = _sih_lost_its_sensors(px4)
+    if own is not None:
+        pytest.xfail(f"PX4's SIH lost its own simulated sensors ({own}) and failed safe: the "
+                     "simulator under load, not the service (docs/px4.md)")
+
+
 def _start(tmp_path: Path, world: str, vehicle: Path | None = None) -> Px4Process:
     """PX4 at ``world``'s start with the world attached; ``vehicle``: the body the sensors carry."""
     assert BUILD is not None
@@ -184,12 +191,17 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
             mode, asked = asyncio.run(asyncio.wait_for(_pilot_takes_over(px4.gcs_port, 60.0), 90.0))
             code = svc.wait(30)
             time.sleep(1.0)                     # anything the service still sent would arrive by now
+        except (AssertionError, TimeoutError):
+            _xfail_if_sih_lost_its_sensors(px4)
+            raise
         finally:
             svc.stop()
     finally:
         relay.close()
         px4.stop()
     log = svc.log()
+    if "pilot took control (mode AUTO.LOITER)" not in log:
+        _xfail_if_sih_lost_its_sensors(px4)
     assert code == 5, log[-3000:]
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
@@ -231,19 +243,28 @@ def test_a_killed_service_leaves_the_rover_to_px4s_own_failsafe(tmp_path: Path) 
         svc = start_service(tmp_path, f"udp:127.0.0.1:{px4.service_port}", "--autopilot", "px4",
                             "--target-system", str(px4.system_id), "--goal", ekf_goal(w), "--arm", speedup=speedup())
         try:
-            speed, clock_ms = 0.0, 0
+            speed, clock_ms, mode = 0.0, 0, None
             _position_at_10_hz(gcs, px4)
-            deadline = time.monotonic() + 60.0
-            while speed < 0.3 and time.monotonic() < deadline:   # OFFBOARD, armed and moving
-                m = gcs.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
-                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+
+            def before_kill(m: Any) -> None:
+                nonlocal speed, clock_ms, mode
+                if m.get_type() == "LOCAL_POSITION_NED":
                     speed, clock_ms = (m.vx ** 2 + m.vy ** 2) ** 0.5, m.time_boot_ms
-            assert speed >= 0.3, svc.log()[-3000:]
+                elif (m.get_srcSystem(), m.get_srcComponent()) == (px4.system_id, 1):
+                    mode = m.custom_mode               # the autopilot's own HEARTBEAT, not a forwarded one
+
+            deadline = time.monotonic() + 60.0
+            while (speed < 0.3 or mode != p.OFFBOARD) and time.monotonic() < deadline:   # OFFBOARD and moving
+                m = gcs.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+                if m is not None:
+                    before_kill(m)
+            assert speed >= 0.3 and mode == p.OFFBOARD, svc.log()[-3000:]
             for _ in range(100_000):                   # what PX4 sent before the kill
-                m = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=False)
+                m = gcs.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=False)
                 if m is None:
                     break
-                clock_ms = m.time_boot_ms
+                before_kill(m)
+            assert mode == p.OFFBOARD, f"PX4 left OFFBOARD ({p.mode_name(mode or 0)}) before the kill"
             os.kill(svc.proc.pid, 9)
             killed_ms, left, texts = clock_ms, None, []
             track: list[tuple[float, float, float, float]] = []     # PX4's clock (s from the kill), n, e, speed
@@ -321,11 +342,9 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
             try:
                 asyncio.run(serve_one_goal(broker, 8.0, 3.0, hand_over, "AUTO.LOITER"))
             except AssertionError:
-                own = _sih_lost_its_sensors(px4)
-                if own is not None and "pilot took control" in svc.log():
+                if "pilot took control" in svc.log():
                     # PX4 left OFFBOARD by its own failsafe and the service stopped, as it must
-                    pytest.xfail(f"PX4's SIH lost its own simulated sensors ({own}) and failed safe "
-                                 "out of OFFBOARD: the simulator under load, not the service (docs/px4.md)")
+                    _xfail_if_sih_lost_its_sensors(px4)
                 raise
             finally:
                 svc.stop()
