@@ -21,7 +21,7 @@ from rover_iba.world import load_world
 from tests.conftest import WORLDS
 from tests.figures import record_figure
 from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
-from tests.timing import speedup_for
+from tests.timing import speedup_for, wall_limit_s
 
 pytestmark = pytest.mark.slow
 # the service calls the link lost after 1 s of silence ([safety] link_timeout_s); the proxy's own
@@ -60,7 +60,8 @@ def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
                                 "--stats", str(stats), speedup=speedup)
             stack.callback(svc.stop)
             runs.append((world, proxy, svc, traj, stats))
-        codes = {world: svc.wait(240) for world, _, svc, _, _ in runs}
+        limit_s = wall_limit_s(600.0, speedup)   # sim-s; clutter-dense offline: 61.8 m, 140 s at 0.44 m/s
+        codes = {world: svc.wait(limit_s) for world, _, svc, _, _ in runs}
         link_stats = {world: proxy.stop() for world, proxy, _, _, _ in runs}
     for world, _, svc, traj, stats in runs:
         log = svc.log()

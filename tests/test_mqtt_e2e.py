@@ -23,7 +23,7 @@ from rover_iba.mqtt.scan import SCAN_MAX_BYTES
 from rover_iba.world import load_world
 from tests.broker_process import ROOT, Broker, Operator, need_mosquitto, run_broker
 from tests.sitl_process import ServiceProcess, frames_from, free_udp_port, run_sitl, start_service
-from tests.timing import measured_once
+from tests.timing import measured_once, wall_limit_s
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # x10.0 on an idle machine, for 3 rover(s) at once (tests/timing.py)
@@ -258,7 +258,7 @@ def test_a_broker_restart_mid_run_never_stops_or_moves_the_rover_and_nothing_is_
                     await op.wait_for(topic("state"), lambda d: d["speed_mps"] > 0.2, 20.0)
             asyncio.run(before())
             broker.stop(hard=True)
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + wall_limit_s(150.0, speedup())   # sim-s: single-block offline 28.4 m, 65 s
             while "goal reached" not in svc.log() and time.monotonic() < deadline:
                 time.sleep(0.2)
             assert "goal reached" in svc.log(), svc.log()[-3000:]   # it drove on without the broker

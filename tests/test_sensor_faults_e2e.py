@@ -18,13 +18,14 @@ from tests.conftest import WORLDS
 from tests.figures import record_figure
 from tests.known_misses import known_miss
 from tests.sitl_process import ServiceProcess, free_udp_port, run_sitl, start_service
-from tests.timing import speedup_for
+from tests.timing import speedup_for, wall_limit_s
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # on an idle machine; scaled when the batch starts (tests/timing.py)
 STILL_S = 12.0   # simulated seconds the rover is watched after "stale ranges, stopped"
 BRAKE_S = 2.0    # of which the first may still be braking
 STOPPED = "stale ranges, stopped"
+DRIVE_SIM_S = 400.0   # sim-s a drive may take (clutter offline: 56 m, 127 s at 0.44 m/s; faults add)
 
 # (name, world, fault specs, what the service must say, the exit codes allowed: 0 reached,
 # 3 reported unreachable and stopped; None: it must stop and stay stopped)
@@ -69,9 +70,9 @@ def _run_batch(tmp_path: Path,
         for name, svc, traj, stats, reach in runs:
             if reach is not None:
                 try:
-                    code = svc.wait(150)
+                    code = svc.wait(wall_limit_s(DRIVE_SIM_S, speedup))
                 except subprocess.TimeoutExpired:
-                    code = None   # still running after 150 s wall: the assertion below shows its log
+                    code = None   # still running: the assertion below shows its log
             else:   # it should stop and stay stopped: give it STILL_S simulated seconds, then end it
                 deadline = time.monotonic() + 40
                 while STOPPED not in svc.log() and time.monotonic() < deadline:

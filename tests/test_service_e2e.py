@@ -170,6 +170,12 @@ def test_pilot_switching_to_manual_stops_the_service_at_once(tmp_path: Path) -> 
         [round(m._timestamp - manual_at, 3) for m in late_setpoints]
 
 
+def _last_t_s(traj: Path) -> float:
+    """The SITL's clock at the last row of its trajectory file (flushed every 0.5 simulated s)."""
+    rows = traj.read_text().splitlines()[1:] if traj.exists() else []
+    return float(rows[-1].split(",", 1)[0]) if rows else 0.0
+
+
 def _gave_up_on_its_own_clock(log: str) -> None:
     """The service's exit line gives the link's age on its own clock: link_timeout_s (1 s) and
     then exit_after_s (3 s), judged at 10 Hz ticks, a late one by the age at the tick before
@@ -303,9 +309,13 @@ def test_a_cut_link_ends_in_exit_4_and_the_autopilots_3_s_timeout_stops_the_rove
                     time.sleep(0.1)
                 time.sleep(2.0)  # 4 simulated seconds of driving
                 relay.cut()
+                cut_s = _last_t_s(traj)
                 assert svc.wait(10) == 4, svc.log()[-2000:]
                 _gave_up_on_its_own_clock(svc.log())
-                time.sleep(1.5)   # the 3 s timeout and the braking, at x2, all inside the run
+                # the 3 s timeout, the braking and a rest, all inside the run, on the SITL's clock
+                deadline = time.monotonic() + 60.0
+                while _last_t_s(traj) < cut_s + 3.0 + 0.44 + 3.0 and time.monotonic() < deadline:
+                    time.sleep(0.1)
             finally:
                 svc.stop()
             sitl.stop()

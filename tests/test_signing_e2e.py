@@ -17,10 +17,11 @@ from rover_iba.mavlink.dialect import mavlink as M
 from rover_iba.mavlink.framing import FrameCodec
 from rover_iba.mavlink.signing import Signing
 from tests.sitl_process import free_udp_port, run_sitl, start_service
-from tests.timing import measured_once
+from tests.timing import measured_once, wall_limit_s
 
 pytestmark = pytest.mark.slow
 NOMINAL = 10.0   # x10.0 on an idle machine, for 1 rover(s) at once (tests/timing.py)
+DRIVE_SIM_S = 150.0   # sim-s the drive may take (single-block offline: 28.4 m, 65 s at 0.44 m/s)
 
 
 speedup = measured_once(NOMINAL, runs=1)
@@ -96,7 +97,7 @@ def test_with_signing_the_attacker_is_ignored_and_the_goal_reached(tmp_path: Pat
                 time.sleep(0.05)
             assert "driving to" in svc.log(), svc.log()[-2000:]
             with Attacker(port) as plain, Attacker(port, hashlib.sha256(b"a guessed key").digest()) as wrong:
-                assert svc.wait(60) == 0, svc.log()[-2000:]
+                assert svc.wait(wall_limit_s(DRIVE_SIM_S, speedup())) == 0, svc.log()[-2000:]
                 assert plain.sent > 50 and wrong.sent > 50
         finally:
             svc.stop()

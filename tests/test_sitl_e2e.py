@@ -145,7 +145,8 @@ def test_serial_pty_carries_the_same_traffic_as_tcp(tmp_path: Path) -> None:
         serial.wait_for("HEARTBEAT", 10)
         _count_together([tcp, serial], 0.5)  # drop what the terminal buffered before we opened it
         a, b = _count_together([tcp, serial], 2.0)
-        assert set(a) == set(b) and a["HEARTBEAT"] >= 8
+        # 1 Hz of simulated time: 10 in the 2 s at x5, fewer if the machine holds the SITL back
+        assert set(a) == set(b) and a["HEARTBEAT"] >= 2
         for kind in a:
             assert abs(a[kind] - b[kind]) <= max(2, 0.1 * a[kind]), kind
         assert serial.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
@@ -162,14 +163,18 @@ def test_sigterm_leaves_complete_tlog_and_trajectory(tmp_path: Path) -> None:
         wait_ready(c)
         c.command(M.MAV_CMD_DO_SET_MODE, 1, 15)
         c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        for _ in range(30):
+        p0 = c.wait_for("LOCAL_POSITION_NED")
+        deadline = time.monotonic() + 60.0
+        while c.latest["LOCAL_POSITION_NED"].time_boot_ms - p0.time_boot_ms < 3_000:   # 3 simulated s driven
+            assert time.monotonic() < deadline, "the SITL's clock did not run 3 s in 60 s of wall time"
             c.conn.mav.set_position_target_local_ned_send(0, 1, 1, 8, 1479, 0, 0, 0, 0.4, 0, 0, 0, 0, 0, 0, 0.1)
             c.pump(0.02)
+        driven_to_s = c.latest["LOCAL_POSITION_NED"].time_boot_ms / 1000.0
         c.close()
         assert sitl.stop(signal.SIGTERM) == 0
     rows = list(csv.DictReader(traj.open()))
     assert list(rows[0]) == ["t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "collided"]
-    assert float(rows[-1]["t_s"]) > 6.0 and max(float(r["speed_mps"]) for r in rows) > 0.3
+    assert float(rows[-1]["t_s"]) >= driven_to_s - 1.0 and max(float(r["speed_mps"]) for r in rows) > 0.3
     assert all(r["collided"] == "0" for r in rows)
     st = json.loads(stats.read_text())
     assert st["sim_s"] == pytest.approx(float(rows[-1]["t_s"]), abs=0.05)

@@ -114,10 +114,16 @@ async def fly(port: int) -> Flight:
 
         await offboard.stop()
         seen.active_after_stop = await offboard.is_active()
-        await asyncio.sleep(1.0)  # 5 simulated seconds: HOLD has brought the rover to rest
+        # HOLD brings the rover to rest (0.3 s of braking at 1 m/s^2): read until it is, up to 10 s of
+        # wall time, however slowly a loaded machine runs the SITL
+        rest_by = time.monotonic() + 10.0
+        while True:
+            await asyncio.sleep(0.2)
+            v = await telemetry.velocity_ned()
+            seen.speed_after_stop_mps = math.hypot(v.north_m_s, v.east_m_s)
+            if seen.speed_after_stop_mps < 0.05 or time.monotonic() > rest_by:
+                break
         seen.mode_after_stop = await telemetry.flight_mode()
-        v = await telemetry.velocity_ned()
-        seen.speed_after_stop_mps = math.hypot(v.north_m_s, v.east_m_s)
         await action.disarm()
     return seen
 

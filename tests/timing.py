@@ -63,3 +63,10 @@ def measured_once(nominal: float, runs: int = 1) -> Callable[[], float]:
     def speedup() -> float:
         return speedup_for(nominal, runs=runs)
     return speedup
+
+
+def wall_limit_s(sim_s: float, speedup: float, slack: float = 2.0, floor_s: float = 30.0) -> float:
+    """A wall-clock limit for a wait of up to ``sim_s`` simulated seconds at the ``speedup`` asked:
+    ``slack`` times what it takes at that speed (a loaded machine runs the SITL below what was
+    asked), at least ``floor_s``. A bound on how long a failing test hangs, not a measurement."""
+    return max(floor_s, slack * sim_s / max(speedup, 1e-6))
