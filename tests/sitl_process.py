@@ -129,6 +129,15 @@ class Client:
         if kind == "STATUSTEXT":
             self.texts.append(msg.text)
 
+    def drain(self, max_msgs: int = 100_000) -> None:
+        """Take in what has already arrived (a reader that fell behind catches up): ``latest``
+        then holds the newest of each type."""
+        for _ in range(max_msgs):
+            msg = self.conn.recv_msg()
+            if msg is None:
+                return
+            self._keep(msg)
+
     def wait_for(self, kind: str, timeout_s: float = 10.0, cond: Any = None) -> Any:
         for msg in self.until(time.monotonic() + timeout_s):
             if msg.get_type() == kind and (cond is None or cond(msg)):

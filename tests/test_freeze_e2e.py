@@ -50,20 +50,24 @@ def _freeze_when(tmp_path: Path, world: str, trigger: Callable[[Any, Any, float]
             watch.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 50_000)
             deadline = time.monotonic() + 240
             while time.monotonic() < deadline:
-                m = watch.wait_for("LOCAL_POSITION_NED", 30)
-                att = watch.latest.get("ATTITUDE")
+                watch.wait_for("LOCAL_POSITION_NED", 30)
+                watch.drain()                          # judge the newest pose, not a backlog's
+                m, att = watch.latest["LOCAL_POSITION_NED"], watch.latest.get("ATTITUDE")
                 clearance = solids.clearance(m.x, m.y) - RADIUS
                 if att is not None and trigger(m, att, clearance) and after in svc.log():
                     os.kill(svc.proc.pid, signal.SIGSTOP)
                     frozen_clearance = clearance
                     break
             assert frozen_clearance == frozen_clearance, f"never triggered; {svc.log()[-1500:]}"
-            t0 = watch.wait_for("SYSTEM_TIME", 5).time_boot_ms
-            watch.wait_for("SYSTEM_TIME", 60, lambda s: s.time_boot_ms > t0 + 6000)   # 6 s of SITL time
+            # the SITL's clock now, not at a message this reader had yet to catch up on
+            watch.drain()
+            t0 = watch.latest["LOCAL_POSITION_NED"].time_boot_ms
+            watch.wait_for("LOCAL_POSITION_NED", 60, lambda s: s.time_boot_ms > t0 + 6000)   # 6 s of SITL time
             os.kill(svc.proc.pid, signal.SIGCONT)
             assert svc.wait_log("fresh data after the stall: driving on", 60), svc.log()[-2000:]
-            t1 = watch.wait_for("SYSTEM_TIME", 5).time_boot_ms
-            watch.wait_for("SYSTEM_TIME", 60, lambda s: s.time_boot_ms > t1 + 8000)    # and on for 8 s
+            watch.drain()
+            t1 = watch.latest["LOCAL_POSITION_NED"].time_boot_ms
+            watch.wait_for("LOCAL_POSITION_NED", 60, lambda s: s.time_boot_ms > t1 + 8000)    # and on for 8 s
         finally:
             if svc.proc.poll() is None:
                 os.kill(svc.proc.pid, signal.SIGCONT)

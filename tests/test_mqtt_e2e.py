@@ -138,7 +138,13 @@ def test_every_refusal_is_acked_with_its_reason_and_nothing_moves(tmp_path: Path
                 flood_acks = [a for a in op.on(topic("ack"))[n:] if str(a.get("id")).startswith("flood")]
                 assert len(flood_acks) == 200, f"{len(flood_acks)} of 200 flood goals acked"
                 passed = [a for a in flood_acks if a["reason"] != "too many goals: rate limit"]
-                assert len(passed) <= 3 + 2 * (flood_s + 1.0), (len(passed), flood_s)
+                # the bucket (3, then 2 a second of wall time) refills while the service works
+                # through the flood, which on a loaded machine lasts longer than the sending: bound
+                # by when the last flood ack was heard, which is after the service handled it
+                heard_s = max(h.t for h in op.heard if h.topic == topic("ack") and isinstance(h.doc, dict)
+                              and str(h.doc.get("id")).startswith("flood"))
+                span_s = max(flood_s, heard_s - t_flood)
+                assert len(passed) <= 3 + 2 * (span_s + 0.1), (len(passed), flood_s, span_s)
                 assert all(a["reason"].startswith("outside the geofence") for a in passed)
                 # an accepted command that moves nothing
                 await op.send(topic("command"), {"id": "c2", "command": "stop"})
