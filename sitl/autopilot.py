@@ -318,9 +318,13 @@ class Autopilot:
 
     def _guided_timeout(self) -> None:
         """Rover/mode_guided.cpp: a heading/speed or turn-rate/speed target older than 3 s is
-        dropped and the rover stops; position targets never time out."""
+        dropped and the rover stops; position targets never time out. Judged in whole
+        milliseconds, as ArduPilot's millis() does: simulated seconds summed 0.02 at a time
+        drift in their last bits, and a float comparison fired after 3.00 s at some times of
+        the run and 3.02 s at others."""
+        age_ms = round(self.t_s * 1000.0) - round(self.target_t_s * 1000.0)
         if (self.target is not None and self.target.kind is not TargetKind.POSITION
-                and self.mode is RoverMode.GUIDED and self.t_s - self.target_t_s > GUIDED_TIMEOUT_S):
+                and self.mode is RoverMode.GUIDED and age_ms > round(GUIDED_TIMEOUT_S * 1000.0)):
             self.target = None
             self.counters.guided_timeouts += 1
             self.say(M.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")

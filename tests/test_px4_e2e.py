@@ -67,6 +67,8 @@ def _sih_lost_its_sensors(px4: Px4Process) -> str | None:
 
 
 def _xfail_if_sih_lost_its_sensors(px4: Px4Process) -> None:
+    """Called only where the service stopped for a mode PX4 chose (its log says "pilot took
+    control"): an xfail if PX4 also said its simulated sensors went, else nothing."""
     own = _sih_lost_its_sensors(px4)
     if own is not None:
         pytest.xfail(f"PX4's SIH lost its own simulated sensors ({own}) and failed safe: the "
@@ -99,8 +101,16 @@ def _position_at_10_hz(gcs: Any, px4: Px4Process) -> None:
     """LOCAL_POSITION_NED every 100 ms of PX4's clock on the ground-station link (PX4's default
     there is 1 Hz), asked once PX4 has been heard (a ``udpin`` link sends nowhere before)."""
     assert gcs.wait_heartbeat(timeout=30.0) is not None, "no HEARTBEAT from PX4 on its ground-station link"
-    gcs.mav.command_long_send(px4.system_id, 1, p.M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                              p.M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000, 0, 0, 0, 0, 0)
+    for _ in range(3):   # asked again if no ACCEPTED came back (a lost datagram)
+        gcs.mav.command_long_send(px4.system_id, 1, p.M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                  p.M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if ack is not None and ack.command == p.M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                assert ack.result == p.M.MAV_RESULT_ACCEPTED, f"PX4 refused a 10 Hz LOCAL_POSITION_NED: {ack}"
+                return
+    raise AssertionError("PX4 never answered SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED")
 
 
 PX4_WORLDS = {   # world -> what was measured with the car config (configs/rover-car.toml, x3; docs/px4.md)
@@ -192,7 +202,8 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
             code = svc.wait(30)
             time.sleep(1.0)                     # anything the service still sent would arrive by now
         except (AssertionError, TimeoutError):
-            _xfail_if_sih_lost_its_sensors(px4)
+            if "pilot took control" in svc.log():   # PX4's own failsafe took it: the service stopped
+                _xfail_if_sih_lost_its_sensors(px4)
             raise
         finally:
             svc.stop()
@@ -200,8 +211,8 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
         relay.close()
         px4.stop()
     log = svc.log()
-    if "pilot took control (mode AUTO.LOITER)" not in log:
-        _xfail_if_sih_lost_its_sensors(px4)
+    if "pilot took control" in log and "pilot took control (mode AUTO.LOITER)" not in log:
+        _xfail_if_sih_lost_its_sensors(px4)   # another mode than the pilot's: PX4's own failsafe
     assert code == 5, log[-3000:]
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER

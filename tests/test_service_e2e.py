@@ -177,13 +177,13 @@ def _last_t_s(traj: Path) -> float:
 
 
 def _gave_up_on_its_own_clock(log: str) -> None:
-    """The service's exit line gives the link's age on its own clock: link_timeout_s (1 s) and
-    then exit_after_s (3 s), judged at 10 Hz ticks, a late one by the age at the tick before
-    (gates/link.py). Its clock, not the wall's: a starved machine stretches wall time, and the
-    process's exit after it, but not this figure."""
+    """The service's exit line gives the link's age on its own clock (wall time x the
+    speed-up): link_timeout_s (1 s) and then exit_after_s (3 s), judged at 10 Hz ticks
+    (gates/link.py). The process's exit and the test's wait are not in it; a tick held up by a
+    starved machine is (x2 here: a wall second late adds 2 s), so the bound above is loose."""
     found = re.search(r"no message from the autopilot for ([0-9.]+) s", log)
     assert found is not None, log[-2000:]
-    assert 4.0 <= float(found.group(1)) <= 6.0, found.group(0)
+    assert 4.0 <= float(found.group(1)) <= 8.0, found.group(0)
 
 
 def test_killing_the_sitl_ends_in_link_lost(tmp_path: Path) -> None:

@@ -285,10 +285,14 @@ def test_position_target_reached_within_wp_radius() -> None:
     assert [m.seq for m in h.inbox if m.get_type() == "MISSION_ITEM_REACHED"] == [0]   # Rover/mode_guided.cpp
 
 
-def test_guided_target_dropped_after_a_fixed_3_s() -> None:
+@pytest.mark.parametrize("idle_s", [0.0, 31.0])
+def test_guided_target_dropped_after_a_fixed_3_s(idle_s: float) -> None:
     """Rover/mode_guided.cpp: more than 3000 ms without a target, "target not received last
-    3secs, stopping". Rover has no GUID_TIMEOUT: setting it changes nothing and gets no reply."""
+    3secs, stopping". Rover has no GUID_TIMEOUT: setting it changes nothing and gets no reply.
+    The same at any time of the run (31 s in, a float comparison of summed 0.02 s steps fired
+    after exactly 3.00 s)."""
     h = guided_armed(Harness())
+    h.run(idle_s)
     assert not h.send(M.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 1.0, M.MAV_PARAM_TYPE_REAL32))
     drive(h, 3.0, 0.4, 0.0)
     last = h.ap.target_t_s  # when the last setpoint arrived
@@ -300,7 +304,8 @@ def test_guided_target_dropped_after_a_fixed_3_s() -> None:
             stopped_at = h.ap.t_s
         if at_rest is None and h.ap.state.speed_mps == 0.0:
             at_rest = h.ap.t_s
-    assert stopped_at is not None and 3.0 < stopped_at - last <= 3.05
+    # the first 20 ms step past 3000 ms: 3.02 s (not a float's 3.0000001 at one time, 2.9999999 at another)
+    assert stopped_at is not None and 3.01 < stopped_at - last <= 3.05, stopped_at - last
     assert at_rest is not None and stopped_at <= at_rest <= stopped_at + 0.4 + 0.03   # braking at 1 m/s^2
 
 

@@ -65,7 +65,7 @@ def measured_once(nominal: float, runs: int = 1) -> Callable[[], float]:
     return speedup
 
 
-def wall_limit_s(sim_s: float, speedup: float, slack: float = 2.0, floor_s: float = 30.0) -> float:
+def wall_limit_s(sim_s: float, speedup: float, slack: float = 2.0, floor_s: float = 60.0) -> float:
     """A wall-clock limit for a wait of up to ``sim_s`` simulated seconds at the ``speedup`` asked:
     ``slack`` times what it takes at that speed (a loaded machine runs the SITL below what was
     asked), at least ``floor_s``. A bound on how long a failing test hangs, not a measurement."""

@@ -422,7 +422,7 @@ class IntelligentBug(BugCore):
 
         Two tries: with the body's minimum margin, then with the body alone (a narrow door is
         worth a look from close by, where the scan is sharper; the follower decides there)."""
-        route = planned or self.plan(obs)
+        route = planned if planned is not None else self.plan(obs)
         if route is None:
             route = self.plan(obs, relaxed=True)
         if route is None:

@@ -90,7 +90,13 @@ class FaultModel:
     faults: LinkFaults
     rng: random.Random = field(default_factory=lambda: random.Random(1))
     counts: Counter[str] = field(default_factory=Counter)
-    _parser: Any = field(default=None, repr=False)
+    _dialect: Any = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # imported here, once, not in the event loop at the first blackout
+        from pymavlink.dialects.v20 import ardupilotmega
+
+        self._dialect = ardupilotmega
 
     def decide(self, data: bytes, t_s: float) -> list[tuple[float, bytes]]:
         f, r = self.faults, self.rng
@@ -119,23 +125,22 @@ class FaultModel:
         self.counts["out"] += len(out)
         return out
 
-
     def _stamp_blackout(self, data: bytes) -> None:
-        """The sender's own clock over what a blackout dropped: the least and greatest
-        ``time_boot_ms`` in its frames (``blackout_first_ms``, ``blackout_last_ms``), so a test can
-        measure the blackout in the autopilot's time, which a loaded machine does not stretch
-        the way it stretches the proxy's wall-clock schedule."""
-        if self._parser is None:
-            from pymavlink.dialects.v20 import ardupilotmega
-            self._parser = ardupilotmega.MAVLink(None)
-            self._parser.robust_parsing = True
+        """The autopilot's own clock over what blackouts dropped: the least and greatest
+        ``time_boot_ms`` in frames from an autopilot component (1) (``blackout_first_ms``,
+        ``blackout_last_ms``; over every window, and the gaps between them, when there are
+        several), so a test can measure a blackout in the autopilot's time, which a loaded machine
+        does not stretch the way it stretches the proxy's wall-clock schedule. Frames it forwards
+        for others (a ground station's) and the service's own are left out."""
+        parser = self._dialect.MAVLink(None)   # a datagram of its own: a torn frame in one spoils no other
+        parser.robust_parsing = True
         try:
-            frames = self._parser.parse_buffer(data) or []
+            frames = parser.parse_buffer(data) or []
         except Exception:   # a frame it cannot read stamps nothing
             return
         for m in frames:
             ms = getattr(m, "time_boot_ms", None)
-            if isinstance(ms, int):
+            if isinstance(ms, int) and m.get_srcComponent() == 1:
                 first = self.counts.get("blackout_first_ms")
                 self.counts["blackout_first_ms"] = ms if first is None else min(first, ms)
                 self.counts["blackout_last_ms"] = max(self.counts.get("blackout_last_ms", ms), ms)
