@@ -142,7 +142,8 @@ class Autopilot:
     def _reset_vehicle(self) -> None:
         w = self.world
         self.system_id = int(self.params["MAV_SYSID"])
-        self.t_s = 0.0
+        self.t_us = 0        # the clock, whole microseconds (as ArduPilot's micros()): no drift
+        self.t_s = 0.0       # the same in seconds, for everything else
         self.state = VehicleState(Pose2D(w.start.x_m, w.start.y_m, w.start.yaw_rad))
         self.mode = RoverMode.INITIALISING
         self.armed = False
@@ -150,6 +151,7 @@ class Autopilot:
         self.ekf_failsafe = False
         self.target: GuidedTarget | None = None
         self.target_t_s = 0.0
+        self.target_t_us = 0
         self.in_contact = False
         self.rng = np.random.default_rng(self.seed)
         self._scan: RangeScan | None = None
@@ -188,7 +190,7 @@ class Autopilot:
 
     @property
     def time_boot_ms(self) -> int:
-        return int(self.t_s * 1000) & 0xFFFFFFFF
+        return (self.t_us // 1000) & 0xFFFFFFFF
 
     @property
     def pose(self) -> Pose2D:
@@ -248,7 +250,8 @@ class Autopilot:
 
     def step(self, dt_s: float) -> None:
         """Advance simulated time by dt_s: boot, failsafes, guided control, motion, contacts."""
-        self.t_s += dt_s
+        self.t_us += round(dt_s * 1e6)
+        self.t_s = self.t_us / 1e6
         self._boot_progress()
         self._guided_timeout()
         self.checks.step(self)
@@ -319,10 +322,10 @@ class Autopilot:
     def _guided_timeout(self) -> None:
         """Rover/mode_guided.cpp: a heading/speed or turn-rate/speed target older than 3 s is
         dropped and the rover stops; position targets never time out. Judged in whole
-        milliseconds, as ArduPilot's millis() does: simulated seconds summed 0.02 at a time
-        drift in their last bits, and a float comparison fired after 3.00 s at some times of
-        the run and 3.02 s at others."""
-        age_ms = round(self.t_s * 1000.0) - round(self.target_t_s * 1000.0)
+        milliseconds of an integer clock, as ArduPilot's millis() does: seconds summed 0.02 at
+        a time drift in their last bits, and a float comparison fired after 3.00 s at some
+        times of the run and 3.02 s at others."""
+        age_ms = self.t_us // 1000 - self.target_t_us // 1000
         if (self.target is not None and self.target.kind is not TargetKind.POSITION
                 and self.mode is RoverMode.GUIDED and age_ms > round(GUIDED_TIMEOUT_S * 1000.0)):
             self.target = None
@@ -640,7 +643,7 @@ class Autopilot:
             return
         self.counters.setpoints_accepted += 1
         self.target = target
-        self.target_t_s = self.t_s
+        self.target_t_s, self.target_t_us = self.t_s, self.t_us
 
     def _on_timesync(self, link: int, msg: MAVMessage) -> None:
         if msg.tc1 == 0:

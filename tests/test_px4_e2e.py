@@ -66,6 +66,12 @@ def _sih_lost_its_sensors(px4: Px4Process) -> str | None:
     return lines[0] if lines else None
 
 
+def _left_for_a_mode_of_px4s_own(log: str) -> bool:
+    """The service stopped because PX4 left OFFBOARD for another mode than the test's pilot asked
+    (AUTO.LOITER): PX4's own failsafe."""
+    return "pilot took control" in log and "pilot took control (mode AUTO.LOITER)" not in log
+
+
 def _xfail_if_sih_lost_its_sensors(px4: Px4Process) -> None:
     """Called only where the service stopped for a mode PX4 chose (its log says "pilot took
     control"): an xfail if PX4 also said its simulated sensors went, else nothing."""
@@ -107,7 +113,9 @@ def _position_at_10_hz(gcs: Any, px4: Px4Process) -> None:
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-            if ack is not None and ack.command == p.M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ours = ((gcs.source_system, gcs.source_component), (0, 0))   # not the service's ack
+            if (ack is not None and ack.command == p.M.MAV_CMD_SET_MESSAGE_INTERVAL
+                    and (ack.target_system, ack.target_component) in ours):
                 assert ack.result == p.M.MAV_RESULT_ACCEPTED, f"PX4 refused a 10 Hz LOCAL_POSITION_NED: {ack}"
                 return
     raise AssertionError("PX4 never answered SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED")
@@ -202,7 +210,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
             code = svc.wait(30)
             time.sleep(1.0)                     # anything the service still sent would arrive by now
         except (AssertionError, TimeoutError):
-            if "pilot took control" in svc.log():   # PX4's own failsafe took it: the service stopped
+            if _left_for_a_mode_of_px4s_own(svc.log()):
                 _xfail_if_sih_lost_its_sensors(px4)
             raise
         finally:
@@ -211,8 +219,8 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
         relay.close()
         px4.stop()
     log = svc.log()
-    if "pilot took control" in log and "pilot took control (mode AUTO.LOITER)" not in log:
-        _xfail_if_sih_lost_its_sensors(px4)   # another mode than the pilot's: PX4's own failsafe
+    if _left_for_a_mode_of_px4s_own(log):
+        _xfail_if_sih_lost_its_sensors(px4)
     assert code == 5, log[-3000:]
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
@@ -353,7 +361,7 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
             try:
                 asyncio.run(serve_one_goal(broker, 8.0, 3.0, hand_over, "AUTO.LOITER"))
             except AssertionError:
-                if "pilot took control" in svc.log():
+                if _left_for_a_mode_of_px4s_own(svc.log()):
                     # PX4 left OFFBOARD by its own failsafe and the service stopped, as it must
                     _xfail_if_sih_lost_its_sensors(px4)
                 raise
