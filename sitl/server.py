@@ -78,6 +78,7 @@ class Server:
         self._traj_file: TextIO | None = None
         self._traj: csv.writer | None = None  # type: ignore[valid-type]
         self._traj_flushed_s = 0.0
+        self.sim_before_reboot_s = 0.0   # simulated seconds run before the last reboot
         if trajectory is not None:
             self._traj_file = open(trajectory, "w", newline="", encoding="utf-8")  # noqa: SIM115
             self._traj = csv.writer(self._traj_file)
@@ -203,7 +204,12 @@ class Server:
                 self.send(self.links[dest], msg, component)
         if self.ap.reboot_pending:
             self.ap.reboot_pending = False
+            # time since boot starts again; the run's pace and Unix time (SYSTEM_TIME, the tlog's
+            # stamps) go on from where they were
+            before_s = self.ap.t_s
             self.ap.reboot()
+            self.sim_before_reboot_s += before_s
+            SimEpoch.unix_s += before_s
             self._routes.clear()
             self._active.clear()
             for link in self.links.values():
@@ -261,19 +267,24 @@ class Server:
                 self.send(link, msg)
         self.flush()
 
+    @property
+    def run_s(self) -> float:
+        """Simulated seconds since the run began, across reboots (the autopilot's clock restarts)."""
+        return self.sim_before_reboot_s + self.ap.t_s
+
     async def run(self, duration_s: float | None = None) -> RunStats:
         SimEpoch.unix_s = time.time()
         wall0 = time.monotonic()
         cpu0 = time.process_time()
         while not self.stop_event.is_set():
-            if duration_s is not None and self.ap.t_s >= duration_s - 1e-9:
+            if duration_s is not None and self.run_s >= duration_s - 1e-9:
                 break
             target = (time.monotonic() - wall0) * self.speedup
             steps = 0
-            while self.ap.t_s + self.dt <= target + 1e-9 and steps < MAX_STEPS_PER_WAKE:
+            while self.run_s + self.dt <= target + 1e-9 and steps < MAX_STEPS_PER_WAKE:
                 self.sim_step()
                 steps += 1
-            delay = wall0 + (self.ap.t_s + self.dt) / self.speedup - time.monotonic()
+            delay = wall0 + (self.run_s + self.dt) / self.speedup - time.monotonic()
             if delay > 0:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self.stop_event.wait(), timeout=delay)
@@ -281,7 +292,7 @@ class Server:
                 await asyncio.sleep(0)
         st = self.stats
         st.wall_s = time.monotonic() - wall0
-        st.sim_s = self.ap.t_s
+        st.sim_s = self.run_s
         st.cpu_s = time.process_time() - cpu0
         st.cpu_frac_of_core = st.cpu_s / st.wall_s if st.wall_s > 0 else 0.0
         st.speedup_achieved = st.sim_s / st.wall_s if st.wall_s > 0 else 0.0

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,8 @@ from rover_iba.types import Pose2D
 from rover_iba.world import load_world
 from sitl.autopilot import Autopilot, check_sensor_layout, sensor_kind
 from sitl.params import ParamStore
+from sitl.server import Server
+from sitl.telemetry import unix_usec
 from tests.conftest import ARDUPILOT8, ROVER_TOML, WORLDS
 
 LINK = 1
@@ -691,3 +695,38 @@ def test_get_home_position_and_mavftp_refusal() -> None:
     p = bytes(reply.payload)
     assert (int.from_bytes(p[0:2], "little"), p[3], p[4], p[5], p[12]) == (8, 129, 1, 4, 10)
     assert (reply.target_system, reply.target_component) == (255, 190)
+
+
+def test_after_a_reboot_the_server_keeps_its_pace_and_unix_time_runs_on() -> None:
+    """A reboot restarts the autopilot's time since boot. The server paced itself by that clock
+    against the wall time since the run began, so after a reboot it stepped flat out until it
+    had caught up (3 s of boot in 0.05 s of wall time, a helper's measurement), and Unix time
+    (SYSTEM_TIME, the tlog's stamps) jumped back by the uptime. A machine slower than asked only
+    makes the simulated time smaller, so the bound below holds on a loaded machine too."""
+    ap = Autopilot(load_world(WORLDS / "empty.toml"), RoverConfig())
+    server = Server(ap, speedup=4.0)
+    seen: dict[str, float] = {}
+
+    async def reboot_at_2_s() -> None:
+        while server.run_s < 2.0:
+            await asyncio.sleep(0.01)
+        seen["unix_before_s"], seen["asked_wall_s"] = unix_usec(ap) / 1e6, time.monotonic()
+        ap.reboot_pending = True
+        while server.sim_before_reboot_s == 0.0:   # until the reboot has happened (the next flush)
+            await asyncio.sleep(0.001)
+        seen["wall_s"], seen["boot_s"], seen["unix_after_s"] = time.monotonic(), ap.t_s, unix_usec(ap) / 1e6
+
+    async def main() -> None:
+        task = asyncio.create_task(reboot_at_2_s())
+        await server.run(duration_s=4.0)
+        await task
+
+    asyncio.run(asyncio.wait_for(main(), 60.0))
+    wall_s = time.monotonic() - seen["wall_s"]
+    since_reboot_s = ap.t_s - seen["boot_s"]
+    # the autopilot's clock when the reboot was seen: no more than the pace allows since it was asked
+    assert seen["boot_s"] <= 4.0 * (seen["wall_s"] - seen["asked_wall_s"]) + 0.1, seen
+    assert since_reboot_s > 0.5                                    # it did run on after the reboot
+    assert since_reboot_s <= 4.0 * wall_s + 0.1, (since_reboot_s, wall_s)   # never faster than asked
+    assert seen["unix_after_s"] >= seen["unix_before_s"]
+    assert server.run_s == pytest.approx(4.0, abs=0.05)
