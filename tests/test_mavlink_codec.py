@@ -73,6 +73,21 @@ def test_framing_counts_corruption_and_never_raises() -> None:
     assert "HEARTBEAT" in [m.get_type() for m in rx.feed(good * 15)]
 
 
+def test_a_torn_frame_in_one_unsigned_datagram_costs_no_frame_of_the_next() -> None:
+    """A UDP datagram holds whole frames: what a torn or forged one leaves half-read is junk, not
+    the start of a frame the next datagram finishes (pymavlink's parser would keep it, and read
+    the next datagram's genuine frame as the rest of it)."""
+    rx, tx = FrameCodec(255, 190), FrameCodec(1, 1)
+    heartbeat = tx.encode(M.MAVLink_heartbeat_message(10, 3, 0, 0, 4, 3))
+    assert rx.feed(b"\xfd\x09junk", datagram=True) == []
+    assert [m.get_type() for m in rx.feed(heartbeat, datagram=True)] == ["HEARTBEAT"]
+    assert rx.counters.junk_bytes == len(b"\xfd\x09junk")
+    # a stream (TCP, serial) keeps a frame split across reads
+    stream = FrameCodec(255, 190)
+    assert stream.feed(heartbeat[:5]) == []
+    assert [m.get_type() for m in stream.feed(heartbeat[5:])] == ["HEARTBEAT"]
+
+
 def test_sequence_numbers_advance_per_codec() -> None:
     tx = FrameCodec(1, 1)
     rx = FrameCodec(255, 190)

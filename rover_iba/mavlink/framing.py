@@ -66,7 +66,11 @@ class FrameCodec:
         whole frames only, so nothing left over may join the next one (with signing, a byte of
         injected junk then cannot cost the genuine frame after it)."""
         if self.signing is None:
-            return self._parse(data)
+            got = self._parse(data)
+            if datagram and self._rx.buf_len() > 0:   # a torn frame's start must not eat the next datagram's
+                self.counters.junk_bytes += self._rx.buf_len()
+                self._reset_parser()
+            return got
         out: list[MAVMessage] = []
         sp = self._splitter
         sp.push(data)
