@@ -56,7 +56,7 @@ from sitl.telemetry_extra import BUILDERS as _EXTRA_BUILDERS
 
 M = mavlink
 SIMULATED_MODES = SIMULATED
-GUIDED_TIMEOUT_S = 3.0          # Rover/mode_guided.cpp: "target not received last 3secs, stopping"
+GUIDED_TIMEOUT_MS = 3000        # Rover/mode_guided.cpp: "target not received last 3secs, stopping"
 MAX_EARLY_MESSAGES = 2000       # held until "ArduPilot Ready", as ArduPilot's port buffers hold them
 BANNER = "ArduRover V4.7.0-dev (rover-iba-sitl)"   # AP_FWVersion fw_string: "ArduRover V4.7.0-dev (2598e9d4)"
 FORCE_ARM_MAGIC_ALT = 2989      # GCS_Common.cpp magic_force_arm_value (21196 also disarms by force)
@@ -150,8 +150,7 @@ class Autopilot:
         self.ready = self.origin_set = self.gps_used = False
         self.ekf_failsafe = False
         self.target: GuidedTarget | None = None
-        self.target_t_s = 0.0
-        self.target_t_us = 0
+        self.target_t_us = 0   # when the target came, on the clock (t_us)
         self.in_contact = False
         self.rng = np.random.default_rng(self.seed)
         self._scan: RangeScan | None = None
@@ -187,6 +186,10 @@ class Autopilot:
         self.mission.forget_link(link)
 
     # --- helpers -------------------------------------------------------------------------------
+
+    @property
+    def target_t_s(self) -> float:
+        return self.target_t_us / 1e6
 
     @property
     def time_boot_ms(self) -> int:
@@ -327,7 +330,7 @@ class Autopilot:
         times of the run and 3.02 s at others."""
         age_ms = self.t_us // 1000 - self.target_t_us // 1000
         if (self.target is not None and self.target.kind is not TargetKind.POSITION
-                and self.mode is RoverMode.GUIDED and age_ms > round(GUIDED_TIMEOUT_S * 1000.0)):
+                and self.mode is RoverMode.GUIDED and age_ms > GUIDED_TIMEOUT_MS):
             self.target = None
             self.counters.guided_timeouts += 1
             self.say(M.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
@@ -643,7 +646,7 @@ class Autopilot:
             return
         self.counters.setpoints_accepted += 1
         self.target = target
-        self.target_t_s, self.target_t_us = self.t_s, self.t_us
+        self.target_t_us = self.t_us
 
     def _on_timesync(self, link: int, msg: MAVMessage) -> None:
         if msg.tc1 == 0:

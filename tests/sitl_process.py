@@ -96,6 +96,15 @@ def frames_from(tlog: Path, component: int) -> list[Any]:
     return out
 
 
+def sim_stamped(tlog: Path, component: int, kind: str) -> list[tuple[float, Any]]:
+    """(simulated seconds, frame) of every ``kind`` a component sent, by the tlog's stamps: the
+    SITL stamps its tlog in simulated time (Unix time at t = 0 plus t), anchored here on its
+    SYSTEM_TIME."""
+    clock = next(m for m in frames_from(tlog, 1) if m.get_type() == "SYSTEM_TIME")
+    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
+    return [(m._timestamp - t0, m) for m in frames_from(tlog, component) if m.get_type() == kind]
+
+
 class Client:
     """A pymavlink client that keeps the latest message of every type it sees."""
 

@@ -20,7 +20,7 @@ import pytest
 from rover_iba.world import load_world
 from tests.conftest import WORLDS
 from tests.figures import record_figure
-from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_fault_proxy, start_service
+from tests.sitl_process import Client, free_udp_port, run_sitl, sim_stamped, start_fault_proxy, start_service
 from tests.timing import speedup_for, wall_limit_s
 
 pytestmark = pytest.mark.slow
@@ -89,11 +89,7 @@ def _lossy_batch(tmp_path: Path, worlds: list[str]) -> None:
 
 def _setpoints(tlog: Path) -> list[tuple[float, float]]:
     """(simulated time, forward speed) of every setpoint the SITL received from the service."""
-    frames = frames_from(tlog, 1)
-    clock = next(m for m in frames if m.get_type() == "SYSTEM_TIME")
-    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
-    return [(m._timestamp - t0, float(m.vx)) for m in frames_from(tlog, 191)
-            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    return [(t, float(m.vx)) for t, m in sim_stamped(tlog, 191, "SET_POSITION_TARGET_LOCAL_NED")]
 
 
 def test_a_blackout_toward_the_service_stops_it_and_it_resumes_on_fresh_data(tmp_path: Path) -> None:
@@ -152,10 +148,9 @@ BRAKING_S = 0.44 / 1.0        # from the vehicle's 0.44 m/s at its 1 m/s^2 decel
 
 
 def _sim_now(watch: Client, wall_limit_s: float = 10.0) -> int:
-    """The SITL's clock now: what waited in the socket is read and thrown away first (when the
-    buffer overflowed it kept the oldest datagrams), then the next stamped message counts."""
-    while watch.conn.recv_msg() is not None:
-        pass
+    """The SITL's clock now: what waited in the socket is taken in first (when the buffer
+    overflowed it kept the oldest datagrams), then the next stamped message counts."""
+    watch.drain()
     for msg in watch.until(time.monotonic() + wall_limit_s):
         stamp = int(getattr(msg, "time_boot_ms", 0) or 0)
         if stamp:
@@ -208,11 +203,7 @@ def test_a_killed_or_frozen_service_is_stopped_by_the_autopilots_3_s_timeout(tmp
     points = _setpoints(tlog)
     gaps = [(a[0], b[0]) for a, b in itertools.pairwise(points) if b[0] - a[0] > 2.0]
     last_before = gaps[0][0] if gaps else points[-1][0]
-    frames = frames_from(tlog, 1)
-    clock = next(m for m in frames if m.get_type() == "SYSTEM_TIME")
-    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
-    texts = [m._timestamp - t0 for m in frames if m.get_type() == "STATUSTEXT"
-             and m.text == "target not received last 3secs, stopping"]
+    texts = [t for t, m in sim_stamped(tlog, 1, "STATUSTEXT") if m.text == "target not received last 3secs, stopping"]
     assert texts, "the autopilot never dropped the target"
     assert GUIDED_TIMEOUT_S < texts[0] - last_before <= GUIDED_TIMEOUT_S + 0.1   # simulated seconds (tlog stamps)
     rows = trajectory(traj)

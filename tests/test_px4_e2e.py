@@ -58,26 +58,17 @@ speedup = measured_once(NOMINAL)
 SIH_SENSORS_LOST = "Preflight Fail: No valid data from"
 
 
-def _sih_lost_its_sensors(px4: Px4Process) -> str | None:
-    """PX4's own line when its simulated barometer or compass stopped (SIH starved of CPU, seen
-    in a fresh-clone CI run, 2026-12-25: "No valid data from Baro 0 / Compass 0", a failsafe,
-    ALTCTL): the run then says nothing about the service. None if PX4 said no such thing."""
+def _xfail_if_sih_failed_safe(px4: Px4Process, service_log: str) -> None:
+    """An xfail where the service stopped because PX4 left OFFBOARD for a mode of its own choice
+    (not the AUTO.LOITER the test's pilot asks for) and PX4 said its simulated barometer or
+    compass had stopped (SIH starved of CPU, seen in a fresh-clone CI run, 2026-12-25: "No valid
+    data from Baro 0 / Compass 0", a failsafe, ALTCTL): such a run says nothing about the
+    service. Anything else: nothing, and the caller's failure stands."""
+    if "pilot took control" not in service_log or "pilot took control (mode AUTO.LOITER)" in service_log:
+        return
     lines = [line.strip() for line in px4.log().splitlines() if SIH_SENSORS_LOST in line]
-    return lines[0] if lines else None
-
-
-def _left_for_a_mode_of_px4s_own(log: str) -> bool:
-    """The service stopped because PX4 left OFFBOARD for another mode than the test's pilot asked
-    (AUTO.LOITER): PX4's own failsafe."""
-    return "pilot took control" in log and "pilot took control (mode AUTO.LOITER)" not in log
-
-
-def _xfail_if_sih_lost_its_sensors(px4: Px4Process) -> None:
-    """Called only where the service stopped for a mode PX4 chose (its log says "pilot took
-    control"): an xfail if PX4 also said its simulated sensors went, else nothing."""
-    own = _sih_lost_its_sensors(px4)
-    if own is not None:
-        pytest.xfail(f"PX4's SIH lost its own simulated sensors ({own}) and failed safe: the "
+    if lines:
+        pytest.xfail(f"PX4's SIH lost its own simulated sensors ({lines[0]}) and failed safe: the "
                      "simulator under load, not the service (docs/px4.md)")
 
 
@@ -210,8 +201,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
             code = svc.wait(30)
             time.sleep(1.0)                     # anything the service still sent would arrive by now
         except (AssertionError, TimeoutError):
-            if _left_for_a_mode_of_px4s_own(svc.log()):
-                _xfail_if_sih_lost_its_sensors(px4)
+            _xfail_if_sih_failed_safe(px4, svc.log())
             raise
         finally:
             svc.stop()
@@ -219,8 +209,7 @@ def test_a_pilot_leaving_offboard_ends_the_run_and_no_setpoint_follows(tmp_path:
         relay.close()
         px4.stop()
     log = svc.log()
-    if _left_for_a_mode_of_px4s_own(log):
-        _xfail_if_sih_lost_its_sensors(px4)
+    _xfail_if_sih_failed_safe(px4, log)
     assert code == 5, log[-3000:]
     assert "pilot took control (mode AUTO.LOITER)" in log, log[-3000:]
     assert mode == "HOLD", mode                     # MAVSDK's name for AUTO.LOITER
@@ -361,9 +350,7 @@ def test_serving_one_mqtt_goal_on_genuine_px4(tmp_path: Path) -> None:
             try:
                 asyncio.run(serve_one_goal(broker, 8.0, 3.0, hand_over, "AUTO.LOITER"))
             except AssertionError:
-                if _left_for_a_mode_of_px4s_own(svc.log()):
-                    # PX4 left OFFBOARD by its own failsafe and the service stopped, as it must
-                    _xfail_if_sih_lost_its_sensors(px4)
+                _xfail_if_sih_failed_safe(px4, svc.log())   # the service stopped, as it must
                 raise
             finally:
                 svc.stop()

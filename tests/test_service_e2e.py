@@ -19,7 +19,7 @@ from rover_iba.world import load_world
 from tests.conftest import ARDUPILOT8, LIDAR72, ROVER_TOML, WORLDS
 from tests.figures import record_figure
 from tests.relay import SETPOINTS_IN_FLIGHT
-from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, start_service
+from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl, sim_stamped, start_service
 from tests.timing import speedup_for
 
 M = mavutil.mavlink
@@ -325,15 +325,11 @@ def test_a_cut_link_ends_in_exit_4_and_the_autopilots_3_s_timeout_stops_the_rove
     moving = [t for t, v in rows if abs(v) > 0.01]
     assert moving, "the rover never drove"
     # simulated time of the last setpoint that got through, and of the autopilot's timeout text
-    setpoints = [m for m in frames_from(tlog, 191) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    texts = [m for m in frames_from(tlog, 1) if m.get_type() == "STATUSTEXT"
-             and m.text == "target not received last 3secs, stopping"]
+    setpoints = sim_stamped(tlog, 191, "SET_POSITION_TARGET_LOCAL_NED")
+    texts = [t for t, m in sim_stamped(tlog, 1, "STATUSTEXT") if m.text == "target not received last 3secs, stopping"]
     assert setpoints and len(texts) == 1
-    # tlog stamps run on simulated time: Unix time at t = 0 plus t, as SYSTEM_TIME shows
-    clock = next(m for m in frames_from(tlog, 1) if m.get_type() == "SYSTEM_TIME")
-    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
-    last_setpoint_s = setpoints[-1]._timestamp - t0
-    assert 3.0 < texts[0]._timestamp - t0 - last_setpoint_s <= 3.2  # the fixed 3 s after the last setpoint
+    last_setpoint_s = setpoints[-1][0]
+    assert 3.0 < texts[0] - last_setpoint_s <= 3.2  # the fixed 3 s after the last setpoint
     stopped_at = max(moving)
     assert stopped_at - last_setpoint_s <= 3.0 + 0.44 / 1.0 + 0.2  # timeout, then braking at 1 m/s^2
     assert rows[-1][0] - stopped_at > 1.0 and all(abs(v) <= 0.01 for t, v in rows if t > stopped_at)

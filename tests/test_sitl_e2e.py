@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from tests.sitl_process import Client, frames_from, free_udp_port, run_sitl
+from tests.sitl_process import Client, free_udp_port, run_sitl, sim_stamped
 
 M = mavutil.mavlink
 pytestmark = pytest.mark.slow
@@ -31,14 +31,6 @@ def wait_ready(c: Client) -> None:
 
 
 GUIDED_TIMEOUT_S = 3.0   # Rover/mode_guided.cpp: a fixed 3 s, no parameter
-
-
-def _sim_s(tlog: Path, component: int, kind: str) -> list[tuple[float, Any]]:
-    """(simulated time, frame) of every ``kind`` a component sent, by the tlog's stamps (the
-    SITL stamps its tlog in simulated time, anchored here on its SYSTEM_TIME)."""
-    clock = next(m for m in frames_from(tlog, 1) if m.get_type() == "SYSTEM_TIME")
-    t0 = clock._timestamp - clock.time_boot_ms / 1000.0
-    return [(m._timestamp - t0, m) for m in frames_from(tlog, component) if m.get_type() == kind]
 
 
 def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
@@ -68,8 +60,8 @@ def test_pymavlink_guided_drive_and_the_fixed_3_s_stop(tmp_path: Path) -> None:
         assert text.text == "target not received last 3secs, stopping"
         at_rest = c.wait_for("LOCAL_POSITION_NED", 10, lambda m: abs(m.vy) < 0.01)
         c.close()
-    last_setpoint_s = _sim_s(tlog, 190, "SET_POSITION_TARGET_LOCAL_NED")[-1][0]
-    stop_text_s = next(t for t, m in _sim_s(tlog, 1, "STATUSTEXT") if "target not received" in m.text)
+    last_setpoint_s = sim_stamped(tlog, 190, "SET_POSITION_TARGET_LOCAL_NED")[-1][0]
+    stop_text_s = next(t for t, m in sim_stamped(tlog, 1, "STATUSTEXT") if "target not received" in m.text)
     assert GUIDED_TIMEOUT_S < stop_text_s - last_setpoint_s <= GUIDED_TIMEOUT_S + 0.1
     # braking from 0.4 m/s at the vehicle's 1 m/s^2, seen at the 20 Hz asked (the tlog's stream is 1 Hz)
     assert 0.0 <= at_rest.time_boot_ms / 1000.0 - stop_text_s <= 0.4 / 1.0 + 0.1

@@ -26,7 +26,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+
+from rover_iba.mavlink.framing import FrameCodec
 
 
 @dataclass(frozen=True)
@@ -90,13 +91,7 @@ class FaultModel:
     faults: LinkFaults
     rng: random.Random = field(default_factory=lambda: random.Random(1))
     counts: Counter[str] = field(default_factory=Counter)
-    _dialect: Any = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        # imported here, once, not in the event loop at the first blackout
-        from pymavlink.dialects.v20 import ardupilotmega
-
-        self._dialect = ardupilotmega
+    _codec: FrameCodec = field(default_factory=lambda: FrameCodec(255, 190), repr=False)   # reads only
 
     def decide(self, data: bytes, t_s: float) -> list[tuple[float, bytes]]:
         f, r = self.faults, self.rng
@@ -132,13 +127,7 @@ class FaultModel:
         several), so a test can measure a blackout in the autopilot's time, which a loaded machine
         does not stretch the way it stretches the proxy's wall-clock schedule. Frames it forwards
         for others (a ground station's) and the service's own are left out."""
-        parser = self._dialect.MAVLink(None)   # a datagram of its own: a torn frame in one spoils no other
-        parser.robust_parsing = True
-        try:
-            frames = parser.parse_buffer(data) or []
-        except Exception:   # a frame it cannot read stamps nothing
-            return
-        for m in frames:
+        for m in self._codec.feed(data, datagram=True):   # never raises; a torn frame spoils no other
             ms = getattr(m, "time_boot_ms", None)
             if isinstance(ms, int) and m.get_srcComponent() == 1:
                 first = self.counts.get("blackout_first_ms")
