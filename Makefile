@@ -194,6 +194,7 @@ bench-docs: venv
 	  --section docs/measured/fresh-worlds-circuit-exit.md \
 	  --section docs/measured/fresh-worlds-track-rule.md \
 	  --section docs/measured/fresh-worlds-lookahead.md \
+	  --section docs/measured/fresh-worlds-doorways.md \
 	  $(if $(wildcard out/sensitivity/summary.md),--section out/sensitivity/summary.md) \
 	  --section docs/measured/start-sensitivity-2026-12-17.md \
 	  --section docs/measured/px4.md \

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rover_iba.config import RoverConfig
 from rover_iba.gates import (
     PASS,
     End,
@@ -33,9 +34,11 @@ from rover_iba.mavlink.dialect import RoverMode
 from rover_iba.orders import Goal, Orders
 from rover_iba.range_picture import RangeSnapshot
 from rover_iba.sanity import PoseCheck
+from rover_iba.sensing import RangeSimulator
 from rover_iba.setpoint_safety import arc_samples, bounded_speed, free_length_m, obstacle_points, safe_speed_mps
 from rover_iba.types import PlanStatus, Point2D, Pose2D, RangeScan, VelocityCommand
 from rover_iba.vanish import VanishGuard
+from rover_iba.world import World, world_from_dict
 
 
 class Said:
@@ -412,3 +415,79 @@ def test_a_held_sector_stays_held_while_the_rover_drives_at_it_and_goes_when_it_
     far.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
     assert far.filter(Pose2D(0.0, 0.0, math.radians(20.0)), _front_sector(math.inf))[1] == 1
     assert far.filter(Pose2D(0.0, 0.0, math.radians(25.0)), _front_sector(math.inf))[1] == 0
+
+
+def _walls_world(obstacles: list[tuple[float, float, float, float]]) -> World:
+    return world_from_dict({
+        "name": "walls", "start": {"x_m": 0.0, "y_m": 0.0, "yaw_deg": 0.0}, "goal": {"x_m": 20.0, "y_m": 0.0},
+        "boundary": {"points": [[-5.0, -30.0], [60.0, -30.0], [60.0, 30.0], [-5.0, 30.0]]},
+        "obstacles": [{"kind": "polygon", "points": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]}
+                      for x0, x1, y0, y1 in obstacles]})
+
+
+def test_driving_at_a_doorway_the_jambs_handed_over_to_the_side_sectors_are_no_wall(
+        ardupilot8_config: RoverConfig) -> None:
+    """Head on at a 1.4 m doorway with open ground beyond, the front sector's return is a jamb
+    at its cone's edge; a step on it reads "nothing". The arc remembered from the jamb spans the
+    doorway and covers the cone as the rover drives in: held, it was a wall across the doorway
+    (an 8-sector rover stopped in every such doorway). The jambs are then in the side sectors,
+    just where the arc's ends are: the change is the rover's own motion."""
+    w = _walls_world([(10.0, 10.3, -30.0, -0.7), (10.0, 10.3, 0.7, 30.0)])
+    sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
+    jumped = False
+    for x in np.arange(6.0, 9.8, 0.05):
+        raw = sim.scan(w.solids, Pose2D(float(x), 0.0, 0.0))
+        scan, _ = guard.filter(Pose2D(float(x), 0.0, 0.0), raw)
+        if raw.range_m[0] == math.inf:
+            jumped = True
+            assert scan.range_m[0] == math.inf, x     # never a wall across the doorway
+    assert jumped   # (the front sector did see the jambs first, then nothing)
+
+
+def _box(x0: float, x1: float, y0: float, y1: float) -> tuple[float, float, float, float]:
+    return (x0, x1, y0, y1)
+
+
+# (what, obstacles, poses, the first blanked pose): a front sector blanked in front of a real
+# obstacle, as ArduPilot sends one with no data; a helper's review found a one-sided handover
+# test let every one of these go (fresh-held once released, never held again)
+BLANKED = [
+    ("a wide block", [_box(10.0, 12.0, -4.0, 4.0)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.2, 0.05)], 20),
+    ("a block with the followed wall on one side", [_box(10.0, 12.0, -4.0, 4.0), _box(-5.0, 9.5, -1.1, -0.8)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.0, 0.05)], 20),
+    ("a post with a box to one side", [_box(9.9, 10.1, -0.1, 0.1), _box(7.0, 9.0, 1.0, 1.3)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.0, 0.05)], 20),
+    ("a wide block, turning on the spot", [_box(10.0, 12.0, -4.0, 4.0)],
+     [Pose2D(8.0, 0.0, math.radians(3.0 * k)) for k in range(12)], 3),
+    ("a wide block 0.6 m off", [_box(10.0, 12.0, -4.0, 4.0)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(9.0, 9.45, 0.05)], 2),
+]
+
+
+@pytest.mark.parametrize(("what", "boxes", "poses", "blank_from"), BLANKED, ids=[b[0] for b in BLANKED])
+def test_a_blanked_front_sector_before_a_real_obstacle_is_held(ardupilot8_config: RoverConfig, what: str,
+                                                               boxes: list[tuple[float, float, float, float]],
+                                                               poses: list[Pose2D], blank_from: int) -> None:
+    w = _walls_world(boxes)
+    sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
+    for k, pose in enumerate(poses):
+        raw = sim.scan(w.solids, pose)
+        if k >= blank_from:
+            raw = replace(raw, range_m=np.concatenate(([math.inf], np.asarray(raw.range_m)[1:])))
+        scan, held = guard.filter(pose, raw)
+        if k == blank_from:
+            assert held == 1 and math.isfinite(scan.range_m[0]), (what, pose)
+
+
+def test_a_blanked_sector_in_front_of_a_wide_block_is_held_all_the_way(ardupilot8_config: RoverConfig) -> None:
+    """Driving on at the block, the held range is its face's: to 0.8 m short of it."""
+    w = _walls_world([(10.0, 12.0, -4.0, 4.0)])
+    sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
+    for x in np.arange(6.0, 9.2, 0.05):
+        raw = sim.scan(w.solids, Pose2D(float(x), 0.0, 0.0))
+        if x >= 7.0:
+            raw = replace(raw, range_m=np.concatenate(([math.inf], np.asarray(raw.range_m)[1:])))
+        scan, held = guard.filter(Pose2D(float(x), 0.0, 0.0), raw)
+        if x >= 7.0:
+            assert held == 1 and scan.range_m[0] == pytest.approx(10.0 - x, abs=0.1), x

@@ -41,6 +41,15 @@ from rover_iba.geometry import Solids, point_in_polygon, points_clearance, polyg
 from rover_iba.planners.base import PlannerParams
 from rover_iba.planners.boundary import LoopWatch, RangeView, drive, nearest_toward, wide_heading
 from rover_iba.planners.bug_core import LEFT_TURN, RIGHT_TURN, BugCore, Mode
+from rover_iba.planners.doorway import (
+    DOOR_ARRIVE_M,
+    DOOR_BLOCKED_M,
+    DOOR_PROGRESS_M,
+    DOOR_STALL_S,
+    DOOR_THROUGH_M,
+    Doorway,
+    find_doorway,
+)
 from rover_iba.planners.memory import CELL_M, HIT_WIDE, OCCUPIED, UNREACHED, ObstacleMemory, Route
 from rover_iba.types import FloatArray, Observation, PlanStatus, Point2D, Pose2D, VelocityCommand, wrap_angle
 
@@ -80,6 +89,7 @@ STUCK_TRIED_M = 2.0      # a place stuck at this close to one tried before ends 
 STUCK_RETRIES = 3        # ...and so does any after this many tries in a run
 EXIT_TRIED_M = 1.0       # a point this close to one tried before is not tried again
 EXIT_REASON = "at the circuit's point nearest the goal"
+DOOR_REASON = "a doorway toward the goal"
 REMEET_M = 1.5           # met again within this much travel of a leave: the same side as before...
 AWAY_FROM_WALL_RAD = math.radians(10.0)   # ...unless the goal lies farther off the other side
 
@@ -152,6 +162,9 @@ class IntelligentBug(BugCore):
         self._exits: list[Point2D] = []         # every such point tried, each once
         self._stuck_at: list[Point2D] = []      # where the stall rule would have ended the run
         self._track: list[tuple[float, float]] = [(start.x_m, start.y_m)]   # where the rover has been
+        self._door_seen: Doorway | None = None   # the doorway the leave test found this step
+        # the one being driven through: until this travel, its least distance so far and since when
+        self._door: tuple[Doorway, float, float, float] | None = None
 
     # ------------------------------------------------------------------ memory
     def on_sensed(self, obs: Observation) -> None:
@@ -217,16 +230,22 @@ class IntelligentBug(BugCore):
         return choose_side_by_edges(self, obs, LEFT_TURN)
 
     def confirm_steps(self) -> int:
-        return 1 if self.paper_rules else self.params.leave_confirm_steps
+        # a doorway seen from a follower turning on the spot is in view for a step or two: the
+        # drive through it checks the way at every step instead (_through_door)
+        return 1 if self.paper_rules or self._door_seen is not None else self.params.leave_confirm_steps
 
     def on_leave(self, here: Point2D, reason: str) -> None:
         # after Bug1's leave the next meet is another obstacle (the circuit's is behind): its
-        # side is chosen afresh, not kept as for a corner met again right after a leave
-        self._left = None if reason == EXIT_REASON else (self.follower.side, self.travel_m, self._yaw)
+        # side is chosen afresh, not kept as for a corner met again right after a leave; so
+        # after a doorway (beyond it, the wall met is the next room's)
+        self._left = None if reason in (EXIT_REASON, DOOR_REASON) else (self.follower.side, self.travel_m, self._yaw)
         self._exit = None
+        if reason == DOOR_REASON and self._door_seen is not None:
+            self._door = (self._door_seen, self.travel_m + 2.0 * DOOR_THROUGH_M, math.inf, self._t)
 
     def on_follow_start(self, here: Point2D) -> None:
         self._exit = None   # a new obstacle: a leave point on the last one's circuit is void
+        self._door = None   # (met while driving through a doorway: that drive is over)
 
     def _goal_on_followed_side(self, obs: Observation) -> bool:
         """Could what blocks the way now be the followed wall's obstacle (its corner)? Yes while
@@ -264,6 +283,23 @@ class IntelligentBug(BugCore):
         return ""   # (in between: the next scans decide, until the travel runs out)
 
     def leave_reason(self, obs: Observation, d_goal: float) -> str:
+        self._door_seen = None
+        exiting = self._exit is not None   # (_leave_reason may end Bug1's leave and meet: not then either)
+        reason = self._leave_reason(obs, d_goal)
+        if reason or not self.params.doorway_leave or self.paper_rules or exiting or self._exit is not None \
+                or self.view.car is not None or not self.view.any_wide:
+            return reason
+        # (not while Bug1's leave point holds the rover back, nor for a car: its turning arcs,
+        # nor with narrow beams only: a lidar sees the doorway open along the goal's bearing,
+        # and with it the leave cost two of 14 fresh proofs and shortened no path).
+        # No memory line check: the whole way to the point beyond is in view now, seen free,
+        # and the memory's arcs of 8 sectors close a doorway the view's carving has opened
+        # (the follower turns away from its wall by +side: toward it is -side)
+        self._door_seen, _ = find_doorway(self.view, self.params, obs.pose.point, self.goal, self.d_min_m,
+                                          obs.pose.yaw_rad, -self.follower.side)
+        return "" if self._door_seen is None else DOOR_REASON
+
+    def _leave_reason(self, obs: Observation, d_goal: float) -> str:
         if self._exit is not None:
             reason = self._exit_leave(self._exit, obs, d_goal)
             if reason is not None:
@@ -393,11 +429,34 @@ class IntelligentBug(BugCore):
         return super().on_stuck(obs)
 
     def motion_to_goal(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
+        if self._door is not None:
+            through = self._through_door(obs, d_goal)
+            if through is not None:
+                return through
         if self._blocked_ahead(obs, d_goal):
             routed = self.route_step(obs, d_goal, 0.0)
             if routed is not None or self.mode is not Mode.MOTION_TO_GOAL:
                 return routed
         return super().motion_to_goal(obs, d_goal)
+
+    def _through_door(self, obs: Observation, d_goal: float) -> VelocityCommand | None:
+        """After a doorway leave: at the point beyond it, straight, drive() keeping the body
+        clear as everywhere (None once there, past the travel allowed for it, or without
+        DOOR_PROGRESS_M of progress in DOOR_STALL_S: then IBA's rules from here)."""
+        assert self._door is not None
+        door, until_m, best_m, since_s = self._door
+        here = obs.pose.point
+        gap_m = here.distance_to(door.beyond)
+        if gap_m < best_m - DOOR_PROGRESS_M:
+            best_m, since_s = gap_m, obs.t_s
+            self._door = (door, until_m, best_m, since_s)
+        heading = here.bearing_to(door.beyond)
+        if gap_m <= DOOR_ARRIVE_M or self.travel_m > until_m or obs.t_s - since_s > DOOR_STALL_S or \
+                self.view.path_free_m(heading, self.w_goal) < min(gap_m, DOOR_BLOCKED_M):
+            self._door = None
+            return None
+        speed, rate = drive(self.view, self.params, obs.pose.yaw_rad, heading, d_goal)
+        return VelocityCommand(speed, rate, mode=Mode.MOTION_TO_GOAL.value)
 
     def _blocked_ahead(self, obs: Observation, d_goal: float) -> bool:
         """Driving at the goal with the memory showing the line to it blocked within
@@ -436,6 +495,7 @@ class IntelligentBug(BugCore):
             self._route_best = (UNREACHED, obs.t_s)
         self.route = route
         self.mode = Mode.ROUTE
+        self._door = None
         self._left = None   # the memory decides from here: a meet after this way is no re-meet
         self._exit = None   # and no leave point of a circuit before it holds after it
         self.revisits.start(obs.pose.point)
