@@ -30,8 +30,6 @@ ARC_SPACING_M = 0.1     # and no farther apart than this along the arc (a far re
 ARC_POINTS_MAX = 129
 HOLD_FRACTION = 0.5     # held while the remembered arc still covers at least this much of the cone
 WIDE_RAD = math.radians(10.0)
-HANDOVER_TOL_FRAC = 0.03  # a neighbour reading this share farther than an arc end still takes it over (a face: 8 %)
-HANDOVER_NEAR_FRAC = 0.75  # ... and one down to this share of it (a thick wall's jamb: 0.85)
 
 
 Beam = tuple[float, float]   # (bearing, field of view), rounded: a beam's identity whatever the layout
@@ -69,7 +67,6 @@ class VanishGuard:
     def filter(self, pose: Pose2D, scan: RangeScan) -> tuple[RangeScan, int]:
         """The scan to plan with, and how many beams it held."""
         r = np.array(scan.range_m, dtype=float)
-        readings = r.copy()   # as they came, for the handover test
         keys = self._keys(scan)
         bearing = np.asarray(scan.bearing_rad)
         fov = np.asarray(scan.fov_rad)
@@ -81,8 +78,7 @@ class VanishGuard:
             if raw != math.inf:
                 self._held.pop(key, None)          # a reading again (an obstacle, or unknown): it speaks for itself
                 continue
-            fresh = key not in self._held
-            if fresh:
+            if key not in self._held:
                 if before is None or not math.isfinite(before[0]) or fov[i] <= WIDE_RAD:
                     continue
                 seen_r, seen_from = before        # placed from where it was seen, not from here
@@ -106,8 +102,7 @@ class VanishGuard:
             covered = min(float(fov[i]), sum(max(0.0, min(hi, half + k) - max(lo, -half + k))
                                              for k in (-math.tau, 0.0, math.tau)))
             near = dist <= max_range[i]
-            if covered < HOLD_FRACTION * fov[i] or not np.any(near) or \
-                    (fresh and _handed_over(pts, dist, rel, pose, readings, bearing, fov, i)):
+            if covered < HOLD_FRACTION * fov[i] or not np.any(near):
                 del self._held[key]       # the rover's motion explains the change: believe it
                 continue
             inside = near & (np.abs(rel) <= half + 1e-9)
@@ -117,41 +112,3 @@ class VanishGuard:
         if not held:
             return scan, 0
         return RangeScan.from_sequences(scan.bearing_rad, scan.fov_rad, r, scan.min_range_m, scan.max_range_m), held
-
-
-def _handed_over(pts: FloatArray, dist: FloatArray, rel: FloatArray, pose: Pose2D, raw: FloatArray,
-                 bearing: FloatArray, fov: FloatArray, i: int) -> bool:
-    """At the jump: has the vanished return been handed over to the neighbouring beams? Both
-    ends of the remembered arc must have left beam ``i``'s cone (``rel``: each arc point's
-    angle off its axis), and on each side some point that left must lie in another beam's cone
-    whose reading now is between HANDOVER_NEAR_FRAC of that point's distance and its distance
-    over 1 - HANDOVER_TOL_FRAC: the obstacles the neighbours see can be what this beam saw,
-    moved out of its cone by the rover's motion, on both sides. Asked once, at the jump (a held
-    arc is never let go by it later: driving on, the arc's ends drift toward a blanked block's
-    face where the neighbours see it).
-
-    Approaching a doorway head on, the front sector's last return is a jamb at its cone's edge;
-    a step on both jambs have left the cone and it reads "nothing". The arc remembered from that
-    return spans the doorway and covers the cone as the rover drives in, so the coverage rule
-    alone held a wall across every doorway an 8-sector rover drove at (fresh worlds of one wall
-    and a 1.4 m door: 3 of 4 goals wrongly called unreachable). There both arc ends are jambs,
-    and the side sectors see them about where the ends are (a thick wall's jamb up to 15 %
-    nearer). A blanked front sector is held: before a wide block (the side sectors see its face
-    8 % farther than the arc's ends), an oblique wall (farther still on its far side), a post
-    (nothing beside), a block with a wall on one side only (one end not taken over), and while
-    the rover turns on the spot (one end stays in the cone). Found by a helper's review, which
-    released all of those with a one-sided test."""
-    others = np.isfinite(raw) & (np.arange(len(raw)) != i)
-    if not np.any(others):
-        return False
-    for side in (rel > fov[i] / 2, rel < -fov[i] / 2):
-        if not np.any(side):
-            return False
-        q, d = pts[side], dist[side][:, None]
-        ang = np.arctan2(q[:, 1] - pose.y_m, q[:, 0] - pose.x_m)[:, None] - pose.yaw_rad - bearing[None, others]
-        inside = np.abs(np.remainder(ang + math.pi, math.tau) - math.pi) <= fov[None, others] / 2
-        reading = raw[others][None, :]
-        taken = inside & (reading >= HANDOVER_NEAR_FRAC * d) & (reading * (1.0 - HANDOVER_TOL_FRAC) <= d)
-        if not np.any(taken):
-            return False
-    return True

@@ -425,59 +425,53 @@ def _walls_world(obstacles: list[tuple[float, float, float, float]]) -> World:
                       for x0, x1, y0, y1 in obstacles]})
 
 
-def test_driving_at_a_doorway_the_jambs_handed_over_to_the_side_sectors_are_no_wall(
-        ardupilot8_config: RoverConfig) -> None:
-    """Head on at a 1.4 m doorway with open ground beyond, the front sector's return is a jamb
-    at its cone's edge; a step on it reads "nothing". The arc remembered from the jamb spans the
-    doorway and covers the cone as the rover drives in: held, it was a wall across the doorway
-    (an 8-sector rover stopped in every such doorway). The jambs are then in the side sectors,
-    just where the arc's ends are: the change is the rover's own motion."""
-    w = _walls_world([(10.0, 10.3, -30.0, -0.7), (10.0, 10.3, 0.7, 30.0)])
-    sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
-    jumped = False
-    for x in np.arange(6.0, 9.8, 0.05):
-        raw = sim.scan(w.solids, Pose2D(float(x), 0.0, 0.0))
-        scan, _ = guard.filter(Pose2D(float(x), 0.0, 0.0), raw)
-        if raw.range_m[0] == math.inf:
-            jumped = True
-            assert scan.range_m[0] == math.inf, x     # never a wall across the doorway
-    assert jumped   # (the front sector did see the jambs first, then nothing)
-
-
 def _box(x0: float, x1: float, y0: float, y1: float) -> tuple[float, float, float, float]:
     return (x0, x1, y0, y1)
 
 
-# (what, obstacles, poses, the first blanked pose): a front sector blanked in front of a real
-# obstacle, as ArduPilot sends one with no data; a helper's review found a one-sided handover
-# test let every one of these go (fresh-held once released, never held again)
+# (what, obstacles, poses, the first blanked pose, steps the reading stays frozen before it goes
+# blank): a front sector blanked in front of a real obstacle, as ArduPilot sends one with no
+# data (the last distance for 1.3-1.9 s, then max_distance; or at once, with no valid slot). A
+# "handover" rule tried on 2026-12-25 (let the jump go where the side sectors see the arc's ends)
+# was found by helpers' reviews to let every one of these go, so it was not kept: a sector that
+# looks into a doorway about as wide as its cone reads just what a blanked sector reads.
+STRAIGHT = [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.0, 0.05)]
 BLANKED = [
-    ("a wide block", [_box(10.0, 12.0, -4.0, 4.0)],
-     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.2, 0.05)], 20),
+    ("a wide block", [_box(10.0, 12.0, -4.0, 4.0)], STRAIGHT, 20, 0),
+    ("a wide block, its reading frozen 1.5 s first", [_box(10.0, 12.0, -4.0, 4.0)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(4.0, 9.0, 0.044)], 30, 15),
     ("a block with the followed wall on one side", [_box(10.0, 12.0, -4.0, 4.0), _box(-5.0, 9.5, -1.1, -0.8)],
-     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.0, 0.05)], 20),
-    ("a post with a box to one side", [_box(9.9, 10.1, -0.1, 0.1), _box(7.0, 9.0, 1.0, 1.3)],
-     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(6.0, 9.0, 0.05)], 20),
+     STRAIGHT, 20, 0),
+    ("a post with a box to one side", [_box(9.9, 10.1, -0.1, 0.1), _box(7.0, 9.0, 1.0, 1.3)], STRAIGHT, 20, 0),
+    ("a dead end 1.6 m wide", [_box(10.0, 10.3, -1.1, 1.1), _box(0.0, 10.0, 0.8, 1.1), _box(0.0, 10.0, -1.1, -0.8)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(7.0, 9.2, 0.05)], 20, 0),
+    ("a wide block 0.9 m ahead", [_box(10.0, 12.0, -4.0, 4.0)],
+     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(9.0, 9.45, 0.05)], 2, 0),
     ("a wide block, turning on the spot", [_box(10.0, 12.0, -4.0, 4.0)],
-     [Pose2D(8.0, 0.0, math.radians(3.0 * k)) for k in range(12)], 3),
-    ("a wide block 0.6 m off", [_box(10.0, 12.0, -4.0, 4.0)],
-     [Pose2D(float(x), 0.0, 0.0) for x in np.arange(9.0, 9.45, 0.05)], 2),
+     [Pose2D(8.0, 0.0, math.radians(3.0 * k)) for k in range(12)], 3, 0),
 ]
 
 
-@pytest.mark.parametrize(("what", "boxes", "poses", "blank_from"), BLANKED, ids=[b[0] for b in BLANKED])
+@pytest.mark.parametrize(("what", "boxes", "poses", "blank_from", "frozen"), BLANKED, ids=[b[0] for b in BLANKED])
 def test_a_blanked_front_sector_before_a_real_obstacle_is_held(ardupilot8_config: RoverConfig, what: str,
                                                                boxes: list[tuple[float, float, float, float]],
-                                                               poses: list[Pose2D], blank_from: int) -> None:
+                                                               poses: list[Pose2D], blank_from: int,
+                                                               frozen: int) -> None:
     w = _walls_world(boxes)
     sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
+    stale = math.nan
     for k, pose in enumerate(poses):
         raw = sim.scan(w.solids, pose)
-        if k >= blank_from:
-            raw = replace(raw, range_m=np.concatenate(([math.inf], np.asarray(raw.range_m)[1:])))
+        front = float(raw.range_m[0])
+        if k == blank_from - frozen:
+            stale = front
+        if k >= blank_from - frozen:
+            front = stale if k < blank_from else math.inf
+        raw = replace(raw, range_m=np.concatenate(([front], np.asarray(raw.range_m)[1:])))
         scan, held = guard.filter(pose, raw)
-        if k == blank_from:
-            assert held == 1 and math.isfinite(scan.range_m[0]), (what, pose)
+        turning = pose.yaw_rad != poses[0].yaw_rad
+        if k == blank_from or (k > blank_from and not turning):
+            assert held >= 1 and math.isfinite(scan.range_m[0]), (what, pose)   # (others may be held too)
 
 
 def test_a_blanked_sector_in_front_of_a_wide_block_is_held_all_the_way(ardupilot8_config: RoverConfig) -> None:
