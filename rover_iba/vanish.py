@@ -47,6 +47,7 @@ class VanishGuard:
     def __init__(self) -> None:
         self._last: dict[Beam, tuple[float, Pose2D]] = {}   # beam -> its last raw range and the pose then
         self._held: dict[Beam, FloatArray] = {}             # beam -> remembered world points (k x 2)
+        self._first: dict[Beam, Pose2D] = {}                 # beam -> where its last reading first came
         self.held_readings = 0                               # beam readings held, in all
         self._layout: tuple[FloatArray, FloatArray, list[Beam]] | None = None   # the last scan's keys
 
@@ -62,6 +63,7 @@ class VanishGuard:
     def clear(self) -> None:
         """Forget everything (the pose itself jumped: old world points mean nothing)."""
         self._last.clear()
+        self._first.clear()
         self._held.clear()
 
     def filter(self, pose: Pose2D, scan: RangeScan) -> tuple[RangeScan, int]:
@@ -73,8 +75,10 @@ class VanishGuard:
         max_range = np.asarray(scan.max_range_m)
         held = 0
         for i, (key, raw) in enumerate(zip(keys, r.tolist(), strict=True)):
-            before = self._last.get(key)
+            before, first = self._last.get(key), self._first.get(key)
             self._last[key] = (raw, pose)   # raw: a held beam reads inf, so it is not re-anchored
+            if before is None or raw != before[0]:
+                self._first[key] = pose     # where this reading first came (ArduPilot repeats a stale one)
             if raw != math.inf:
                 self._held.pop(key, None)          # a reading again (an obstacle, or unknown): it speaks for itself
                 continue
@@ -82,10 +86,16 @@ class VanishGuard:
                 if before is None or not math.isfinite(before[0]) or fov[i] <= WIDE_RAD:
                     continue
                 seen_r, seen_from = before        # placed from where it was seen, not from here
+                # ... and from where that same reading first came: a sector ArduPilot stopped
+                # getting data for repeats its last distance for 1.3-1.9 s before max_distance,
+                # and placed only from the last pose the block was held 0.6 m beyond its face
+                # (a helper's review); both arcs are kept, so the nearer one speaks
                 n = min(ARC_POINTS_MAX, max(ARC_POINTS, math.ceil(seen_r * fov[i] / ARC_SPACING_M) + 1))
-                a = seen_from.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, n)
-                self._held[key] = np.column_stack((seen_from.x_m + seen_r * np.cos(a),
-                                                   seen_from.y_m + seen_r * np.sin(a)))
+                arcs = []
+                for origin in dict.fromkeys((first or seen_from, seen_from)):
+                    a = origin.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, n)
+                    arcs.append(np.column_stack((origin.x_m + seen_r * np.cos(a), origin.y_m + seen_r * np.sin(a))))
+                self._held[key] = np.vstack(arcs)
             pts = self._held[key]
             dx, dy = pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m
             dist = np.hypot(dx, dy)

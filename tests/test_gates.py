@@ -485,3 +485,24 @@ def test_a_blanked_sector_in_front_of_a_wide_block_is_held_all_the_way(ardupilot
         scan, held = guard.filter(Pose2D(float(x), 0.0, 0.0), raw)
         if x >= 7.0:
             assert held == 1 and scan.range_m[0] == pytest.approx(10.0 - x, abs=0.1), x
+
+
+def test_a_sector_blanked_after_its_stale_second_holds_the_block_where_it_is(ardupilot8_config: RoverConfig) -> None:
+    """ArduPilot repeats a sector's last distance for 1.3-1.9 s before it sends max_distance. The
+    arc is placed from where that distance first came, not from the last pose: placed from the
+    last, the block was held 0.6 m beyond its face (a helper's review, 2.00 m against 1.38 m)."""
+    w = _walls_world([_box(10.0, 12.0, -4.0, 4.0)])
+    sim, guard = RangeSimulator(ardupilot8_config.sensors), VanishGuard()
+    poses = [Pose2D(float(x), 0.0, 0.0) for x in np.arange(4.0, 9.0, 0.044)]
+    stale = math.nan
+    for k, pose in enumerate(poses):
+        raw = sim.scan(w.solids, pose)
+        front = float(raw.range_m[0])
+        if k == 40:
+            stale = front                  # the sensor stops feeding the sector here (4.2 m off)
+        if k >= 40:
+            front = stale if k < 55 else math.inf
+        scan, held = guard.filter(pose, replace(raw, range_m=np.concatenate(([front], np.asarray(raw.range_m)[1:]))))
+        if k >= 55:
+            assert held >= 1 and scan.range_m[0] <= (10.0 - pose.x_m) + 0.05, (pose, scan.range_m[0])
+    assert k >= 100   # (driven on to 1 m short of the block, held all the way)
