@@ -41,12 +41,13 @@ def _beam_keys(scan: RangeScan) -> list[Beam]:
 
 class VanishGuard:
     """Keyed by each beam's bearing and width, not its index, so a source joining the picture
-    (the scan's layout changes) keeps what is held; the points are placed from the pose the
-    obstacle was last seen from."""
+    (the scan's layout changes) keeps what is held; the arc is placed from the pose the obstacle
+    was last seen from and from the pose where that same reading first came (ArduPilot repeats a
+    stale one), each judged alone for coverage."""
 
     def __init__(self) -> None:
         self._last: dict[Beam, tuple[float, Pose2D]] = {}   # beam -> its last raw range and the pose then
-        self._held: dict[Beam, FloatArray] = {}             # beam -> remembered world points (k x 2)
+        self._held: dict[Beam, FloatArray] = {}             # beam -> remembered arcs (arcs x points x 2)
         self._first: dict[Beam, Pose2D] = {}                 # beam -> where its last reading first came
         self.held_readings = 0                               # beam readings held, in all
         self._layout: tuple[FloatArray, FloatArray, list[Beam]] | None = None   # the last scan's keys
@@ -95,8 +96,9 @@ class VanishGuard:
                 for origin in dict.fromkeys((first or seen_from, seen_from)):
                     a = origin.yaw_rad + bearing[i] + np.linspace(-fov[i] / 2, fov[i] / 2, n)
                     arcs.append(np.column_stack((origin.x_m + seen_r * np.cos(a), origin.y_m + seen_r * np.sin(a))))
-                self._held[key] = np.vstack(arcs)
-            pts = self._held[key]
+                self._held[key] = np.stack(arcs)      # arcs x points x 2
+            arcs_held = self._held[key]
+            pts = arcs_held.reshape(-1, 2)
             dx, dy = pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m
             dist = np.hypot(dx, dy)
             rel = np.remainder(np.arctan2(dy, dx) - pose.yaw_rad - bearing[i] + math.pi, math.tau) - math.pi
@@ -105,12 +107,15 @@ class VanishGuard:
             # moves the arc out sideways; driving at it only widens it beyond the cone (counting
             # arc points instead dropped a block the rover was driving straight at, 40 % of the
             # way there: a genuine-SITL test touched it).
-            # The points are in arc order: unwrapped, their angles are one interval even where the
-            # arc passes behind the rover (it stopped inside the arc's chord and turned round).
-            u = np.unwrap(rel)
-            lo, hi = float(u.min()), float(u.max())
-            covered = min(float(fov[i]), sum(max(0.0, min(hi, half + k) - max(lo, -half + k))
-                                             for k in (-math.tau, 0.0, math.tau)))
+            # Each arc's points are in arc order: unwrapped, their angles are one interval even
+            # where the arc passes behind the rover (it stopped inside the arc's chord and turned
+            # round). With two arcs, each is judged alone and the one that covers more counts
+            # (unwrapped together, two nearly equal arcs each wider than half a turn from inside
+            # their chord covered the whole cone at any heading: a helper's review).
+            u = np.unwrap(rel.reshape(arcs_held.shape[:2]), axis=1)
+            covered = max(min(float(fov[i]), sum(max(0.0, min(hi, half + k) - max(lo, -half + k))
+                                                 for k in (-math.tau, 0.0, math.tau)))
+                          for lo, hi in zip(u.min(axis=1).tolist(), u.max(axis=1).tolist(), strict=True))
             near = dist <= max_range[i]
             if covered < HOLD_FRACTION * fov[i] or not np.any(near):
                 del self._held[key]       # the rover's motion explains the change: believe it

@@ -411,6 +411,12 @@ def test_a_held_sector_stays_held_while_the_rover_drives_at_it_and_goes_when_it_
     spun.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
     assert spun.filter(Pose2D(4.2, 0.0, 0.0), _front_sector(math.inf))[1] == 1
     assert spun.filter(Pose2D(4.2, 0.0, math.pi), _front_sector(math.inf))[1] == 0
+    # the same reading twice from 1 cm apart: two arcs, each judged alone (together they
+    # covered the cone at any heading and the hold never went: a helper's review)
+    twice = VanishGuard()
+    twice.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
+    twice.filter(Pose2D(0.01, 0.0, 0.0), _front_sector(4.5))
+    assert twice.filter(Pose2D(4.2, 0.0, math.pi), _front_sector(math.inf))[1] == 0
     far = VanishGuard()                            # from where it was seen, half the sector's width
     far.filter(Pose2D(0.0, 0.0, 0.0), _front_sector(4.5))
     assert far.filter(Pose2D(0.0, 0.0, math.radians(20.0)), _front_sector(math.inf))[1] == 1
@@ -504,5 +510,6 @@ def test_a_sector_blanked_after_its_stale_second_holds_the_block_where_it_is(ard
             front = stale if k < 55 else math.inf
         scan, held = guard.filter(pose, replace(raw, range_m=np.concatenate(([front], np.asarray(raw.range_m)[1:]))))
         if k >= 55:
-            assert held >= 1 and scan.range_m[0] <= (10.0 - pose.x_m) + 0.05, (pose, scan.range_m[0])
+            assert held >= 1 and (10.0 - pose.x_m) - 0.3 <= scan.range_m[0] <= (10.0 - pose.x_m) + 0.05, \
+                (pose, scan.range_m[0])
     assert k >= 100   # (driven on to 1 m short of the block, held all the way)
