@@ -16,7 +16,6 @@ the doorway it is in or has just passed is found again; the promise is made at t
 not kept, so leaves are not bounded by it. Hence off by default.
 """
 
-
 from __future__ import annotations
 
 import math

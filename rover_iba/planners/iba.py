@@ -286,7 +286,7 @@ class IntelligentBug(BugCore):
         self._door_seen = None
         exiting = self._exit is not None   # (_leave_reason may end Bug1's leave and meet: not then either)
         reason = self._leave_reason(obs, d_goal)
-        if reason or not self.params.doorway_leave or self.paper_rules or exiting or self._exit is not None \
+        if reason or not self.params.doorway_leave or self.paper_rules or exiting \
                 or self.view.car is not None or not self.view.any_wide:
             return reason
         # (not while Bug1's leave point holds the rover back, nor for a car: its turning arcs,
